@@ -1,0 +1,32 @@
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'subdive_ros'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/config', glob('config/*.yaml')),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='subdive_ros maintainers',
+    maintainer_email='subdive@example.com',
+    description='Minimum-time submarine depth maneuvers: planner, controller, plant nodes.',
+    license='Apache-2.0',
+    extras_require={'test': ['pytest']},
+    entry_points={
+        'console_scripts': [
+            'subdive = subdive_ros.cli:main',
+            'planner = subdive_ros.planner_node:main',
+            'controller = subdive_ros.controller_node:main',
+            'plant = subdive_ros.plant_node:main',
+            'recorder = subdive_ros.recorder_node:main',
+        ],
+    },
+)
