@@ -67,13 +67,33 @@ def extreme_min(coefficients, lo=0.0, hi=1.0):
 
 
 def _critical_points(coefficients, lo, hi):
-    """Return the endpoints and real stationary points inside ``[lo, hi]``."""
+    """
+    Return the endpoints and the stationary points inside ``[lo, hi]``.
+
+    Coefficients too small to matter on ``[0, 1]`` are dropped first (near ``k t_f = 0``
+    the top ones are ~1e-35 and would send the eigenvalue solver's roots to 1e31, costing
+    the real ones their accuracy); the roots found are then polished by Newton steps,
+    and both versions are kept.
+    Every root's real part is kept, complex or not: a nearly double real root may come
+    back with a small imaginary part, and an extra candidate point can only make the
+    extreme more accurate, never wrong.
+    """
     derivative = npoly.polyder(coefficients)
+    scale = np.max(np.abs(derivative), initial=0.0)
+    significant = np.flatnonzero(np.abs(derivative) > 1e-15 * scale)
     points = [lo, hi]
-    if np.any(derivative != 0.0):
-        roots = npoly.polyroots(np.trim_zeros(derivative, 'b'))
-        real = roots.real[np.abs(roots.imag) <= 1e-9 * (1.0 + np.abs(roots.real))]
-        points.extend(real[(real > lo) & (real < hi)])
+    if significant.size and significant[-1] > 0:
+        derivative = derivative[:significant[-1] + 1]
+        real = npoly.polyroots(derivative).real
+        real = real[(real > lo) & (real < hi)]
+        points.extend(real)
+        second = npoly.polyder(derivative)
+        for _ in range(2):
+            slope = npoly.polyval(real, second)
+            step = np.divide(npoly.polyval(real, derivative), slope,
+                             out=np.zeros_like(real), where=slope != 0.0)
+            real = np.clip(real - step, lo, hi)
+        points.extend(real)
     return np.asarray(points)
 
 
@@ -135,6 +155,54 @@ class ExponentialProfile:
         self.n_terms = PAPER_TERMS if start_u is None else CONTINUOUS_START_TERMS
         self.lam = self.k_per_s * self.t_f_s
         self._derivatives = self._solve()
+
+    family = 'exponential'
+
+    def to_fields(self):
+        """
+        Return the numbers that define this profile, by name (all floats).
+
+        ``start_u`` is NaN for a paper profile (7 terms). The paper's ``C_m`` are added
+        for people reading a plan; ``from_fields`` recomputes them and checks they agree.
+        """
+        fields = {'t_f': self.t_f_s, 'k': self.k_per_s, 'start_depth': self.start_depth_m,
+                  'start_velocity': self.start_velocity_mps,
+                  'start_acceleration': self.start_acceleration_mps2,
+                  'target_depth': self.target_depth_m,
+                  'start_u': np.nan if self.start_u is None else self.start_u,
+                  'damping': self.model.damping_per_s}
+        if self.lam != 0.0:
+            fields.update({f'C{m}': float(c)
+                           for m, c in enumerate(self.paper_coefficients(), start=1)})
+        return fields
+
+    @classmethod
+    def from_fields(cls, fields, model):
+        """
+        Rebuild a profile from ``to_fields`` output, checking it is what it claims to be.
+
+        Raises ``ValueError`` (with the reason) for missing or non-finite numbers, a
+        damping other than ``model``'s, or coefficients that disagree with the profile.
+        """
+        try:
+            start_u = fields['start_u']
+            profile = cls(fields['t_f'], fields['k'], fields['start_depth'],
+                          fields['start_velocity'], fields['start_acceleration'],
+                          fields['target_depth'], None if np.isnan(start_u) else start_u,
+                          model)
+            damping = fields['damping']
+        except KeyError as missing:
+            raise ValueError(f'plan lacks field {missing}') from None
+        if not np.isclose(damping, model.damping_per_s, rtol=1e-9, atol=0.0):
+            raise ValueError(f'plan made for damping a={damping}, this model has '
+                             f'a={model.damping_per_s}')
+        carried = [fields[f'C{m}'] for m in range(1, profile.n_terms + 1) if f'C{m}' in fields]
+        if carried:
+            expected = profile.paper_coefficients()
+            if len(carried) != len(expected) or not np.allclose(
+                    carried, expected, rtol=1e-6, atol=1e-9 * np.max(np.abs(expected))):
+                raise ValueError('plan coefficients C_m disagree with its t_f, k and states')
+        return profile
 
     def _solve(self):
         """Return ``D^r P`` coefficients, ``r = 0..3``, for this profile's conditions."""

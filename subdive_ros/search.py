@@ -30,6 +30,8 @@ LAMBDA_RANGE = (-6.0, 6.0)
 T_F_RANGE_S = (1.0, 1.0e5)
 DEPTH_TOLERANCE_M = 1e-9
 """Round-off allowed below the depth floor (the profile ends exactly on it)."""
+_INFEASIBLE_T_F_S = 1e12
+"""Stands for 'no admissible t_f' in the minimization over shapes (inf upsets Brent)."""
 _W_GRID = np.linspace(0.0, 1.0, 257)
 _W_POWERS = _W_GRID[:, np.newaxis] ** np.arange(CONTINUOUS_START_TERMS + 1)
 _T_SCAN = np.geomspace(*T_F_RANGE_S, 41)
@@ -210,12 +212,12 @@ def search_exponential(request, lambda_range=LAMBDA_RANGE, n_lambda=17):
     def t_f_of(lam):
         nonlocal evaluations
         evaluations += 1
-        return _Shape(request, lam).shortest_t_f()
+        return min(_Shape(request, lam).shortest_t_f(), _INFEASIBLE_T_F_S)
 
     grid = np.linspace(*lambda_range, n_lambda)
     times = np.array([t_f_of(lam) for lam in grid])
     best = int(np.argmin(times))
-    if not np.isfinite(times[best]):
+    if times[best] >= _INFEASIBLE_T_F_S:
         raise NoAdmissibleProfile('no profile of the exponential family keeps |u| within '
                                   f'{request.limit:g} (and depth >= the floor) from this start')
     lo, hi = grid[max(best - 1, 0)], grid[min(best + 1, n_lambda - 1)]

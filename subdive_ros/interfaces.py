@@ -1,0 +1,96 @@
+"""
+The package's ROS interface: topic names, QoS profiles, and message conversions.
+
+Only standard messages (common_interfaces). Topic names are relative, so a namespace
+(``--ros-args -r __ns:=/sub1``) or a remap moves them; ``/clock`` and ``/diagnostics``
+are global by ROS convention.
+
+- ``plan`` is ``sensor_msgs/JointState`` used as a stamped list of named numbers:
+  ``header.stamp`` is the plan's start time, ``name[i]`` / ``position[i]`` the fields of
+  ``Plan.to_fields()`` (README, "The plan message"). A controller rebuilds the
+  trajectory from them and evaluates ``u_ref`` exactly, never from samples.
+- ``reference`` and ``state`` are ``trajectory_msgs/JointTrajectory`` with one joint,
+  ``depth``, and one point: positions = [depth m], velocities = [m/s],
+  accelerations = [m/s^2], effort = [u m/s^3]; ``header.stamp`` is the time of the state,
+  the point's ``time_from_start`` the time since the plan started (reference only).
+"""
+
+import math
+
+from builtin_interfaces.msg import Duration
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+INITIAL_DEPTH_TOPIC = 'initial_depth'
+TARGET_DEPTH_TOPIC = 'target_depth'
+PLAN_TOPIC = 'plan'
+U_REF_TOPIC = 'u_ref'
+REFERENCE_TOPIC = 'reference'
+DEPTH_TOPIC = 'depth'
+STATE_TOPIC = 'state'
+DIAGNOSTICS_TOPIC = '/diagnostics'
+CLOCK_TOPIC = '/clock'
+DEPTH_JOINT = 'depth'
+
+LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                         history=HistoryPolicy.KEEP_LAST)
+"""The plan: the last one is kept for controllers that start (or restart) later."""
+
+COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE,
+                         history=HistoryPolicy.KEEP_LAST)
+"""Requests and commands: every message matters, none is worth replaying to a late joiner."""
+
+STREAM_QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE,
+                        history=HistoryPolicy.KEEP_LAST)
+"""Depth, state, reference: reliable with room to spare, so a recorder loses nothing."""
+
+
+def plan_to_msg(fields, start_time):
+    """Pack ``Plan.to_fields()`` and its start time (``rclpy.time.Time``) into a message."""
+    msg = JointState()
+    msg.header.stamp = start_time.to_msg()
+    msg.name = list(fields)
+    msg.position = [float(v) for v in fields.values()]
+    return msg
+
+
+def msg_to_plan_fields(msg):
+    """
+    Unpack a plan message into ``(fields, start_time_ns)``.
+
+    Raises ``ValueError`` when names and values do not pair up or a name repeats.
+    """
+    if len(msg.name) != len(msg.position):
+        raise ValueError(f'plan has {len(msg.name)} names for {len(msg.position)} values')
+    if len(set(msg.name)) != len(msg.name):
+        raise ValueError('plan repeats a field name')
+    start_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+    return dict(zip(msg.name, (float(v) for v in msg.position))), start_ns
+
+
+def state_to_msg(stamp, state, u, since_start_s=None):
+    """Pack a state ``(depth, velocity, acceleration)`` and command into a message."""
+    msg = JointTrajectory()
+    msg.header.stamp = stamp.to_msg()
+    msg.joint_names = [DEPTH_JOINT]
+    point = JointTrajectoryPoint()
+    point.positions = [float(state[0])]
+    point.velocities = [float(state[1])]
+    point.accelerations = [float(state[2])]
+    point.effort = [float(u)]
+    if since_start_s is not None:
+        seconds = math.floor(since_start_s)
+        point.time_from_start = Duration(sec=int(seconds),
+                                         nanosec=int((since_start_s - seconds) * 1e9))
+    msg.points = [point]
+    return msg
+
+
+def msg_to_state(msg):
+    """Unpack a state message into ``((depth, velocity, acceleration), u)``."""
+    point = msg.points[0]
+    return (point.positions[0], point.velocities[0], point.accelerations[0]), point.effort[0]
