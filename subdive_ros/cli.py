@@ -1,0 +1,378 @@
+"""
+The ``subdive`` command: plan, search, fit, simulate, run Monte Carlo, and fly missions.
+
+Every subcommand prints a human-readable report by default and one JSON object with
+``--json``. Bad arguments give one line on stderr and exit code 2, never a traceback.
+"""
+
+import argparse
+import json
+import math
+import sys
+import time
+
+from .model import DepthModel
+from .search import ManeuverRequest, NoAdmissibleProfile
+
+DEEPEST_OCEAN_M = 11000.0
+"""No depth beyond the deepest ocean trench is a sensible request [m]."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line and exit code 2."""
+
+    def error(self, message):
+        """Print ``prog: error: message`` alone and exit with status 2."""
+        self.exit(2, f'{self.prog}: error: {message}\n')
+
+
+def _number(text):
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'{text!r} is not a number') from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f'{text!r} is not a finite number')
+    return value
+
+
+def depth_m(text):
+    """Parse a depth [m]: finite, > 0, and no deeper than the deepest ocean."""
+    value = _number(text)
+    if not 0.0 < value <= DEEPEST_OCEAN_M:
+        raise argparse.ArgumentTypeError(f'depth {value:g} m is not in (0, {DEEPEST_OCEAN_M:g}]')
+    return value
+
+
+def target_depth_m(text):
+    """Parse a target depth [m]: like ``depth_m`` but the surface (0) is allowed."""
+    value = _number(text)
+    if not 0.0 <= value <= DEEPEST_OCEAN_M:
+        raise argparse.ArgumentTypeError(f'target depth {value:g} m is not in '
+                                         f'[0, {DEEPEST_OCEAN_M:g}]')
+    return value
+
+
+def finite(text):
+    """Parse any finite number."""
+    return _number(text)
+
+
+def fraction(text):
+    """Parse a fraction in [0, 1)."""
+    value = _number(text)
+    if not 0.0 <= value < 1.0:
+        raise argparse.ArgumentTypeError(f'{value:g} is not in [0, 1)')
+    return value
+
+
+def positive(text):
+    """Parse a finite number > 0."""
+    value = _number(text)
+    if value <= 0.0:
+        raise argparse.ArgumentTypeError(f'{value:g} is not > 0')
+    return value
+
+
+def _rate_hz(text):
+    value = _number(text)
+    if value < 0.0 or value > 1000.0:
+        raise argparse.ArgumentTypeError(f'rate {value:g} Hz is not in [0, 1000]')
+    return value
+
+
+def _runs(text):
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'{text!r} is not a whole number') from None
+    if not 1 <= value <= 1_000_000:
+        raise argparse.ArgumentTypeError(f'{value} runs is not in [1, 1000000]')
+    return value
+
+
+def _add_request_arguments(parser):
+    parser.add_argument('--depth', type=depth_m, required=True,
+                        help='start depth [m, positive down]')
+    parser.add_argument('--target-depth', type=target_depth_m, default=0.0,
+                        help='target depth [m] (default: the surface, 0)')
+    parser.add_argument('--start-velocity', type=finite, default=0.0,
+                        help='start velocity [m/s, positive down] (default 0)')
+    parser.add_argument('--start-acceleration', type=finite, default=0.0,
+                        help='start acceleration [m/s^2] (default 0)')
+    parser.add_argument('--margin', type=fraction, default=0.0,
+                        help='share of u_max left unused by the plan, for feedback (0..1)')
+    parser.add_argument('--json', action='store_true', help='print one JSON object')
+
+
+def _request(args):
+    model = DepthModel()
+    return ManeuverRequest(args.depth, args.target_depth, args.start_velocity,
+                           args.start_acceleration, model=model,
+                           u_limit=model.u_max * (1.0 - args.margin))
+
+
+def _plan_report(plan):
+    trajectory = plan.trajectory
+    report = {'method': plan.method, 'note': plan.note, 't_f': trajectory.duration_s,
+              'k': getattr(trajectory, 'k_per_s', None), 'coefficients': None,
+              'max_abs_u': trajectory.max_abs_u, 'u_limit': plan.u_limit,
+              'start_depth': trajectory.start_depth_m, 'target_depth': trajectory.target_depth_m,
+              'min_depth': trajectory.min_depth_m}
+    if trajectory.family == 'exponential' and trajectory.k_per_s != 0.0:
+        report['coefficients'] = [float(c) for c in trajectory.paper_coefficients()]
+    return report
+
+
+def _print_report(report, json_output, lines):
+    if json_output:
+        print(json.dumps(report))
+    else:
+        print('\n'.join(lines))
+
+
+def _plan_lines(report):
+    lines = [f'method      {report["method"]}  ({report["note"]})',
+             f't_f         {report["t_f"]:.3f} s',
+             f'max |u|     {report["max_abs_u"]:.6g} m/s^3 (limit {report["u_limit"]:.6g})',
+             f'min depth   {report["min_depth"]:.6g} m']
+    if report['k'] is not None:
+        lines.insert(2, f'k           {report["k"]:.6e} 1/s  (k t_f = '
+                        f'{report["k"] * report["t_f"]:.4f})')
+    if report['coefficients'] is not None:
+        lines.extend(f'C_{m}         {c: .9e} m'
+                     for m, c in enumerate(report['coefficients'], start=1))
+    return lines
+
+
+def cmd_plan(args):
+    """Plan one maneuver with the chosen method."""
+    from .fitted_laws import load_laws
+    from .planner import plan_maneuver
+    laws = load_laws(args.laws) if args.method == 'fitted' else None
+    report = _plan_report(plan_maneuver(_request(args), args.method, laws))
+    _print_report(report, args.json, _plan_lines(report))
+    return 0
+
+
+def cmd_search(args):
+    """Run the direct search (and optionally the paper's two-loop grid beside it)."""
+    from .search import paper_grid_search, search_exponential
+    started = time.perf_counter()
+    result = search_exponential(_request(args))
+    elapsed_s = time.perf_counter() - started
+    report = {'t_f': result.t_f_s, 'k': result.k_per_s, 'max_abs_u': result.profile.max_abs_u,
+              'evaluations': result.evaluations, 'search_time_ms': elapsed_s * 1e3}
+    lines = [f't_f         {result.t_f_s:.3f} s', f'k           {result.k_per_s:.6e} 1/s',
+             f'max |u|     {result.profile.max_abs_u:.6g} m/s^3',
+             f'search      {result.evaluations} shapes in {elapsed_s * 1e3:.1f} ms']
+    if args.paper_grid:
+        started = time.perf_counter()
+        grid_t_f, grid_k = paper_grid_search(args.depth)
+        grid_s = time.perf_counter() - started
+        report.update({'paper_grid_t_f': grid_t_f, 'paper_grid_k': grid_k,
+                       'paper_grid_time_ms': grid_s * 1e3})
+        lines.append(f'paper grid  t_f {grid_t_f:.1f} s, k {grid_k:.3e} 1/s in {grid_s:.1f} s '
+                     f'({grid_s / elapsed_s:.0f}x slower)')
+    _print_report(report, args.json, lines)
+    return 0
+
+
+def cmd_fit(args):
+    """Fit the power laws to searches at the given depths; optionally write the YAML."""
+    from .fitted_laws import default_laws_path, fit_laws, save_laws
+    result = fit_laws(tuple(args.depths))
+    laws = result.laws
+    rows = [{'depth': h, 'search_t_f': t, 'law_t_f': float(laws.t_f(h)), 'search_k': k,
+             'law_k': float(laws.k(h))}
+            for h, t, k in zip(args.depths, result.search_t_f_s, result.search_k_per_s)]
+    report = {'t_f_law': {'coefficient': laws.t_f.coefficient, 'exponent': laws.t_f.exponent},
+              'k_law': {'coefficient': laws.k.coefficient, 'exponent': laws.k.exponent},
+              'rows': rows}
+    lines = [f't_f = {laws.t_f.coefficient:.6g} * h0^{laws.t_f.exponent:.6f} s',
+             f'k   = {laws.k.coefficient:.6g} * h0^{laws.k.exponent:.6f} 1/s',
+             'depth m   search t_f s   law t_f s   error %   search k 1/s   law k 1/s']
+    lines.extend(f'{r["depth"]:7.0f}   {r["search_t_f"]:12.3f}   {r["law_t_f"]:9.3f}   '
+                 f'{(r["law_t_f"] / r["search_t_f"] - 1) * 100:7.3f}   {r["search_k"]:12.4e}'
+                 f'   {r["law_k"]:9.4e}' for r in rows)
+    if args.write is not None:
+        path = args.write or default_laws_path()
+        save_laws(laws, path, result)
+        report['written'] = str(path)
+        lines.append(f'written to {path}')
+    _print_report(report, args.json, lines)
+    return 0
+
+
+def _rate_period_s(rate_hz):
+    return None if rate_hz == 0.0 else 1.0 / rate_hz
+
+
+def _simulation_report(result):
+    return {'final_depth_error': float(result.final_error[0]),
+            'final_velocity_error': float(result.final_error[1]),
+            'final_acceleration_error': float(result.final_error[2]),
+            'max_abs_u': result.max_abs_u, 'u_max': result.u_max,
+            'surfacing_time': None if math.isnan(result.surfacing_time_s)
+            else result.surfacing_time_s}
+
+
+def _simulation_lines(name, report):
+    surfacing = report['surfacing_time']
+    return [f'{name}:',
+            f'  surfacing time (0.1 m band)  '
+            + ('never' if surfacing is None else f'{surfacing:.1f} s'),
+            f'  final depth error            {report["final_depth_error"]:.3e} m',
+            f'  final velocity error         {report["final_velocity_error"]:.3e} m/s',
+            f'  final acceleration error     {report["final_acceleration_error"]:.3e} m/s^2',
+            f'  max |u|                      {report["max_abs_u"]:.6g} m/s^3 '
+            f'(u_max {report["u_max"]:.6g})']
+
+
+def cmd_simulate(args):
+    """Simulate one maneuver offline: planned feedforward and/or the linear baseline."""
+    from .fitted_laws import load_laws
+    from .linear_baseline import default_omega_per_s, LinearBaseline
+    from .planner import plan_maneuver
+    from .simulation import simulate_feedforward, simulate_linear_baseline
+    period_s = _rate_period_s(args.rate)
+    request = _request(args)
+    plan = plan_maneuver(request, args.method, load_laws() if args.method == 'fitted' else None)
+    feedforward = simulate_feedforward(plan.trajectory, control_period_s=period_s,
+                                       hold=args.hold, label=f'planned ({plan.method})')
+    report = {'plan': _plan_report(plan), 'feedforward': _simulation_report(feedforward)}
+    lines = _plan_lines(report['plan'])[:4] + _simulation_lines(feedforward.label,
+                                                               report['feedforward'])
+    baseline_result = None
+    if args.linear:
+        omega = args.omega or default_omega_per_s(request.model, args.depth - args.target_depth)
+        baseline = LinearBaseline(omega, request.model, saturate=not args.unsaturated)
+        baseline_result = simulate_linear_baseline(
+            baseline, args.depth, args.target_depth, duration_s=args.linear_duration,
+            control_period_s=period_s,
+            label=f'linear baseline (omega {omega:.4g} 1/s'
+                  + (', unsaturated)' if args.unsaturated else ', saturated)'))
+        report['linear'] = {'omega': omega, **_simulation_report(baseline_result)}
+        lines += _simulation_lines(baseline_result.label, report['linear'])
+    if args.plot:
+        from .plotting import plot_maneuver
+        plot_maneuver(feedforward, args.plot, f'Maneuver from {args.depth:g} m',
+                      comparison=baseline_result)
+        report['plot'] = args.plot
+        lines.append(f'plot written to {args.plot}')
+    _print_report(report, args.json, lines)
+    return 0
+
+
+def cmd_montecarlo(args):
+    """Run the Monte Carlo of the paper's section 6 (Table 1, Fig. 6)."""
+    from .monte_carlo import PAPER_TABLE_1, run_monte_carlo
+    if args.min_depth >= args.max_depth:
+        raise ValueError(f'--min-depth {args.min_depth:g} must be below '
+                         f'--max-depth {args.max_depth:g}')
+    result = run_monte_carlo(args.runs, (args.min_depth, args.max_depth), args.seed,
+                             args.method, _rate_period_s(args.rate) or 0.1,
+                             keep_histories=bool(args.plot))
+    report = result.to_dict()
+    lines = [f'{report["runs"]} runs, h0 uniform in [{args.min_depth:g}, {args.max_depth:g}] m, '
+             f'seed {args.seed}, planned by {", ".join(report["methods"])}, '
+             f'{report["wall_time_s"]:.2f} s',
+             'final error             mean          min           max           '
+             '(paper mean)']
+    for name, unit in (('depth_error_m', 'm'), ('velocity_error_mps', 'm/s'),
+                       ('acceleration_error_mps2', 'm/s^2')):
+        stats = report[name]
+        lines.append(f'{name.split("_")[0]:>12} {unit:<6}  {stats["mean"]: .4e}  '
+                     f'{stats["min"]: .4e}  {stats["max"]: .4e}  '
+                     f'({PAPER_TABLE_1[name]["mean"]:.4g})')
+    lines += [f'maneuver length   {report["duration_s"]["min"]:.1f} .. '
+              f'{report["duration_s"]["max"]:.1f} s',
+              f'max |u|           {report["max_abs_u_mps3"]:.6g} m/s^3, runs over u_max: '
+              f'{report["runs_over_u_max"]}']
+    if args.plot:
+        from .plotting import plot_monte_carlo
+        plot_monte_carlo(result, args.plot)
+        report['plot'] = args.plot
+        lines.append(f'plot written to {args.plot}')
+    _print_report(report, args.json, lines)
+    return 0
+
+
+def build_parser():
+    """Build the ``subdive`` argument parser with all its subcommands."""
+    parser = _Parser(prog='subdive', description=__doc__.strip().splitlines()[0])
+    commands = parser.add_subparsers(dest='command', required=True, parser_class=_Parser)
+
+    plan = commands.add_parser('plan', help='plan a maneuver (fitted laws, search, min-time)')
+    _add_request_arguments(plan)
+    plan.add_argument('--method', choices=('fitted', 'search', 'min-time'), default='fitted')
+    plan.add_argument('--laws', help='fitted-laws YAML (default: config/fitted_laws.yaml)')
+    plan.set_defaults(handler=cmd_plan)
+
+    search = commands.add_parser('search', help="direct search of the paper's exponential "
+                                                'family for the minimum t_f')
+    _add_request_arguments(search)
+    search.add_argument('--paper-grid', action='store_true',
+                        help="also run the paper's two-loop grid search and compare (slow)")
+    search.set_defaults(handler=cmd_search)
+
+    fit = commands.add_parser('fit', help='fit the power laws t_f(h0), k(h0) to searches')
+    fit.add_argument('--depths', type=depth_m, nargs='+',
+                     default=[float(h) for h in range(100, 1001, 100)],
+                     help='start depths to search [m] (default 100 200 ... 1000)')
+    fit.add_argument('--write', nargs='?', const='', default=None, metavar='PATH',
+                     help='write the laws (default path: config/fitted_laws.yaml)')
+    fit.add_argument('--json', action='store_true', help='print one JSON object')
+    fit.set_defaults(handler=cmd_fit)
+
+    simulate = commands.add_parser('simulate', help='simulate a maneuver offline (Fig. 3, 4)')
+    _add_request_arguments(simulate)
+    simulate.add_argument('--method', choices=('fitted', 'search', 'min-time'),
+                          default='fitted', help='how the feedforward is planned')
+    simulate.add_argument('--rate', type=_rate_hz, default=10.0,
+                          help='controller rate [Hz]; 0 = continuous input (default 10)')
+    simulate.add_argument('--hold', choices=('mean', 'sample'), default='mean',
+                          help='command held over a period: its mean (default) or u_ref(t_k)')
+    simulate.add_argument('--linear', action='store_true',
+                          help='also fly the linear state-feedback baseline (Fig. 4)')
+    simulate.add_argument('--omega', type=positive, default=None,
+                          help='baseline triple pole [1/s] (default: peak |u| = u_max)')
+    simulate.add_argument('--unsaturated', action='store_true',
+                          help='do not clip the baseline at u_max')
+    simulate.add_argument('--linear-duration', type=positive, default=4000.0,
+                          help='baseline simulation length [s] (default 4000)')
+    simulate.add_argument('--plot', metavar='FILE.png', help='draw depth, velocity, '
+                                                             'acceleration and u against time')
+    simulate.set_defaults(handler=cmd_simulate)
+
+    montecarlo = commands.add_parser('montecarlo', help="the paper's Monte Carlo (Table 1)")
+    montecarlo.add_argument('--runs', type=_runs, default=1000, help='number of runs')
+    montecarlo.add_argument('--seed', type=int, default=0, help='random seed')
+    montecarlo.add_argument('--min-depth', type=depth_m, default=100.0, help='[m]')
+    montecarlo.add_argument('--max-depth', type=depth_m, default=1000.0, help='[m]')
+    montecarlo.add_argument('--method', choices=('fitted', 'search', 'min-time'),
+                            default='fitted')
+    montecarlo.add_argument('--rate', type=positive, default=10.0,
+                            help='controller rate [Hz] (default 10)')
+    montecarlo.add_argument('--plot', metavar='FILE.png', help='draw all runs overlaid')
+    montecarlo.add_argument('--json', action='store_true', help='print one JSON object')
+    montecarlo.set_defaults(handler=cmd_montecarlo)
+    return parser
+
+
+def main(argv=None):
+    """Run ``subdive``; return its exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.handler(args)
+    except NoAdmissibleProfile as error:
+        print(f'subdive {args.command}: no admissible maneuver: {error}', file=sys.stderr)
+        return 1
+    except (ValueError, OSError) as error:
+        print(f'subdive {args.command}: error: {error}', file=sys.stderr)
+        return 2
+
+
+if __name__ == '__main__':
+    sys.exit(main())
