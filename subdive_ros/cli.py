@@ -220,7 +220,7 @@ def _simulation_report(result):
 def _simulation_lines(name, report):
     surfacing = report['surfacing_time']
     return [f'{name}:',
-            f'  surfacing time (0.1 m band)  '
+            '  surfacing time (0.1 m band)  '
             + ('never' if surfacing is None else f'{surfacing:.1f} s'),
             f'  final depth error            {report["final_depth_error"]:.3e} m',
             f'  final velocity error         {report["final_velocity_error"]:.3e} m/s',
@@ -241,8 +241,8 @@ def cmd_simulate(args):
     feedforward = simulate_feedforward(plan.trajectory, control_period_s=period_s,
                                        hold=args.hold, label=f'planned ({plan.method})')
     report = {'plan': _plan_report(plan), 'feedforward': _simulation_report(feedforward)}
-    lines = _plan_lines(report['plan'])[:4] + _simulation_lines(feedforward.label,
-                                                               report['feedforward'])
+    lines = _plan_lines(report['plan'])[:4]
+    lines += _simulation_lines(feedforward.label, report['feedforward'])
     baseline_result = None
     if args.linear:
         omega = args.omega or default_omega_per_s(request.model, args.depth - args.target_depth)

@@ -99,7 +99,9 @@ def _critical_points(coefficients, lo, hi):
 
 def unit_derivatives(lam, n_terms=PAPER_TERMS):
     """
-    Return the profiles for unit start conditions at ``lambda = k t_f``: ``(4, n_terms + 1, n_terms - 4)``.
+    Return the profiles for unit start conditions at ``lambda = k t_f``.
+
+    Shape ``(4, n_terms + 1, n_terms - 4)``.
 
     Entry ``[r, :, j]`` holds the power coefficients in ``w`` of ``D^r P`` (``D = d/ds``)
     for the profile whose ``j``-th start condition (displacement, ``D P``, ``D^2 P``, and
@@ -242,7 +244,7 @@ class ExponentialProfile:
 
     @cached_property
     def min_depth_m(self):
-        """Return the exact minimum of the reference depth over ``[0, t_f]`` [m] (< 0: above the surface)."""
+        """Return the exact minimum reference depth on ``[0, t_f]`` [m] (< 0: above water)."""
         return extreme_min(self._derivatives[0]) + self.target_depth_m
 
     def _w(self, times_s):
@@ -270,7 +272,7 @@ class ExponentialProfile:
         return np.array([depth, velocity, acceleration])
 
     def jerk(self, times_s):
-        """Evaluate the reference jerk ``x3ref'`` [m/s^3] at ``times_s`` (0 outside the maneuver)."""
+        """Evaluate the reference jerk ``x3ref'`` [m/s^3] at ``times_s`` (0 outside [0, t_f])."""
         times_s = np.asarray(times_s, dtype=float)
         inside = (times_s >= 0.0) & (times_s <= self.t_f_s)
         value = npoly.polyval(self._w(times_s), self._derivatives[3]) / self.t_f_s ** 3

@@ -16,11 +16,10 @@ import numpy as np
 import yaml
 
 from .model import DepthModel
-from .search import ManeuverRequest, NoAdmissibleProfile, search_exponential
+from .search import ManeuverRequest, search_exponential, stretch_until_admissible
 
 PAPER_FIT_DEPTHS_M = tuple(float(h) for h in range(100, 1001, 100))
 LAWS_FILE_NAME = 'fitted_laws.yaml'
-_MAX_STRETCHES = 20
 
 
 @dataclass(frozen=True)
@@ -158,20 +157,9 @@ def plan_with_laws(request, laws):
     Return the profile the laws give for ``request``, lengthened if needed to be admissible.
 
     ``request`` must start at rest and target the surface, at a depth the laws cover;
-    the shape ``k t_f`` of the law is kept and ``t_f`` stretched in a few exact checks,
-    each step sized by ``|u| ~ 1/t_f^2 .. 1/t_f^3`` so that one step usually suffices.
-    Raises ``NoAdmissibleProfile`` if the law's shape fails for another reason (the
-    depth floor), which stretching does not mend: the caller then searches.
+    the shape ``k t_f`` of the law is kept and ``t_f`` stretched
+    (``search.stretch_until_admissible``). Raises ``NoAdmissibleProfile`` if the law's
+    shape fails for another reason (the depth floor): the caller then searches.
     """
-    depth = request.start_depth_m
-    t_f = float(laws.t_f(depth))
-    lam = float(laws.k(depth)) * t_f
-    profile = request.profile(t_f, lam / t_f)
-    for _ in range(_MAX_STRETCHES):
-        if profile.max_abs_u <= request.limit:
-            break
-        t_f *= (profile.max_abs_u / request.limit) ** 0.5 * (1.0 + 1e-12)
-        profile = request.profile(t_f, lam / t_f)
-    if not request.admissible(profile):
-        raise NoAdmissibleProfile('the fitted law gives no admissible profile here')
-    return profile
+    t_f = float(laws.t_f(request.start_depth_m))
+    return stretch_until_admissible(request, float(laws.k(request.start_depth_m)) * t_f, t_f)

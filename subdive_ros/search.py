@@ -13,8 +13,8 @@ over ``t_f`` and ``k``; here:
   found by Brent's method; ``lambda`` itself is chosen by a coarse scan and a bounded
   Brent minimization around the best point.
 - The winner is checked exactly (polynomial extremes, no sampling) and, if the grid
-  missed a sliver of violation, ``t_f`` is lengthened by bisection until the exact check
-  passes. The guarantee rests on that exact check, not on the grid.
+  missed a sliver of violation, ``t_f`` is lengthened until the exact check passes.
+  The guarantee rests on that exact check, not on the grid.
 """
 
 from dataclasses import dataclass
@@ -22,8 +22,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import brentq, minimize_scalar
 
+from .exponential_profile import (CONTINUOUS_START_TERMS, ExponentialProfile, PAPER_TERMS,
+                                  unit_derivatives)
 from .model import DepthModel
-from .exponential_profile import CONTINUOUS_START_TERMS, ExponentialProfile, PAPER_TERMS, unit_derivatives
 
 LAMBDA_RANGE = (-6.0, 6.0)
 """Shapes ``k t_f`` the search visits; beyond these the optimum never lies (t_f > 5x)."""
@@ -102,7 +103,7 @@ class ManeuverRequest:
 
     @property
     def n_terms(self):
-        """Return the number of terms of the exponential sum: 7, or 8 with a prescribed start command."""
+        """Return the number of exponential terms: 7, or 8 with a prescribed start command."""
         return PAPER_TERMS if self.start_u is None else CONTINUOUS_START_TERMS
 
     def profile(self, t_f_s, k_per_s):
@@ -227,38 +228,50 @@ def search_exponential(request, lambda_range=LAMBDA_RANGE, n_lambda=17):
         lam, t_f = refined.x, refined.fun
     else:
         lam, t_f = grid[best], times[best]
-    profile = _exactly_admissible(request, lam, t_f)
+    profile = stretch_until_admissible(request, lam, t_f)
     return SearchResult(profile, evaluations)
 
 
-def _exactly_admissible(request, lam, t_f):
-    """Lengthen ``t_f`` at fixed shape until the exact check passes."""
-    profile = request.profile(t_f, lam / t_f)
-    if request.admissible(profile):
-        return profile
-    lo, hi = t_f, t_f * 1.001
-    while not request.admissible(request.profile(hi, lam / hi)):
-        lo, hi = hi, hi * 1.01
-        if hi > T_F_RANGE_S[1]:
-            raise NoAdmissibleProfile('the sampled optimum fails the exact check at every t_f')
-    for _ in range(40):
-        mid = 0.5 * (lo + hi)
-        if request.admissible(request.profile(mid, lam / mid)):
-            hi = mid
-        else:
-            lo = mid
-    return request.profile(hi, lam / hi)
+def stretch_until_admissible(request, lam, t_f_s, max_stretches=20):
+    """
+    Return the profile of shape ``lam`` at ``t_f_s``, lengthened until ``|u|`` is admissible.
+
+    ``|u_ref|`` falls like ``1/t_f^p`` with ``p`` between 2 and 3 at a fixed shape, so
+    scaling ``t_f`` by the square root of the excess ratio is enough in one step, or two;
+    the overshoot is then taken back with the local ``p`` measured from those steps.
+    Raises ``NoAdmissibleProfile`` if the profile still fails the exact check for another
+    reason (the depth floor), which lengthening does not mend.
+    """
+    profile = request.profile(t_f_s, lam / t_f_s)
+    first = profile
+    for _ in range(max_stretches):
+        if profile.max_abs_u <= request.limit:
+            break
+        t_f_s *= (profile.max_abs_u / request.limit) ** 0.5 * (1.0 + 1e-12)
+        profile = request.profile(t_f_s, lam / t_f_s)
+    if profile is not first and profile.max_abs_u > 0.0:
+        power = np.log(first.max_abs_u / profile.max_abs_u) / np.log(t_f_s / first.t_f_s)
+        tight_t_f = t_f_s * (profile.max_abs_u / request.limit) ** (1.0 / power) * (1 + 1e-12)
+        tight = request.profile(tight_t_f, lam / tight_t_f)
+        if tight.max_abs_u <= request.limit:
+            profile = tight
+    if not request.admissible(profile):
+        raise NoAdmissibleProfile('no admissible profile of this shape: the reference would '
+                                  'rise above the depth floor')
+    return profile
 
 
 def paper_grid_search(start_depth_m, model=DepthModel(), t_f_step_s=1.0, k_step_per_s=1e-5,
-                      k_range_per_s=(1e-5, 2e-3), t_f_start_s=100.0, sample_period_s=1.0):
+                      k_range_per_s=(1e-4, 2e-3), t_f_start_s=100.0, sample_period_s=1.0):
     """
     Run the paper's direct search, faithfully: two nested loops over ``t_f`` and ``k``.
 
     For increasing ``t_f`` (step ``t_f_step_s``) and every ``k`` of the grid, solve the
     7x7 system in ``t`` and sample ``u_ref`` every ``sample_period_s``; the first ``t_f``
     with an admissible ``k`` wins. Kept as the yardstick for ``search_exponential`` (see
-    ``bench/``): it is slow, and its answer is only as fine as its grids.
+    ``bench/``): it is slow, and its answer is only as fine as its grids. Its ``k`` grid
+    starts at 1e-4 1/s: below ``k t_f ~ 0.05`` the system in ``t`` is so badly conditioned
+    that its solution is noise, and noise can pass the sampled check.
     """
     ks = np.arange(k_range_per_s[0], k_range_per_s[1] + k_step_per_s / 2, k_step_per_s)
     powers = np.arange(1, PAPER_TERMS + 1)

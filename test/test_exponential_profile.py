@@ -110,8 +110,8 @@ def test_round_trip_through_fields_and_tamper_detection():
         ExponentialProfile.from_fields(fields, DepthModel(damping_per_s=0.006))
 
 
-@pytest.mark.parametrize('bad', [dict(t_f_s=0.0), dict(t_f_s=-1.0), dict(k_per_s=np.nan),
-                                 dict(start_depth_m=np.inf), dict(start_u=np.nan)])
+@pytest.mark.parametrize('bad', [{'t_f_s': 0.0}, {'t_f_s': -1.0}, {'k_per_s': np.nan},
+                                 {'start_depth_m': np.inf}, {'start_u': np.nan}])
 def test_undefined_profiles_are_refused(bad):
     arguments = {'t_f_s': 500.0, 'k_per_s': 1e-3, 'start_depth_m': 100.0, **bad}
     with pytest.raises(ValueError):

@@ -18,8 +18,8 @@ def test_held_step_matches_integration(damping):
 def test_zero_damping_held_step_is_the_triple_integrator():
     model = DepthModel(damping_per_s=0.0)
     t, u = 3.0, 1e-3
-    assert_allclose(model.step_held([0.0, 0.0, 0.0], u, t), [u * t ** 3 / 6, u * t ** 2 / 2,
-                                                               u * t], rtol=1e-12)
+    expected = [u * t ** 3 / 6, u * t ** 2 / 2, u * t]
+    assert_allclose(model.step_held([0.0, 0.0, 0.0], u, t), expected, rtol=1e-12)
 
 
 def test_ramp_transition_matches_integration():
