@@ -1,0 +1,92 @@
+"""The ``subdive`` console script: reports, JSON, and one-line refusals with exit code 2."""
+
+import json
+import os
+from pathlib import Path
+import subprocess
+import sys
+
+import pytest
+
+SUBDIVE = Path(sys.executable).with_name('subdive')
+
+
+def run(*arguments):
+    """Run the installed console script; return the completed process."""
+    environment = {**os.environ, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
+    return subprocess.run([str(SUBDIVE), *arguments], capture_output=True, text=True,
+                          timeout=300, env=environment, check=False)
+
+
+def run_json(*arguments):
+    """Run with ``--json``; return the parsed object (and check it ran cleanly)."""
+    completed = run(*arguments, '--json')
+    assert completed.returncode == 0, completed.stderr
+    return json.loads(completed.stdout)
+
+
+def test_plan_json_has_what_a_user_needs():
+    report = run_json('plan', '--depth', '100', '--method', 'search')
+    assert report['method'] == 'search'
+    assert report['t_f'] < 580.0
+    assert len(report['coefficients']) == 7
+    assert report['max_abs_u'] <= 2.5e-5
+    assert report['k'] * report['t_f'] == pytest.approx(0.435, abs=0.01)
+
+
+def test_plan_outside_the_fitted_range_says_it_searched():
+    report = run_json('plan', '--depth', '50')
+    assert report['method'] == 'search'
+    assert 'outside the fitted range' in report['note']
+
+
+def test_plan_human_output_is_readable():
+    completed = run('plan', '--depth', '300')
+    assert completed.returncode == 0
+    assert 't_f' in completed.stdout and 'C_7' in completed.stdout
+
+
+def test_simulate_reaches_the_surface_and_plots(tmp_path):
+    plot = tmp_path / 'sim.png'
+    report = run_json('simulate', '--depth', '100', '--linear', '--plot', str(plot))
+    assert abs(report['feedforward']['final_depth_error']) < 1e-3
+    assert report['linear']['surfacing_time'] > report['plan']['t_f']
+    assert plot.stat().st_size > 10_000
+
+
+def test_montecarlo_reports_table_1_statistics(tmp_path):
+    plot = tmp_path / 'mc.png'
+    report = run_json('montecarlo', '--runs', '20', '--seed', '3', '--plot', str(plot))
+    assert report['runs'] == 20
+    assert abs(report['depth_error_m']['max']) < 7e-4
+    assert abs(report['depth_error_m']['min']) < 7e-4
+    assert report['runs_over_u_max'] == 0
+    assert plot.stat().st_size > 10_000
+
+
+def test_fit_reports_both_laws():
+    report = run_json('fit', '--depths', '100', '400', '1000')
+    assert 0.3 < report['t_f_law']['exponent'] < 0.45
+    assert len(report['rows']) == 3
+
+
+@pytest.mark.parametrize('arguments', [
+    ('plan', '--depth', '-5'), ('plan', '--depth', 'nan'), ('plan', '--depth', 'inf'),
+    ('plan', '--depth', '1e9'), ('plan', '--depth', 'deep'), ('plan',),
+    ('plan', '--depth', '100', '--method', 'guess'), ('plan', '--depth', '100', '--margin', '1'),
+    ('search', '--depth', '0'), ('fit', '--depths', '-100'),
+    ('simulate', '--depth', '100', '--rate', '-1'), ('montecarlo', '--runs', '0'),
+    ('montecarlo', '--min-depth', '500', '--max-depth', '100'), ('nonsense',), (),
+])
+def test_bad_arguments_get_one_line_and_exit_code_2(arguments):
+    completed = run(*arguments)
+    assert completed.returncode == 2
+    assert len(completed.stderr.strip().splitlines()) == 1, completed.stderr
+    assert 'Traceback' not in completed.stderr
+
+
+def test_a_start_with_no_admissible_maneuver_is_reported_not_crashed():
+    completed = run('plan', '--depth', '2', '--start-velocity', '-1', '--method', 'search')
+    assert completed.returncode == 1
+    assert 'no admissible maneuver' in completed.stderr
+    assert 'Traceback' not in completed.stderr
