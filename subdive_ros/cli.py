@@ -298,6 +298,38 @@ def cmd_montecarlo(args):
     return 0
 
 
+def cmd_bound(args):
+    """Print the time-optimal (bang-bang) bound for a maneuver."""
+    from .min_time import time_optimal_bound
+    bound = time_optimal_bound(_request(args))
+    report = {'bound_t_f': bound.total_time_s, 'switch_times': list(bound.switch_times_s),
+              'u_levels': list(bound.u_levels)}
+    lines = [f'time-optimal bound  {bound.total_time_s:.3f} s',
+             'switches at        ' + ', '.join(f'{t:.3f} s' for t in bound.switch_times_s),
+             'u levels           ' + ', '.join(f'{u:+.3g}' for u in bound.u_levels)
+             + ' m/s^3']
+    _print_report(report, args.json, lines)
+    return 0
+
+
+def cmd_compare(args):
+    """Compare the paper, the exponential optimum, min-time and the bound (issue table)."""
+    from .min_time import compare_planners, format_comparison, plot_u_profiles, rate_limit_sweep
+    rows = compare_planners(tuple(args.depths), rate_limit_per_s=args.rate_limit)
+    sweep = rate_limit_sweep(args.depths[0], tuple(args.sweep))
+    report = {'rows': rows, 'rate_limit_sweep': sweep}
+    lines = [format_comparison(rows), '',
+             f'min-time gap to the bound at {args.depths[0]:g} m against the rate limit:']
+    lines += [f'  |du/dt| <= {r["rate_per_s"]:.3g} m/s^4: {r["min_time_s"]:.2f} s, '
+              f'gap {r["gap_s"]:.2f} s, ratio {r["ratio"]:.5f}' for r in sweep]
+    if args.plot:
+        plot_u_profiles(args.depths[0], args.plot, rate_limit_per_s=args.rate_limit)
+        report['plot'] = args.plot
+        lines.append(f'plot written to {args.plot}')
+    _print_report(report, args.json, lines)
+    return 0
+
+
 def build_parser():
     """Build the ``subdive`` argument parser with all its subcommands."""
     parser = _Parser(prog='subdive', description=__doc__.strip().splitlines()[0])
@@ -357,6 +389,25 @@ def build_parser():
     montecarlo.add_argument('--plot', metavar='FILE.png', help='draw all runs overlaid')
     montecarlo.add_argument('--json', action='store_true', help='print one JSON object')
     montecarlo.set_defaults(handler=cmd_montecarlo)
+
+    bound = commands.add_parser('bound', help='the time-optimal (bang-bang) bound: no '
+                                              'command within u_max surfaces faster')
+    _add_request_arguments(bound)
+    bound.set_defaults(handler=cmd_bound)
+
+    compare = commands.add_parser('compare', help='paper vs exponential optimum vs min-time '
+                                                  'vs the bound, and the u(t) figure')
+    compare.add_argument('--depths', type=depth_m, nargs='+', default=[100.0, 200.0, 500.0,
+                                                                       1000.0],
+                         help='start depths [m]; the first is plotted and swept')
+    compare.add_argument('--rate-limit', type=positive, default=2.5e-6,
+                         help='min-time |du/dt| limit [m/s^4] (default 2.5e-6)')
+    compare.add_argument('--sweep', type=positive, nargs='+',
+                         default=[2.5e-6, 5e-6, 1e-5, 5e-5],
+                         help='rate limits for the gap sweep [m/s^4]')
+    compare.add_argument('--plot', metavar='FILE.png', help='u(t) of the three planners')
+    compare.add_argument('--json', action='store_true', help='print one JSON object')
+    compare.set_defaults(handler=cmd_compare)
     return parser
 
 

@@ -1,9 +1,10 @@
 """
 A plan: a reference trajectory, how it was made, and its exchange as named numbers.
 
-A trajectory is any object with the interface of ``ExponentialProfile``: ``family``,
-``duration_s``, ``model``, ``states(t)``, ``u(t)``, ``u_integral(t0, t1)``, ``max_abs_u``,
-``min_depth_m``, ``to_fields()`` and the class method ``from_fields(fields, model)``.
+A trajectory is an ``ExponentialProfile`` or a ``min_time.RateLimitedProfile``; both
+have the same interface: ``family``, ``duration_s``, ``model``, ``states(t)``, ``u(t)``,
+``u_integral(t0, t1)``, ``max_abs_u``, ``min_depth_m``, ``to_fields()`` and the class
+method ``from_fields(fields, model)``.
 Times are seconds from the start of the maneuver.
 """
 
@@ -12,16 +13,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from .exponential_profile import ExponentialProfile
+from .min_time import FAMILY_CODE as MIN_TIME_FAMILY, RateLimitedProfile
 
 FORMAT_VERSION = 1.0
 METHODS = ('fitted', 'search', 'min-time')
 """How a plan was made: the fitted laws, the direct search, or the min-time planner."""
-_FAMILIES = {1.0: ExponentialProfile}
-
-
-def register_family(code, trajectory_class):
-    """Make plans of ``trajectory_class`` (family ``code``) readable by ``plan_from_fields``."""
-    _FAMILIES[float(code)] = trajectory_class
+_FAMILIES = {1.0: ExponentialProfile, MIN_TIME_FAMILY: RateLimitedProfile}
 
 
 def family_code(trajectory):

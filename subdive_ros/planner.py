@@ -10,11 +10,9 @@ near-time-optimal planner. Every returned plan has passed the exact ``|u|`` chec
 import time
 
 from .fitted_laws import plan_with_laws
+from .min_time import DEFAULT_RATE_LIMIT_PER_S, plan_min_time
 from .plan import METHODS, Plan
 from .search import NoAdmissibleProfile, search_exponential
-
-DEFAULT_RATE_LIMIT_PER_S = 2.5e-6
-"""Default ``|du/dt|`` of the min-time planner: ``u_max`` per 10 s [m/s^4]."""
 
 
 def laws_do_not_apply(request, laws):
@@ -60,7 +58,6 @@ def plan_maneuver(request, method='fitted', laws=None,
     if method == 'search':
         trajectory = search_exponential(request).profile
     elif method == 'min-time':
-        from .min_time import plan_min_time
         trajectory = plan_min_time(request, rate_limit_per_s)
     elapsed_ms = (time.perf_counter() - started) * 1e3
     note = '; '.join(filter(None, [note, f'planned in {elapsed_ms:.2f} ms']))

@@ -70,6 +70,26 @@ def test_fit_reports_both_laws():
     assert len(report['rows']) == 3
 
 
+def test_bound_and_compare_report_the_physical_limit(tmp_path):
+    bound = run_json('bound', '--depth', '100')
+    assert 500.0 < bound['bound_t_f'] < 530.0
+    assert len(bound['switch_times']) == 2
+    plot = tmp_path / 'compare.png'
+    report = run_json('compare', '--depths', '100', '--sweep', '2.5e-6', '1e-5',
+                      '--plot', str(plot))
+    row = report['rows'][0]
+    assert row['bound_s'] == pytest.approx(bound['bound_t_f'], rel=1e-9)
+    assert row['min_time_ratio'] <= 1.02 < row['exponential_ratio']
+    assert report['rate_limit_sweep'][1]['gap_s'] < report['rate_limit_sweep'][0]['gap_s']
+    assert plot.stat().st_size > 10_000
+
+
+def test_plan_min_time_method():
+    report = run_json('plan', '--depth', '100', '--method', 'min-time')
+    assert report['method'] == 'min-time' and report['k'] is None
+    assert report['t_f'] < 530.0 and report['max_abs_u'] <= 2.5e-5
+
+
 @pytest.mark.parametrize('arguments', [
     ('plan', '--depth', '-5'), ('plan', '--depth', 'nan'), ('plan', '--depth', 'inf'),
     ('plan', '--depth', '1e9'), ('plan', '--depth', 'deep'), ('plan',),
@@ -77,6 +97,7 @@ def test_fit_reports_both_laws():
     ('search', '--depth', '0'), ('fit', '--depths', '-100'),
     ('simulate', '--depth', '100', '--rate', '-1'), ('montecarlo', '--runs', '0'),
     ('montecarlo', '--min-depth', '500', '--max-depth', '100'), ('nonsense',), (),
+    ('bound', '--depth', 'nan'), ('compare', '--rate-limit', '0'),
 ])
 def test_bad_arguments_get_one_line_and_exit_code_2(arguments):
     completed = run(*arguments)

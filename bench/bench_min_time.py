@@ -1,0 +1,67 @@
+"""
+How close the smooth min-time planner comes to the physical limit, and how fast it plans.
+
+Prints the ratio to the time-optimal bound at 100 m and 1000 m with the default rate
+limit, the median planning time, the gap against the rate limit, and the comparison
+with the paper and the exponential family. Run: ``.venv/bin/python bench/bench_min_time.py``.
+"""
+
+import os
+import time
+
+import numpy as np
+from subdive_ros.min_time import (compare_planners, DEFAULT_RATE_LIMIT_PER_S,
+                                  format_comparison, plan_min_time, rate_limit_sweep,
+                                  time_optimal_bound)
+from subdive_ros.search import ManeuverRequest
+
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+
+N_PLANS = 50
+
+
+def print_ratios():
+    """Print min-time over bound at 100 m and 1000 m with the default rate limit."""
+    print(f'rate limit {DEFAULT_RATE_LIMIT_PER_S:g} m/s^3 per s')
+    for depth_m, target in ((100.0, 1.02), (1000.0, 1.01)):
+        request = ManeuverRequest(start_depth_m=depth_m)
+        plan = plan_min_time(request).duration_s
+        bound = time_optimal_bound(request).total_time_s
+        print(f'  {depth_m:6.0f} m: min-time {plan:8.2f} s, bound {bound:8.2f} s, '
+              f'ratio {plan / bound:.5f} (target <= {target})')
+
+
+def print_planning_time():
+    """Print the median and worst time to plan from varied starts."""
+    rng = np.random.default_rng(6)
+    durations = []
+    for _ in range(N_PLANS):
+        request = ManeuverRequest(start_depth_m=rng.uniform(100.0, 1000.0),
+                                  target_depth_m=rng.uniform(0.0, 50.0),
+                                  start_velocity_mps=rng.uniform(-0.1, 0.1))
+        started = time.perf_counter()
+        plan_min_time(request)
+        durations.append(time.perf_counter() - started)
+    print(f'planning time over {N_PLANS} plans: median {1e3 * np.median(durations):.1f} ms, '
+          f'max {1e3 * np.max(durations):.1f} ms')
+
+
+def print_sweep(depth_m=100.0):
+    """Print the gap to the bound for several rate limits."""
+    print(f'rate-limit sweep at {depth_m:g} m:')
+    for entry in rate_limit_sweep(depth_m, (2.5e-6, 5e-6, 1e-5, 5e-5)):
+        print(f'  rate {entry["rate_per_s"]:8.2e}/s: {entry["min_time_s"]:8.2f} s, '
+              f'gap {entry["gap_s"]:6.2f} s, ratio {entry["ratio"]:.5f}')
+
+
+def main():
+    """Run the benchmark and print its report."""
+    print_ratios()
+    print_planning_time()
+    print_sweep()
+    print('comparison (surfacing from rest):')
+    print(format_comparison(compare_planners()))
+
+
+if __name__ == '__main__':
+    main()
