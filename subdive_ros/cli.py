@@ -81,6 +81,13 @@ def _rate_hz(text):
     return value
 
 
+def _non_negative(text):
+    value = _number(text)
+    if value < 0.0:
+        raise argparse.ArgumentTypeError(f'{value:g} is not >= 0')
+    return value
+
+
 def _runs(text):
     try:
         value = int(text)
@@ -265,11 +272,13 @@ def cmd_simulate(args):
 
 
 def cmd_montecarlo(args):
-    """Run the Monte Carlo of the paper's section 6 (Table 1, Fig. 6)."""
+    """Run the Monte Carlo of the paper's section 6 (Table 1, Fig. 6), or the robustness one."""
     from .monte_carlo import PAPER_TABLE_1, run_monte_carlo
     if args.min_depth >= args.max_depth:
         raise ValueError(f'--min-depth {args.min_depth:g} must be below '
                          f'--max-depth {args.max_depth:g}')
+    if args.robustness:
+        return _robustness(args)
     result = run_monte_carlo(args.runs, (args.min_depth, args.max_depth), args.seed,
                              args.method, _rate_period_s(args.rate) or 0.1,
                              keep_histories=bool(args.plot))
@@ -292,6 +301,28 @@ def cmd_montecarlo(args):
     if args.plot:
         from .plotting import plot_monte_carlo
         plot_monte_carlo(result, args.plot)
+        report['plot'] = args.plot
+        lines.append(f'plot written to {args.plot}')
+    _print_report(report, args.json, lines)
+    return 0
+
+
+def _robustness(args):
+    """Fly open and closed loop side by side under dispersions (``robustness``)."""
+    from .robustness import (Dispersions, format_robustness_table, plot_robustness,
+                             robustness_to_dict, RobustnessConfig, run_robustness)
+    dispersions = Dispersions(
+        depth_range_m=(args.min_depth, args.max_depth),
+        start_velocity_mps=args.velocity_spread, damping_fraction=args.damping_spread,
+        gauge_noise_std_m=args.gauge_noise, constant_disturbance_fraction=args.disturbance)
+    config = RobustnessConfig(n_runs=args.runs, seed=args.seed,
+                              control_period_s=1.0 / args.rate, margin=args.margin,
+                              dispersions=dispersions, keep_histories=bool(args.plot))
+    result = run_robustness(config)
+    report = robustness_to_dict(result)
+    lines = [format_robustness_table(result)]
+    if args.plot:
+        plot_robustness(result, args.plot)
         report['plot'] = args.plot
         lines.append(f'plot written to {args.plot}')
     _print_report(report, args.json, lines)
@@ -387,6 +418,21 @@ def build_parser():
     montecarlo.add_argument('--rate', type=positive, default=10.0,
                             help='controller rate [Hz] (default 10)')
     montecarlo.add_argument('--plot', metavar='FILE.png', help='draw all runs overlaid')
+    robust = montecarlo.add_argument_group(
+        'robustness', 'open and closed loop side by side under dispersions (defaults: the '
+                      'target scenario, 200 runs advised)')
+    robust.add_argument('--robustness', action='store_true',
+                        help='run the robustness study instead of the nominal one')
+    robust.add_argument('--velocity-spread', type=_non_negative, default=0.05,
+                        help='start velocity uniform in +-this [m/s]')
+    robust.add_argument('--damping-spread', type=fraction, default=0.2,
+                        help="plant's a uniform in a (1 +- this)")
+    robust.add_argument('--gauge-noise', type=_non_negative, default=0.05,
+                        help='depth gauge noise std [m]')
+    robust.add_argument('--disturbance', type=fraction, default=0.1,
+                        help='constant disturbance, share of u_max (random sign)')
+    robust.add_argument('--margin', type=fraction, default=0.3,
+                        help='share of u_max the closed-loop plan leaves to feedback')
     montecarlo.add_argument('--json', action='store_true', help='print one JSON object')
     montecarlo.set_defaults(handler=cmd_montecarlo)
 

@@ -1,0 +1,195 @@
+"""
+The feedback mode: feedforward ``u_ref`` plus state feedback on the estimated tracking error.
+
+At each control tick ``t_k`` (seconds since the maneuver started) the controller
+
+1. propagates its Kalman filter (``state_estimator``) over the last period with the
+   command it applied, and corrects it with the depth reading (refused when not finite
+   or an outlier: prediction only, and the staleness of the estimate grows);
+2. commands ``u = clip(u_ff(t_k) + K (x_ref(t_k) - x_hat) - b_hat, -u_max, u_max)``, where
+   ``u_ff`` is the exact mean of ``u_ref`` over the coming period (``plan.held_command``),
+   ``x_ref`` the reference state, ``x_hat``/``b_hat`` the estimated state and input
+   disturbance. The clip is the last operation and a non-finite value falls back to the
+   clipped feedforward, so the total command never exceeds ``u_max`` and is never NaN.
+
+After ``t_f`` the reference is the target at rest and ``u_ff = 0``: the feedback holds it.
+
+The gain ``K`` (``lqr_gain``) is a discrete LQR on the exact ZOH model at the control
+period, weighted by Bryson's rule: the tracking errors one is willing to see (default
+0.05 m, 1 cm/s, 1 mm/s^2) against the command one is willing to spend on them (default
+``DEFAULT_FEEDBACK_SHARE`` = 20 % of ``u_max``). That puts the regulator's poles at about
+0.024 rad/s (a complex pair) and 0.046 rad/s, 5 to 9 times ``a`` (so a +-20 % error in
+``a`` keeps the loop, filter included, stable: ``closed_loop_matrix`` and the tests), and
+slow enough that 0.05 m of gauge noise, through the filter, costs about a tenth of
+``u_max`` in command noise. Depth errors then stay within about 0.05 m with the robustness
+scenario's disturbances (``robustness``); the clip acts mostly in the first 100 s, while
+the filter's bias estimate converges. The planner leaves ``margin`` of the limit
+to the feedback: plan with ``ManeuverRequest(u_limit=planning_limit(model, margin))``.
+
+``feedback=False`` (``TrackingController.feedforward``) is the paper's mode: ``K = 0``, no
+estimator, the clipped ``u_ff`` alone.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import solve_discrete_are
+
+from .model import DepthModel
+from .plan import held_command
+from .state_estimator import DepthKalmanFilter, discretize, FilterNoise, N_STATES
+
+DEFAULT_MARGIN = 0.3
+"""Share of ``u_max`` the planner leaves to the feedback (plans use ``0.7 u_max``)."""
+DEFAULT_FEEDBACK_SHARE = 0.2
+"""Share of ``u_max`` the LQR weighting expects the tracking feedback to use."""
+DEFAULT_TOLERATED_ERRORS = (0.05, 1.0e-2, 1.0e-3)
+"""Bryson weights of the LQR: depth [m], velocity [m/s], acceleration [m/s^2] errors."""
+
+
+def planning_limit(model, margin=DEFAULT_MARGIN):
+    """Return the ``|u_ref|`` bound for the planner, ``(1 - margin) u_max`` [m/s^3]."""
+    if not 0.0 <= margin < 1.0:
+        raise ValueError(f'margin must be in [0, 1), got {margin!r}')
+    return (1.0 - margin) * model.u_max
+
+
+def lqr_gain(model=DepthModel(), period_s=0.1, tolerated_errors=DEFAULT_TOLERATED_ERRORS,
+             feedback_u_mps3=None):
+    """
+    Return the discrete LQR gain ``K`` ``(3,)`` [m/s^3 per m, per m/s, per m/s^2].
+
+    Minimizes ``sum (e_i / tolerated_i)^2 + (u_fb / feedback_u)^2`` on the exact ZOH model
+    at ``period_s``; ``feedback_u_mps3`` defaults to ``DEFAULT_FEEDBACK_SHARE * u_max``.
+    The Riccati equation is solved in coordinates scaled by those weights (the raw numbers
+    span 10 orders of magnitude).
+    """
+    if feedback_u_mps3 is None:
+        feedback_u_mps3 = DEFAULT_FEEDBACK_SHARE * model.u_max
+    scale = np.asarray(tolerated_errors, dtype=float)
+    transition = model.zoh_matrices(period_s)
+    phi = transition[:, :3] * scale[np.newaxis, :] / scale[:, np.newaxis]
+    gamma = (transition[:, 3] * feedback_u_mps3 / scale)[:, np.newaxis]
+    riccati = solve_discrete_are(phi, gamma, np.eye(3), np.eye(1))
+    scaled_gain = np.linalg.solve(gamma.T @ riccati @ gamma + np.eye(1),
+                                  gamma.T @ riccati @ phi)[0]
+    return feedback_u_mps3 * scaled_gain / scale
+
+
+def feedback_law(u_ff, reference_state, state_estimate, bias_estimate, gain, u_max):
+    """
+    Return ``clip(u_ff + K (x_ref - x_hat) - b_hat, -u_max, u_max)`` [m/s^3].
+
+    Works on one run (states ``(3,)``) or runs in lockstep (``(3, n)``, others ``(n,)``).
+    Where the sum is not finite the clipped ``u_ff`` (or 0) is used instead.
+    """
+    error = np.asarray(reference_state, dtype=float) - state_estimate
+    with np.errstate(invalid='ignore', over='ignore'):
+        u = u_ff + np.tensordot(gain, error, axes=1) - bias_estimate
+    fallback = np.where(np.isfinite(u_ff), u_ff, 0.0)
+    return np.clip(np.where(np.isfinite(u), u, fallback), -u_max, u_max)
+
+
+def closed_loop_matrix(model, plant_model, gain, filter_gain, period_s):
+    """
+    Return the ``(7, 7)`` matrix of the sampled loop (regulation, no clip) on ``plant_model``.
+
+    State ``(x (3), z_hat (4))``: the true plant (its own ``a``) and the filter's updated
+    estimate (the planner's ``a``, steady gain ``filter_gain`` ``(4,)``), with
+    ``u = -K x_hat - b_hat``. Its spectral radius below 1 means the loop is stable for
+    that mismatch.
+    """
+    plant = plant_model.zoh_matrices(period_s)
+    phi, gamma = plant[:, :3], plant[:, 3]
+    transition, input_vector, _ = discretize(model, FilterNoise(), period_s)
+    law = -np.append(gain, 1.0)
+    correction = np.eye(N_STATES) - np.outer(filter_gain, np.eye(N_STATES)[0])
+    top = np.hstack([phi, np.outer(gamma, law)])
+    estimate_from_plant = np.outer(filter_gain, np.eye(3)[0]) @ phi
+    estimate = (correction @ (transition + np.outer(input_vector, law))
+                + np.outer(filter_gain, gamma[0] * law))
+    return np.vstack([top, np.hstack([estimate_from_plant, estimate])])
+
+
+@dataclass(frozen=True)
+class ControlStep:
+    """
+    What the controller did at one tick.
+
+    ``u`` the command [m/s^3] to hold until the next tick; ``u_ff`` its feedforward part;
+    ``estimate`` ``(x1, x2, x3, b)`` after the reading (``None`` in feedforward mode);
+    ``accepted`` whether the depth reading was used; ``staleness_s`` seconds since the last
+    accepted reading (0 at the start, which is known); ``saturated`` whether the clip acted.
+    """
+
+    time_s: float
+    u: float
+    u_ff: float
+    estimate: np.ndarray
+    accepted: bool
+    staleness_s: float
+    saturated: bool
+
+
+class TrackingController:
+    """
+    Fly a trajectory (``plan.Plan.trajectory``) at a sampled period, with or without feedback.
+
+    Call ``command(t_since_start_s, depth_measurement_m)`` once per tick, in increasing
+    time; it returns the command to hold until the next tick and stores a ``ControlStep``
+    in ``last``. A missing reading (``None``, NaN, inf) means: predict only, report the
+    staleness. ``switch_trajectory`` replans in flight, keeping the estimate.
+    """
+
+    def __init__(self, trajectory, period_s=0.1, gain=None, noise=FilterNoise(),
+                 feedback=True, start_state=None):
+        self.model = trajectory.model
+        self.period_s = float(period_s)
+        self.trajectory = trajectory
+        self.feedback = bool(feedback)
+        self.gain = np.zeros(3) if not feedback else (
+            lqr_gain(self.model, self.period_s) if gain is None else np.asarray(gain, float))
+        start = trajectory.states(0.0) if start_state is None else start_state
+        self.estimator = (DepthKalmanFilter(self.model, self.period_s, start, noise)
+                          if feedback else None)
+        self._offset_s = 0.0
+        self._last_time_s = None
+        self._last_u = 0.0
+        self._last_reading_s = 0.0
+        self.last = None
+
+    @classmethod
+    def feedforward(cls, trajectory, period_s=0.1):
+        """Return the paper's controller: the held feedforward alone (``K = 0``, no filter)."""
+        return cls(trajectory, period_s, feedback=False)
+
+    def switch_trajectory(self, trajectory, t_since_start_s):
+        """Fly ``trajectory`` from ``t_since_start_s`` on (its time 0), keeping the estimate."""
+        self.trajectory = trajectory
+        self._offset_s = float(t_since_start_s)
+
+    def command(self, t_since_start_s, depth_measurement_m=None):
+        """Return the command [m/s^3] for the tick at ``t_since_start_s`` (see the class)."""
+        time_s = float(t_since_start_s)
+        if not np.isfinite(time_s) or (self._last_time_s is not None
+                                       and time_s <= self._last_time_s):
+            raise ValueError(f'tick time must be finite and increasing, got {time_s!r}')
+        local_s = time_s - self._offset_s
+        u_ff = held_command(self.trajectory, local_s, self.period_s)
+        accepted, estimate = False, None
+        reference, state, bias = np.zeros(3), np.zeros(3), 0.0
+        if self.feedback:
+            if self._last_time_s is not None:
+                self.estimator.predict(self._last_u, time_s - self._last_time_s)
+            reading = np.nan if depth_measurement_m is None else depth_measurement_m
+            accepted = self.estimator.update(float(reading))
+            estimate = self.estimator.estimate
+            reference, state, bias = self.trajectory.states(local_s), estimate[:3], estimate[3]
+        u = float(feedback_law(u_ff, reference, state, bias, self.gain, self.model.u_max))
+        if accepted or self._last_time_s is None:
+            self._last_reading_s = time_s
+        self._last_time_s, self._last_u = time_s, u
+        self.last = ControlStep(time_s, u, float(u_ff), estimate, accepted,
+                                time_s - self._last_reading_s,
+                                abs(u) >= self.model.u_max)
+        return u
