@@ -7,12 +7,19 @@ target, a depth inside the fitted range) and falls back to the direct search els
 near-time-optimal planner. Every returned plan has passed the exact ``|u|`` check.
 """
 
+from dataclasses import dataclass
 import time
+
+import numpy as np
 
 from .fitted_laws import plan_with_laws
 from .min_time import DEFAULT_RATE_LIMIT_PER_S, plan_min_time
 from .plan import METHODS, Plan
-from .search import NoAdmissibleProfile, search_exponential
+from .search import ManeuverRequest, NoAdmissibleProfile, search_exponential
+
+REPLAN_MAX_DELAY_S = 120.0
+"""How long a replan may follow the old plan looking for a continuous switch [s]."""
+REPLAN_DELAY_STEP_S = 5.0
 
 
 def laws_do_not_apply(request, laws):
@@ -62,3 +69,68 @@ def plan_maneuver(request, method='fitted', laws=None,
     elapsed_ms = (time.perf_counter() - started) * 1e3
     note = '; '.join(filter(None, [note, f'planned in {elapsed_ms:.2f} ms']))
     return Plan(trajectory, method, request.limit, note)
+
+
+@dataclass(frozen=True)
+class Replan:
+    """
+    A plan that takes over from another in flight.
+
+    ``switch_after_start_s`` is when it takes over, in seconds since the start of the plan
+    in force; ``command_jump`` [m/s^3] is the step in ``u_ref`` there (0 when continuous).
+    """
+
+    plan: Plan
+    switch_after_start_s: float
+    command_jump: float
+
+
+def replan(active, since_start_s, target_depth_m, u_limit=None,
+           max_delay_s=REPLAN_MAX_DELAY_S, delay_step_s=REPLAN_DELAY_STEP_S):
+    """
+    Plan from the reference of ``active`` (a trajectory) at ``since_start_s`` to a new target.
+
+    The new plan starts from the reference state there and prescribes ``u_ref(0)`` equal
+    to the old command (the 8-term profile), so the command has no step. From some states
+    (``u_ref`` near the limit) that family has no admissible member; the switch is then
+    tried later along the old plan, every ``delay_step_s`` up to ``max_delay_s``. If none
+    works, the same switches are tried without the continuity condition: the command
+    then steps, but stays within the limit, and ``command_jump`` says by how much. A
+    switch after the old plan's end starts from rest at its target. Raises
+    ``NoAdmissibleProfile`` when no switch works at all (the old plan should go on).
+    Always the exponential family (``search``): min-time plans start from ``u = 0``.
+    """
+    model = active.model
+    limit = model.u_max if u_limit is None else u_limit
+    started = time.perf_counter()
+    switches = [s for s in since_start_s + np.arange(0.0, max_delay_s + delay_step_s / 2,
+                                                     delay_step_s)
+                if s < active.duration_s] or [since_start_s]
+    for continuous in (True, False):
+        for switch in switches:
+            depth, velocity, acceleration = active.states(switch)
+            old_u = float(active.u(switch))
+            start_u = float(np.clip(old_u, -limit, limit)) if continuous else None
+            request = ManeuverRequest(float(depth), target_depth_m, float(velocity),
+                                      float(acceleration), start_u, model, limit)
+            try:
+                trajectory = search_exponential(request).profile
+            except NoAdmissibleProfile:
+                continue
+            jump = abs(float(trajectory.u(0.0)) - old_u)
+            if switch >= active.duration_s:
+                note = 'the previous maneuver had ended'
+            elif continuous:
+                note = f'continuous replan, switch delayed {switch - since_start_s:g} s'
+            else:
+                note = (f'no continuous replan from here: the command steps by {jump:.3g}, '
+                        f'switch delayed {switch - since_start_s:g} s')
+            return Replan(_timed_plan(trajectory, limit, note, started), float(switch), jump)
+    raise NoAdmissibleProfile(f'no admissible maneuver to {target_depth_m:g} m from the '
+                              'reference state within the delays tried; the plan in force '
+                              'continues')
+
+
+def _timed_plan(trajectory, limit, note, started):
+    elapsed_ms = (time.perf_counter() - started) * 1e3
+    return Plan(trajectory, 'search', limit, f'{note}; planned in {elapsed_ms:.2f} ms')

@@ -2,9 +2,9 @@
 Replanning in flight with a continuous command, at the level of the numerical core.
 
 A maneuver to a first target is flown on the reference; at ``switch_time_s`` a new target
-arrives. The new plan starts from the reference state at the switch and prescribes
-``u_ref(0) = u_ref`` of the old plan there (``ManeuverRequest(start_u=...)``, the 8-term
-profile), so the spliced ``u_ref`` has no step. The first plan keeps ``first_share`` of the
+arrives. ``planner.replan`` starts the new plan from the reference state at the switch
+with ``u_ref(0)`` of the old plan there (the 8-term profile), so the spliced ``u_ref``
+has no step. The first plan keeps ``first_share`` of the
 limit (default 0.8): from a state where ``u_ref`` is at the full limit, the 8-term family
 often has no admissible continuation. Both plans respect ``u_limit``.
 """
@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .model import DepthModel
-from .planner import plan_maneuver
+from .planner import plan_maneuver, replan
 from .search import ManeuverRequest
 
 
@@ -47,17 +47,13 @@ def replan_demo(start_depth_m=300.0, first_target_m=0.0, second_target_m=150.0,
     Plan to ``first_target_m``, switch at ``switch_fraction`` of it to ``second_target_m``.
 
     Returns a ``ReplanDemo`` sampled every ``sample_period_s`` to the end of the second
-    plan. Raises ``search.NoAdmissibleProfile`` if no continuous replan exists.
+    plan. Raises ``search.NoAdmissibleProfile`` if no admissible replan exists.
     """
     limit = model.u_max if u_limit is None else u_limit
     first = plan_maneuver(ManeuverRequest(start_depth_m, first_target_m, model=model,
                                           u_limit=first_share * limit), 'search').trajectory
-    switch = float(switch_fraction * first.duration_s)
-    depth, velocity, acceleration = first.states(switch)
-    start_u = float(first.u(switch))
-    second = plan_maneuver(ManeuverRequest(
-        depth, second_target_m, velocity, acceleration, start_u, model=model,
-        u_limit=limit), 'search').trajectory
+    switched = replan(first, float(switch_fraction * first.duration_s), second_target_m, limit)
+    switch, second = switched.switch_after_start_s, switched.plan.trajectory
     end = switch + second.duration_s
     times = np.append(np.arange(0.0, end, sample_period_s), end)
     before = times < switch

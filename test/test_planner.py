@@ -1,12 +1,14 @@
 """Method choice and fallback: fitted where the laws apply, search elsewhere, and why."""
 
+from hypothesis import given, settings, strategies as st
+from numpy.testing import assert_allclose
 import pytest
 from subdive_ros.exponential_profile import ExponentialProfile
 from subdive_ros.fitted_laws import load_laws
 from subdive_ros.model import DepthModel
 from subdive_ros.plan import held_command, Plan, plan_from_fields
-from subdive_ros.planner import plan_maneuver
-from subdive_ros.search import ManeuverRequest
+from subdive_ros.planner import plan_maneuver, replan
+from subdive_ros.search import ManeuverRequest, NoAdmissibleProfile
 
 LAWS = load_laws()
 MODEL = DepthModel()
@@ -59,3 +61,47 @@ def test_held_command_is_the_period_mean_and_within_the_limit():
         held = held_command(trajectory, t0, 0.1)
         assert abs(held) <= MODEL.u_max
         assert held == pytest.approx(float(trajectory.u(t0 + 0.05)), rel=1e-3, abs=1e-12)
+
+
+ACTIVE = plan_maneuver(ManeuverRequest(300.0), 'search', LAWS).trajectory
+
+
+@settings(max_examples=25, deadline=None)
+@given(fraction=st.floats(0.0, 0.98), target=st.floats(0.0, 800.0))
+def test_a_replan_in_flight_keeps_the_command_continuous(fraction, target):
+    switch_requested = fraction * ACTIVE.t_f_s
+    try:
+        result = replan(ACTIVE, switch_requested, target)
+    except NoAdmissibleProfile:
+        return  # said so, rather than a plan that breaks the limit
+    new = result.plan.trajectory
+    assert switch_requested <= result.switch_after_start_s <= switch_requested + 120.0
+    if 'continuous' in result.plan.note:
+        assert result.command_jump < 1e-12
+        assert float(new.u(0.0)) == pytest.approx(
+            float(ACTIVE.u(result.switch_after_start_s)), abs=1e-15)
+    assert new.max_abs_u <= MODEL.u_max
+    assert new.min_depth_m >= -1e-9
+    assert_allclose(new.states(new.duration_s), [target, 0.0, 0.0], atol=1e-8)
+    assert_allclose(new.states(0.0), ACTIVE.states(result.switch_after_start_s), rtol=1e-9,
+                    atol=1e-12)
+
+
+def test_a_replan_without_a_continuous_switch_steps_within_the_limit():
+    hard = 0.375 * ACTIVE.t_f_s  # from here no 8-term plan to 150 m exists
+    result = replan(ACTIVE, hard, 150.0, max_delay_s=0.0)
+    assert 'steps' in result.plan.note
+    assert 0.0 < result.command_jump <= 2 * MODEL.u_max
+    assert result.plan.trajectory.max_abs_u <= MODEL.u_max
+    assert result.switch_after_start_s == hard
+
+
+def test_a_replan_with_no_admissible_maneuver_says_so():
+    with pytest.raises(NoAdmissibleProfile, match='plan in force continues'):
+        replan(ACTIVE, 0.4 * ACTIVE.t_f_s, 150.0, max_delay_s=0.0)
+
+
+def test_a_replan_after_the_maneuver_starts_from_rest_at_its_target():
+    result = replan(ACTIVE, ACTIVE.t_f_s + 30.0, 200.0)
+    assert_allclose(result.plan.trajectory.states(0.0), [0.0, 0.0, 0.0], atol=1e-9)
+    assert 'ended' in result.plan.note
