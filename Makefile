@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 
-.PHONY: demo test bench lint clean
+.PHONY: demo test bench figures clean
 
 $(STAMP): requirements.txt setup.py package.xml
 	$(PYTHON) -m venv $(VENV)
@@ -27,3 +27,12 @@ bench: $(STAMP)
 
 clean:
 	rm -rf $(VENV) build install log out
+
+# The README's figures, regenerated from the commands that make them.
+figures: $(STAMP)
+	mkdir -p docs
+	$(BIN)/subdive simulate --depth 100 --linear --plot docs/maneuver_100m.png
+	$(BIN)/subdive montecarlo --runs 1000 --plot docs/montecarlo.png
+	$(BIN)/subdive compare --plot docs/compare_u.png
+	$(BIN)/subdive replan --plot docs/replan.png
+	$(BIN)/subdive montecarlo --robustness --runs 200 --plot docs/robustness.png

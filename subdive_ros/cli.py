@@ -329,6 +329,28 @@ def _robustness(args):
     return 0
 
 
+def cmd_replan(args):
+    """Fly a maneuver, switch to a new target in flight, and show the spliced command."""
+    from .replan_demo import plot_replan, replan_demo
+    demo = replan_demo(args.depth, args.target_depth, args.new_target, args.switch_fraction,
+                       first_share=1.0 - args.margin)
+    report = {'switch_time': demo.switch_time_s, 'command_jump': demo.command_jump_mps3,
+              'first_t_f': demo.first.duration_s, 'second_t_f': demo.second.duration_s,
+              'max_abs_u': float(max(demo.first.max_abs_u, demo.second.max_abs_u))}
+    lines = [f'first plan   {args.depth:g} m -> {args.target_depth:g} m, '
+             f't_f {demo.first.duration_s:.1f} s',
+             f'switch at    {demo.switch_time_s:.1f} s to {args.new_target:g} m, '
+             f't_f {demo.second.duration_s:.1f} s',
+             f'u_ref step   {demo.command_jump_mps3:.3g} m/s^3 at the switch',
+             f'max |u|      {report["max_abs_u"]:.6g} m/s^3']
+    if args.plot:
+        plot_replan(demo, args.plot)
+        report['plot'] = args.plot
+        lines.append(f'plot written to {args.plot}')
+    _print_report(report, args.json, lines)
+    return 0
+
+
 def cmd_bound(args):
     """Print the time-optimal (bang-bang) bound for a maneuver."""
     from .min_time import time_optimal_bound
@@ -435,6 +457,21 @@ def build_parser():
                         help='share of u_max the closed-loop plan leaves to feedback')
     montecarlo.add_argument('--json', action='store_true', help='print one JSON object')
     montecarlo.set_defaults(handler=cmd_montecarlo)
+
+    replan = commands.add_parser('replan', help='switch to a new target in flight, keeping '
+                                                'u_ref continuous')
+    replan.add_argument('--depth', type=depth_m, default=300.0, help='start depth [m]')
+    replan.add_argument('--target-depth', type=target_depth_m, default=0.0,
+                        help='first target [m]')
+    replan.add_argument('--new-target', type=target_depth_m, default=150.0,
+                        help='the target sent in flight [m]')
+    replan.add_argument('--switch-fraction', type=fraction, default=0.4,
+                        help='when the new target arrives, as a share of the first t_f')
+    replan.add_argument('--margin', type=fraction, default=0.2,
+                        help='share of u_max the first plan leaves unused')
+    replan.add_argument('--plot', metavar='FILE.png', help='depth, velocity, acceleration, u')
+    replan.add_argument('--json', action='store_true', help='print one JSON object')
+    replan.set_defaults(handler=cmd_replan)
 
     bound = commands.add_parser('bound', help='the time-optimal (bang-bang) bound: no '
                                               'command within u_max surfaces faster')

@@ -84,6 +84,13 @@ def test_bound_and_compare_report_the_physical_limit(tmp_path):
     assert plot.stat().st_size > 10_000
 
 
+def test_replan_in_flight_has_no_command_step():
+    report = run_json('replan', '--depth', '300', '--new-target', '150', '--margin', '0')
+    assert report['command_jump'] < 1e-12
+    assert report['switch_time'] >= 0.4 * report['first_t_f']
+    assert report['max_abs_u'] <= 2.5e-5
+
+
 def test_plan_min_time_method():
     report = run_json('plan', '--depth', '100', '--method', 'min-time')
     assert report['method'] == 'min-time' and report['k'] is None
@@ -98,6 +105,7 @@ def test_plan_min_time_method():
     ('simulate', '--depth', '100', '--rate', '-1'), ('montecarlo', '--runs', '0'),
     ('montecarlo', '--min-depth', '500', '--max-depth', '100'), ('nonsense',), (),
     ('bound', '--depth', 'nan'), ('compare', '--rate-limit', '0'),
+    ('replan', '--switch-fraction', '1.5'), ('montecarlo', '--robustness', '--gauge-noise', '-1'),
 ])
 def test_bad_arguments_get_one_line_and_exit_code_2(arguments):
     completed = run(*arguments)
