@@ -13,11 +13,15 @@ are global by ROS convention.
   ``depth``, and one point: positions = [depth m], velocities = [m/s],
   accelerations = [m/s^2], effort = [u m/s^3]; ``header.stamp`` is the time of the state,
   the point's ``time_from_start`` the time since the plan started (reference only).
+- ``/clock`` (``rosgraph_msgs/Clock``) is published by the simulated plant only.
+- ``/diagnostics`` carries one ``DiagnosticStatus`` per message, named after the node,
+  with its figures as key/value strings (``diagnostics_to_msg`` / ``diagnostic_values``).
 """
 
 import math
 
 from builtin_interfaces.msg import Duration
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -47,6 +51,20 @@ STREAM_QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE,
                         history=HistoryPolicy.KEEP_LAST)
 """Depth, state, reference: reliable with room to spare, so a recorder loses nothing."""
+
+CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE,
+                       history=HistoryPolicy.KEEP_LAST)
+"""Simulated time: only the newest matters; reliable also serves best-effort subscribers."""
+
+DIAGNOSTICS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.VOLATILE,
+                             history=HistoryPolicy.KEEP_LAST)
+"""Health reports: the usual ``/diagnostics`` profile (reliable, volatile)."""
+
+LEVEL_OK = DiagnosticStatus.OK
+LEVEL_WARN = DiagnosticStatus.WARN
+LEVEL_ERROR = DiagnosticStatus.ERROR
 
 
 def plan_to_msg(fields, start_time):
@@ -94,3 +112,51 @@ def msg_to_state(msg):
     """Unpack a state message into ``((depth, velocity, acceleration), u)``."""
     point = msg.points[0]
     return (point.positions[0], point.velocities[0], point.accelerations[0]), point.effort[0]
+
+
+def plan_duration_s(fields):
+    """
+    Return a plan's duration [s] from its fields, without rebuilding it.
+
+    ``t_f`` for the exponential family, the last knot time for knot-based families.
+    Raises ``ValueError`` when the fields give no finite duration > 0.
+    """
+    if 't_f' in fields:
+        duration = fields['t_f']
+    else:
+        knots = int(fields.get('n_knots', 0)) if math.isfinite(fields.get('n_knots', 0)) else 0
+        duration = fields.get(f'knot_t_{knots - 1}', math.nan)
+    if not (math.isfinite(duration) and duration > 0.0):
+        raise ValueError(f'plan has no finite duration > 0 (got {duration!r})')
+    return duration
+
+
+def stamp_to_ns(stamp):
+    """Return a ``builtin_interfaces/Time`` as integer nanoseconds."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def diagnostics_to_msg(stamp, name, level, message, values, hardware_id='subdive_ros'):
+    """
+    Pack one node's health report into a ``DiagnosticArray``.
+
+    ``stamp`` is an ``rclpy.time.Time``, ``level`` one of ``LEVEL_*``, ``values`` a dict
+    whose values are turned into strings (floats with full precision).
+    """
+    status = DiagnosticStatus(level=level, name=name, message=message,
+                              hardware_id=hardware_id,
+                              values=[KeyValue(key=str(key), value=_text(value))
+                                      for key, value in values.items()])
+    msg = DiagnosticArray(status=[status])
+    msg.header.stamp = stamp.to_msg()
+    return msg
+
+
+def diagnostic_values(status):
+    """Return a ``DiagnosticStatus``'s key/value pairs as a dict of strings."""
+    return {pair.key: pair.value for pair in status.values}
+
+
+def _text(value):
+    """Format a diagnostic value: floats round-trip exactly, the rest by ``str``."""
+    return repr(value) if isinstance(value, float) else str(value)

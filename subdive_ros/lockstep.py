@@ -1,0 +1,90 @@
+"""
+The plant's lockstep handshake with the controller, free of rclpy (thread-safe).
+
+The plant's tick thread publishes ``/clock = t_k`` and then waits (bounded in wall time)
+for the controller's answer: a ``u_ref`` received since that clock and -- while the
+controller publishes references -- its ``reference`` stamped ``t_k`` whose effort is that
+same command (the controller publishes both in one timer callback). The reference makes
+a late command harmless: a ``u_ref`` meant for ``t_{k-1}`` that arrives after ``t_k`` was
+published cannot pass for the answer to ``t_k``. With no answer in time the plant holds
+the last command and free-runs until a ``u_ref`` arrives again. After an ``initial_depth``
+reset the clock also waits (bounded) for the plan it triggers.
+"""
+
+import threading
+import time
+
+
+class Lockstep:
+    """Shared state of the subscription callbacks and the tick thread."""
+
+    def __init__(self):
+        self._cond = threading.Condition()
+        self._stopped = False
+        self.tick_ns = 0
+        self.command = 0.0
+        self.command_ns = None
+        """Simulated time [ns] at which the last ``u_ref`` arrived (``None``: never)."""
+        self.answering = False
+        """Whether the controller answers ticks (False: free-run until a command comes)."""
+        self.missed = 0
+        self._fresh = False
+        self._effort = None
+        self._references = False
+        self._plan_deadline = None
+
+    def begin_tick(self, tick_ns):
+        """Start tick ``t_k``: what arrives from now on answers it."""
+        with self._cond:
+            self.tick_ns, self._fresh, self._effort = tick_ns, False, None
+
+    def on_command(self, u):
+        """Take a (finite) ``u_ref``."""
+        with self._cond:
+            self.command, self.command_ns, self._fresh, self.answering = (
+                u, self.tick_ns, True, True)
+            self._cond.notify_all()
+
+    def on_reference(self, stamp_ns, effort):
+        """Take the controller's reference stamped ``stamp_ns`` with command ``effort``."""
+        with self._cond:
+            self._references = True
+            if stamp_ns == self.tick_ns:
+                self._effort = effort
+                self._cond.notify_all()
+
+    def await_answer(self, wait_s):
+        """Return the command for the current tick, waiting at most ``wait_s`` wall seconds."""
+        def answered():
+            return self._stopped or self._fresh and (not self._references
+                                                     or self._effort == self.command)
+        with self._cond:
+            if self.answering and wait_s > 0.0 and not self._cond.wait_for(answered, wait_s):
+                self.missed += 1
+                self.answering = self._references = False
+            return self.command
+
+    def expect_plan(self, wait_s):
+        """Hold the clock for at most ``wait_s`` wall seconds, until ``plan_arrived``."""
+        with self._cond:
+            self._plan_deadline = time.monotonic() + wait_s
+
+    def plan_arrived(self):
+        """Release a clock held by ``expect_plan``."""
+        with self._cond:
+            self._plan_deadline = None
+            self._cond.notify_all()
+
+    def await_plan(self):
+        """Block while a plan is expected (bounded by its deadline)."""
+        with self._cond:
+            if self._plan_deadline is not None:
+                self._cond.wait_for(lambda: self._plan_deadline is None or self._stopped,
+                                    max(0.0, self._plan_deadline - time.monotonic()))
+                self._plan_deadline = None
+
+    def stop(self):
+        """Wake every wait for good (shutdown)."""
+        with self._cond:
+            self._stopped = True
+            self._cond.notify_all()

@@ -1,0 +1,90 @@
+"""
+What every node of the package shares: parameter declaration, change checks, ``main()``.
+
+Kept free of any one node so that the nodes stay thin: each declares its parameters with
+``declare`` (a descriptor with description, units, range and read-only flag), refuses
+bad run-time changes with ``ChangeChecks`` and runs under ``run_node``.
+"""
+
+import sys
+
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import SetParametersResult
+import rclpy
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.signals import SignalHandlerOptions
+
+
+def declare(node, name, default, description, low=None, high=None, read_only=False,
+            constraints=''):
+    """
+    Declare parameter ``name`` with a descriptor and return its value.
+
+    ``description`` states the units; ``low``/``high`` give the inclusive range of a
+    float or integer parameter; ``constraints`` says in words what the range cannot.
+    """
+    descriptor = ParameterDescriptor(description=description, read_only=read_only,
+                                     additional_constraints=constraints)
+    if low is not None and isinstance(default, float):
+        descriptor.floating_point_range = [FloatingPointRange(from_value=float(low),
+                                                              to_value=float(high), step=0.0)]
+    elif low is not None and isinstance(default, int) and not isinstance(default, bool):
+        descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high),
+                                                 step=1)]
+    return node.declare_parameter(name, default, descriptor).value
+
+
+class ChangeChecks:
+    """
+    An on-set-parameters callback that runs a check per owned parameter.
+
+    Each check takes the new value and returns ``None`` (accept) or the reason to refuse.
+    Parameters without a check (``use_sim_time``, another owner's) are left alone; range,
+    type and read-only are already enforced by the descriptors before this runs.
+    """
+
+    def __init__(self, node, checks, on_accepted=None):
+        self._checks = checks
+        self._on_accepted = on_accepted
+        node.add_on_set_parameters_callback(self)
+
+    def __call__(self, parameters):
+        """Refuse the whole change if any owned parameter fails its check."""
+        for parameter in parameters:
+            check = self._checks.get(parameter.name)
+            reason = check(parameter.value) if check is not None else None
+            if reason is not None:
+                return SetParametersResult(successful=False,
+                                           reason=f'{parameter.name}: {reason}')
+        if self._on_accepted is not None:
+            self._on_accepted({p.name: p.value for p in parameters})
+        return SetParametersResult(successful=True)
+
+
+def run_node(node_class, args=None):
+    """
+    Run one node until Ctrl-C or SIGTERM, then shut down cleanly (the Jazzy ``main()``).
+
+    rclpy's signal handlers (SIGINT and SIGTERM, installed by ``rclpy.init``) shut the
+    context down, which ends the spin with ``ExternalShutdownException``: both signals
+    take the same clean path, without a traceback. A node that cannot start (a bad
+    parameter in a params file) exits with status 1 and one line of error.
+    """
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.ALL)
+    try:
+        node = node_class()
+    except (ParameterException, ValueError, OSError) as error:
+        print(f'{node_class.__name__}: cannot start: {error}', file=sys.stderr)
+        rclpy.try_shutdown()
+        sys.exit(1)
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:  # a callback that ran into the shutdown a signal started
+        if node.context.ok():
+            raise
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()

@@ -1,0 +1,220 @@
+"""
+The simulated plant: integrates the model exactly with the held ``u_ref`` and owns time.
+
+With ``drive_clock`` (default) a tick thread advances ``/clock`` by ``step_s`` in integer
+nanoseconds, paced in wall time (system monotonic clock) by ``step_s / real_time_factor``
+(0: as fast as the handshake allows), in lockstep with the controller (``lockstep.py``).
+Each tick ``t_k``: publish ``depth`` and ``state`` at ``t_k`` (effort = the command held
+over the step that ended at ``t_k``), publish ``/clock = t_k``, wait (at most
+``command_wait_s`` wall) for the controller's answer, integrate ``[t_k, t_k + step_s]``
+exactly (``Phi x + Gamma u``). No ``u_ref`` for ``command_timeout_s`` simulated seconds:
+the safe command ``u = 0`` applies (reported) until commands return. The result is the
+same at any real-time factor. The plant is the time source: its own node clock stays on
+system time (``use_sim_time`` is forced false). Without ``drive_clock`` a timer on the
+node's clock integrates each ``step_s`` with the last command, without handshake.
+
+Simulation convenience: an ``initial_depth`` message puts the plant at rest at that
+depth (at the next tick) unless a plan is in force: from the plan's receipt until its
+start + ``t_f`` -- the planner's own rule, so the two agree. The clock then waits (at
+most ``plan_wait_s`` wall) for the plan, so that the plan's start, ``start_delay_s`` after
+the planner's clock, lies the same number of ticks ahead at any speed.
+"""
+
+import math
+import threading
+import time
+
+from builtin_interfaces.msg import Time as TimeMsg
+from diagnostic_msgs.msg import DiagnosticArray
+import numpy as np
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.time import Time
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+from trajectory_msgs.msg import JointTrajectory
+
+from . import interfaces as ifc
+from .lockstep import Lockstep
+from .model import DEFAULT_DAMPING_PER_S, DepthModel
+from .node_runtime import ChangeChecks, declare, run_node
+
+
+class PlantNode(Node):
+    """Simulate ``h''' + a h'' = u`` under the commands received, and drive ``/clock``."""
+
+    def __init__(self, *, context=None, parameter_overrides=None, namespace=None):
+        super().__init__('plant', context=context, namespace=namespace,
+                         parameter_overrides=parameter_overrides)
+        depth = declare(self, 'initial_depth_m', 100.0, 'Start depth, at rest [m]', 0.0,
+                        11000.0, read_only=True)
+        damping = declare(self, 'damping_per_s', DEFAULT_DAMPING_PER_S, 'Damping a [1/s]',
+                          0.0, 1.0, read_only=True)
+        step_s = declare(self, 'step_s', 0.1, 'Integration and clock step [s]', 1e-3, 10.0,
+                         read_only=True)
+        drive_clock = declare(self, 'drive_clock', True, 'Publish /clock (simulated time)',
+                              read_only=True)
+        self._p = {name: declare(self, name, default, text, low, high) for name, default, text,
+                   low, high in (
+            ('publish_period_s', 0.1, 'depth/state period, whole steps [s]', 1e-3, 3600.0),
+            ('real_time_factor', 20.0, 'Simulated s per wall s (0: unpaced)', 0.0, 1e5),
+            ('command_timeout_s', 1.0, 'Simulated s without u_ref before u = 0', 1e-3, 3600.0),
+            ('command_wait_s', 0.5, 'Wall s to wait for the answer to a tick', 0.0, 10.0),
+            ('plan_wait_s', 2.0, 'Wall s to wait for a plan after initial_depth', 0.0, 60.0))}
+        if drive_clock and self.get_parameter('use_sim_time').value:
+            self.set_parameters([Parameter('use_sim_time', value=False)])
+        ChangeChecks(self, {}, lambda values: self._p.update(
+            {name: value for name, value in values.items() if name in self._p}))
+        transition = DepthModel(damping).zoh_matrices(step_s)
+        self._phi, self._gamma = transition[:, :3], transition[:, 3]
+        self._step_ns = round(step_s * 1e9)
+        self._x, self._t_ns, self._ticks, self._u_held = np.array([depth, 0., 0.]), 0, 0, 0.
+        self._sync = Lockstep()
+        self._reset_lock = threading.Lock()
+        self._reset_to, self._plan_end_ns, self._timed_out = None, 0, False
+        self._rejected, self._last_rejection = 0, ''
+        self._depth_pub = self.create_publisher(Float64, ifc.DEPTH_TOPIC, ifc.STREAM_QOS)
+        self._state_pub = self.create_publisher(JointTrajectory, ifc.STATE_TOPIC, ifc.STREAM_QOS)
+        self._diag_pub = self.create_publisher(DiagnosticArray, ifc.DIAGNOSTICS_TOPIC,
+                                               ifc.DIAGNOSTICS_QOS)
+        self.create_subscription(Float64, ifc.U_REF_TOPIC, self._on_command, ifc.COMMAND_QOS)
+        self.create_subscription(JointTrajectory, ifc.REFERENCE_TOPIC, self._on_reference,
+                                 ifc.STREAM_QOS)
+        self.create_subscription(Float64, ifc.INITIAL_DEPTH_TOPIC, self._on_initial_depth,
+                                 ifc.COMMAND_QOS)
+        self.create_subscription(JointState, ifc.PLAN_TOPIC, self._on_plan, ifc.LATCHED_QOS)
+        self.create_timer(1.0, self._publish_diagnostics,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._stop, self._thread = threading.Event(), None
+        if drive_clock:
+            self._clock_pub = self.create_publisher(ClockMsg, ifc.CLOCK_TOPIC, ifc.CLOCK_QOS)
+            self._thread = threading.Thread(target=self._run, name='plant_ticks', daemon=True)
+            self._thread.start()
+        else:
+            self.create_timer(step_s, self._on_timer)
+
+    def _run(self):
+        """Tick until stopped: publish, await the answer, integrate, pace."""
+        next_wall = time.monotonic()
+        try:
+            while not self._stop.is_set():
+                self._sync.await_plan()
+                self._publish_tick(publish_clock=True)
+                self._advance(self._sync.await_answer(self._p['command_wait_s']))
+                rtf = self._p['real_time_factor']
+                next_wall += self._step_ns * 1e-9 / rtf if rtf > 0.0 else 0.0
+                delay = next_wall - time.monotonic()
+                if delay > 0.0:
+                    self._stop.wait(delay)
+                else:
+                    next_wall = time.monotonic()  # behind: no burst to catch up
+        except Exception:  # publishing after a signal shut the context down: end quietly
+            if self.context.ok() and not self._stop.is_set():
+                raise
+
+    def _on_timer(self):
+        """Without ``drive_clock``: one step on the node's clock with the last command."""
+        self._t_ns = self.get_clock().now().nanoseconds
+        self._publish_tick(publish_clock=False)
+        self._advance(self._sync.command)
+
+    def _publish_tick(self, publish_clock):
+        """Apply a pending reset, publish depth/state (when due) and the clock at ``t_k``."""
+        with self._reset_lock:
+            reset_to, self._reset_to = self._reset_to, None
+        if reset_to is not None:
+            self._x, self._u_held = np.array([reset_to, 0.0, 0.0]), 0.0
+            self.get_logger().info(f'at rest at {reset_to:g} m')
+        self._sync.begin_tick(self._t_ns)
+        if self._ticks % max(1, round(self._p['publish_period_s'] * 1e9 / self._step_ns)) == 0:
+            self._depth_pub.publish(Float64(data=float(self._x[0])))
+            self._state_pub.publish(ifc.state_to_msg(Time(nanoseconds=self._t_ns), self._x,
+                                                     self._u_held))
+        if publish_clock:
+            self._clock_pub.publish(ClockMsg(clock=TimeMsg(sec=self._t_ns // 1_000_000_000,
+                                                           nanosec=self._t_ns % 1_000_000_000)))
+
+    def _advance(self, u):
+        """Integrate one step exactly with ``u`` held (or the safe ``u = 0`` after a timeout)."""
+        last_ns = self._sync.command_ns
+        timed_out = last_ns is not None and (self._t_ns - last_ns
+                                             > self._p['command_timeout_s'] * 1e9)
+        if timed_out != self._timed_out:
+            self._timed_out = timed_out
+            self.get_logger().warning('no u_ref for command_timeout_s: holding the safe u = 0'
+                                      if timed_out else 'u_ref is back: following it')
+            self._publish_diagnostics()
+        self._u_held = 0.0 if timed_out else u
+        self._x = self._phi @ self._x + self._gamma * self._u_held
+        self._t_ns += self._step_ns
+        self._ticks += 1
+
+    def _on_command(self, msg):
+        """Take a finite command; refuse anything else."""
+        if not math.isfinite(msg.data):
+            return self._reject(f'u_ref {msg.data!r} is not finite: ignored')
+        self._sync.on_command(msg.data)
+
+    def _on_reference(self, msg):
+        """Pass the controller's reference to the handshake."""
+        if msg.points and msg.points[0].effort:
+            self._sync.on_reference(ifc.stamp_to_ns(msg.header.stamp), msg.points[0].effort[0])
+
+    def _on_plan(self, msg):
+        """Remember until when a plan is in force (no reset before it ends)."""
+        try:
+            fields, start_ns = ifc.msg_to_plan_fields(msg)
+            end_ns = start_ns + round(ifc.plan_duration_s(fields) * 1e9)
+        except (ValueError, KeyError, OverflowError):
+            return
+        self._plan_end_ns = max(self._plan_end_ns, end_ns)
+        self._sync.plan_arrived()
+        self._publish_diagnostics()
+
+    def _on_initial_depth(self, msg):
+        """Move to rest at ``msg.data`` metres at the next tick, unless a plan is in force."""
+        if not (math.isfinite(msg.data) and msg.data >= 0.0):
+            return self._reject(f'initial_depth {msg.data!r} must be a finite depth >= 0 m')
+        if self._t_ns < self._plan_end_ns:
+            return self._reject(f'initial_depth {msg.data!r} ignored: a plan is in force '
+                                f'until t={self._plan_end_ns * 1e-9:.3f} s')
+        with self._reset_lock:
+            self._reset_to = float(msg.data)
+        self._sync.expect_plan(self._p['plan_wait_s'])
+
+    def _reject(self, reason):
+        """Count, log and report a refused input."""
+        self._rejected, self._last_rejection = self._rejected + 1, reason
+        self.get_logger().error(reason)
+        self._publish_diagnostics()
+
+    def _publish_diagnostics(self):
+        """Report the simulated state, the command status and refused inputs."""
+        status = ('no command yet (u = 0)' if self._sync.command_ns is None else
+                  'command timeout: holding the safe u = 0' if self._timed_out else
+                  'following u_ref')
+        level = ifc.LEVEL_WARN if self._timed_out or self._last_rejection else ifc.LEVEL_OK
+        values = {'sim_time_s': self._t_ns * 1e-9, 'depth_m': float(self._x[0]),
+                  'velocity_mps': float(self._x[1]), 'acceleration_mps2': float(self._x[2]),
+                  'u_applied': self._u_held, 'command': status,
+                  'lockstep': 'on' if self._sync.answering else 'free-run',
+                  'missed_answers': self._sync.missed,
+                  'plan_in_force_until_s': self._plan_end_ns * 1e-9,
+                  'rejected_inputs': self._rejected, 'last_rejection': self._last_rejection}
+        self._diag_pub.publish(ifc.diagnostics_to_msg(Time(nanoseconds=self._t_ns),
+                                                      self.get_name(), level, status, values))
+
+    def destroy_node(self):
+        """Stop the tick thread, then destroy the node."""
+        self._stop.set()
+        self._sync.stop()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+        return super().destroy_node()
+
+
+def main(args=None):
+    """Run the plant node until Ctrl-C or SIGTERM."""
+    run_node(PlantNode, args)

@@ -1,0 +1,158 @@
+"""
+Helpers for in-process node tests: DDS on loopback, a domain per process, no sleeping.
+
+Importing this module sets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a
+``ROS_DOMAIN_ID`` picked from the process id (so test runs side by side don't hear each
+other); import it before anything initialises rclpy.
+"""
+
+import contextlib
+import os
+import threading
+
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+os.environ['ROS_DOMAIN_ID'] = str(1 + os.getpid() % 100)
+
+import rclpy  # noqa: E402 -- after the environment above
+from rclpy.event_handler import PublisherEventCallbacks  # noqa: E402
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from subdive_ros.interfaces import diagnostic_values  # noqa: E402
+
+WAIT_S = 20.0
+"""Generous bound for any single expected event (never slept: waited on)."""
+
+
+def overrides(**values):
+    """Return ``parameter_overrides`` for a node from keyword values."""
+    return [Parameter(name, value=value) for name, value in values.items()]
+
+
+@contextlib.contextmanager
+def ros_session():
+    """
+    Yield a ``Session``: a private context with an executor spinning in a thread.
+
+    Everything is torn down at exit: nodes destroyed, executor stopped, context shut down.
+    """
+    session = Session()
+    try:
+        yield session
+    finally:
+        session.close()
+
+
+class Session:
+    """A private rclpy context, its executor thread, and the nodes added to it."""
+
+    def __init__(self):
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.nodes = []
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self):
+        """Spin until the context shuts down."""
+        try:
+            self.executor.spin()
+        except ExternalShutdownException:
+            pass
+
+    def add(self, node_class, **kwargs):
+        """Create ``node_class`` in this context, spin it, and return it."""
+        node = node_class(context=self.context, **kwargs)
+        self.nodes.append(node)
+        self.executor.add_node(node)
+        return node
+
+    def probe(self, name='probe'):
+        """Return a plain node for the test's own publishers and subscriptions."""
+        node = rclpy.create_node(name, context=self.context)
+        self.nodes.append(node)
+        self.executor.add_node(node)
+        return node
+
+    def close(self):
+        """Destroy the nodes, stop the executor, shut the context down."""
+        for node in reversed(self.nodes):
+            self.executor.remove_node(node)
+            node.destroy_node()
+        self.executor.shutdown(timeout_sec=5.0)
+        rclpy.shutdown(context=self.context)
+        self._thread.join(timeout=5.0)
+
+
+class Collector:
+    """
+    Subscription callback that keeps messages and wakes a waiter on a condition.
+
+    ``wait_for(predicate)`` blocks (bounded) until ``predicate(messages)`` is true.
+    """
+
+    def __init__(self):
+        self.messages = []
+        self._condition = threading.Condition()
+
+    def __call__(self, msg):
+        """Keep ``msg`` and wake the waiters."""
+        with self._condition:
+            self.messages.append(msg)
+            self._condition.notify_all()
+
+    def wait_for(self, predicate=bool, timeout=WAIT_S):
+        """Return whether ``predicate(messages)`` became true within ``timeout`` seconds."""
+        with self._condition:
+            return self._condition.wait_for(lambda: predicate(self.messages), timeout)
+
+    def snapshot(self):
+        """Return a copy of the messages so far."""
+        with self._condition:
+            return list(self.messages)
+
+
+class MatchedPublisher:
+    """A publisher whose test can wait until its subscribers are matched (no polling)."""
+
+    def __init__(self, node, msg_type, topic, qos):
+        self._condition = threading.Condition()
+        self._count = 0
+        self.publisher = node.create_publisher(
+            msg_type, topic, qos, event_callbacks=PublisherEventCallbacks(matched=self._matched))
+
+    def _matched(self, info):
+        """Record the number of matched subscriptions."""
+        with self._condition:
+            self._count = info.current_count
+            self._condition.notify_all()
+
+    def wait_matched(self, count=1, timeout=WAIT_S):
+        """Return whether at least ``count`` subscriptions matched within ``timeout``."""
+        with self._condition:
+            return self._condition.wait_for(lambda: self._count >= count, timeout)
+
+    def publish(self, msg):
+        """Publish ``msg``."""
+        self.publisher.publish(msg)
+
+
+def subscribe(node, msg_type, topic, qos):
+    """Subscribe ``node`` to ``topic`` and return the ``Collector`` of its messages."""
+    collector = Collector()
+    node.create_subscription(msg_type, topic, collector, qos)
+    return collector
+
+
+def statuses(collector, name):
+    """Return the diagnostic statuses named ``name`` among a ``/diagnostics`` collector's."""
+    return [status for array in collector.snapshot() for status in array.status
+            if status.name == name]
+
+
+def wait_status(collector, name, predicate, timeout=WAIT_S):
+    """Wait until a ``/diagnostics`` status named ``name`` has values meeting ``predicate``."""
+    def seen(messages):
+        return any(status.name == name and predicate(diagnostic_values(status))
+                   for array in messages for status in array.status)
+    return collector.wait_for(seen, timeout)

@@ -1,0 +1,151 @@
+"""
+In-process tests of the controller node on a clock the test drives by hand.
+
+The test publishes ``/clock`` ticks itself and waits for the answer to each one, so the
+time of every command is known exactly.
+"""
+
+from diagnostic_msgs.msg import DiagnosticArray
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+from rclpy.time import Time
+import ros_helpers as rh
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+from subdive_ros import interfaces as ifc
+from subdive_ros.controller_node import ControllerNode
+from subdive_ros.fitted_laws import load_laws
+from subdive_ros.model import DepthModel
+from subdive_ros.plan import held_command, plan_from_fields
+from subdive_ros.planner import plan_maneuver
+from subdive_ros.search import ManeuverRequest
+from trajectory_msgs.msg import JointTrajectory
+
+pytestmark = pytest.mark.ros
+START_S = 1.0
+PERIOD_S = 0.1
+U_MAX = 2.5e-5
+
+
+def _since_start_s(t_s):
+    """Return the time into the plan of clock ``t_s``, in the controller's arithmetic."""
+    return (round(t_s * 1e9) - round(START_S * 1e9)) * 1e-9
+
+
+class Rig:
+    """A controller on simulated time, and the test's clock, plan and listeners."""
+
+    def __init__(self, session):
+        self.controller = session.add(ControllerNode,
+                                      parameter_overrides=rh.overrides(use_sim_time=True))
+        probe = session.probe()
+        self.commands = rh.subscribe(probe, Float64, ifc.U_REF_TOPIC, ifc.COMMAND_QOS)
+        self.references = rh.subscribe(probe, JointTrajectory, ifc.REFERENCE_TOPIC,
+                                       ifc.STREAM_QOS)
+        self.diagnostics = rh.subscribe(probe, DiagnosticArray, ifc.DIAGNOSTICS_TOPIC,
+                                        ifc.DIAGNOSTICS_QOS)
+        self.clock = rh.MatchedPublisher(probe, Clock, ifc.CLOCK_TOPIC, ifc.CLOCK_QOS)
+        self.plans = rh.MatchedPublisher(probe, JointState, ifc.PLAN_TOPIC, ifc.LATCHED_QOS)
+        assert self.clock.wait_matched() and self.plans.wait_matched()
+        self.plan = plan_maneuver(ManeuverRequest(100.0), 'fitted', load_laws())
+        self.flown = plan_from_fields(self.plan.to_fields(), DepthModel()).trajectory
+        """What the controller flies: the plan rebuilt from its message fields."""
+
+    def tick(self, t_s):
+        """Publish the clock at ``t_s`` and return the command the controller answers."""
+        count = len(self.commands.snapshot())
+        self.clock.publish(Clock(clock=Time(nanoseconds=round(t_s * 1e9)).to_msg()))
+        assert self.commands.wait_for(lambda messages: len(messages) > count)
+        return self.commands.snapshot()[-1].data
+
+    def send_plan(self, fields, refused_before=0):
+        """Publish a plan starting at ``START_S``; wait until it is taken or refused."""
+        self.plans.publish(ifc.plan_to_msg(fields, Time(nanoseconds=round(START_S * 1e9))))
+        assert rh.wait_status(self.diagnostics, 'controller',
+                              lambda v: 't_f_s' in v or int(v['refused_plans']) > refused_before)
+
+    def expected(self, t_s):
+        """Return the mean-hold command of the test plan at clock ``t_s``."""
+        return held_command(self.flown, _since_start_s(t_s), PERIOD_S)
+
+
+def test_zero_before_a_plan_mean_hold_during_zero_after_and_the_reference():
+    with rh.ros_session() as session:
+        rig = Rig(session)
+        assert rig.tick(0.1) == 0.0
+        assert rig.references.snapshot() == []  # no plan: no reference
+        rig.send_plan(rig.plan.to_fields())
+        t_f = rig.plan.trajectory.t_f_s
+        before, after = [0.2, 0.9], [START_S + t_f + 0.001, START_S + t_f + 0.3, 700.0]
+        during = [1.0, 1.1, 1.2, 60.0, 250.0, 400.0, 575.0, START_S + t_f - 0.05]
+        for t_s in before + during + after:
+            expected = rig.expected(t_s) if t_s in during else 0.0
+            assert rig.tick(t_s) == pytest.approx(expected, rel=1e-12, abs=0.0)
+        times = before + during + after
+        assert rig.references.wait_for(lambda messages: len(messages) == len(times))
+        for msg, t_s in zip(rig.references.snapshot(), times):
+            state, effort = ifc.msg_to_state(msg)
+            np.testing.assert_allclose(state, rig.flown.states(_since_start_s(t_s)),
+                                       rtol=1e-12, atol=1e-15)
+            assert effort == (rig.expected(t_s) if t_s in during else 0.0)
+            since = msg.points[0].time_from_start
+            assert since.sec + since.nanosec * 1e-9 == pytest.approx(_since_start_s(t_s), abs=1e-9)
+        assert max(abs(m.data) for m in rig.commands.snapshot()) <= U_MAX
+        assert rh.wait_status(rig.diagnostics, 'controller', lambda v: v['state'] == 'done')
+
+
+def _shorten_without_coefficients(fields, factor):
+    """Shorten ``t_f`` and drop the ``C_m`` (so only the exact limit check can tell)."""
+    for m in range(1, 8):
+        fields.pop(f'C{m}')
+    fields['t_f'] *= factor
+
+
+@pytest.mark.parametrize('tamper, reason', [
+    (lambda f: f.update(C3=f['C3'] * 1.01), 'coefficients'),
+    (lambda f: _shorten_without_coefficients(f, 0.9), 'beyond its limit'),
+    (lambda f: f.update(u_limit=1e-4), 'not within'),
+    (lambda f: f.update(format_version=2.0), 'format'),
+    (lambda f: f.update(k=float('nan')), 'non-finite'),
+])
+def test_tampered_plan_is_refused_and_the_plan_in_force_kept(tamper, reason):
+    with rh.ros_session() as session:
+        rig = Rig(session)
+        rig.send_plan(rig.plan.to_fields())
+        assert rig.tick(100.0) == pytest.approx(rig.expected(100.0), rel=1e-12)
+        fields = rig.plan.to_fields()
+        tamper(fields)
+        rig.send_plan(fields)
+        assert rh.wait_status(rig.diagnostics, 'controller',
+                              lambda v: v['refused_plans'] == '1' and reason in v['last_refusal'])
+        assert rig.tick(200.0) == pytest.approx(rig.expected(200.0), rel=1e-12)
+
+
+def test_malformed_plan_message_is_refused():
+    with rh.ros_session() as session:
+        rig = Rig(session)
+        rig.plans.publish(JointState(name=['t_f', 'k'], position=[1.0]))
+        assert rh.wait_status(rig.diagnostics, 'controller',
+                              lambda v: 'names for' in v['last_refusal'])
+        assert rig.tick(0.1) == 0.0
+
+
+def test_u_max_limits_every_command_and_bad_changes_are_refused():
+    with rh.ros_session() as session:
+        rig = Rig(session)
+        controller = rig.controller
+        for parameter in [Parameter('u_max', value=1.0), Parameter('u_max', value=-1e-5),
+                          Parameter('u_max', value='x'), Parameter('rate_hz', value=20.0),
+                          Parameter('damping_per_s', value=0.01)]:
+            result = controller.set_parameters([parameter])[0]
+            assert not result.successful and result.reason
+        assert controller.get_parameter('u_max').value == U_MAX
+        assert controller.get_parameter('rate_hz').value == 10.0
+        rig.send_plan(rig.plan.to_fields())
+        times = START_S + np.linspace(0.0, rig.plan.trajectory.t_f_s, 2001)
+        peak_s = float(times[np.argmax(np.abs(rig.plan.trajectory.u(times - START_S)))])
+        assert abs(rig.tick(peak_s)) > 2e-5
+        assert controller.set_parameters([Parameter('u_max', value=1e-5)])[0].successful
+        assert abs(rig.tick(peak_s + 0.1)) == 1e-5  # clamped by the lowered limit

@@ -1,0 +1,182 @@
+"""
+In-process tests of the plant node, and of the three nodes flying a mission on its clock.
+
+A test "controller" answers each ``/clock`` tick with a ``u_ref`` of its choice; the
+plant's published states are then checked against ``DepthModel.step_held``.
+"""
+
+from diagnostic_msgs.msg import DiagnosticArray
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+from rclpy.time import Time
+import ros_helpers as rh
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+from subdive_ros import interfaces as ifc
+from subdive_ros.controller_node import ControllerNode
+from subdive_ros.lockstep import Lockstep
+from subdive_ros.model import DepthModel
+from subdive_ros.plan import plan_from_fields
+from subdive_ros.planner_node import PlannerNode
+from subdive_ros.plant_node import PlantNode
+from subdive_ros.simulation import simulate_feedforward
+from trajectory_msgs.msg import JointTrajectory
+
+pytestmark = pytest.mark.ros
+STEP_S = 0.1
+U = 1e-5
+
+
+class Responder:
+    """Answer every ``/clock`` tick with ``u_ref = command`` (``None``: stay silent)."""
+
+    def __init__(self, node, command=U):
+        self.command = command
+        self._publisher = node.create_publisher(Float64, ifc.U_REF_TOPIC, ifc.COMMAND_QOS)
+        node.create_subscription(Clock, ifc.CLOCK_TOPIC, self._on_clock, ifc.CLOCK_QOS)
+
+    def _on_clock(self, msg):
+        """Publish the command for this tick."""
+        if self.command is not None:
+            self._publisher.publish(Float64(data=self.command))
+
+
+def _plant_rig(session, **params):
+    """Start a plant (RTF 50 unless given) and a probe that answers and listens."""
+    params.setdefault('real_time_factor', 50.0)
+    params.setdefault('plan_wait_s', 0.0)
+    plant = session.add(PlantNode, parameter_overrides=rh.overrides(**params))
+    probe = session.probe()
+    responder = Responder(probe)
+    states = rh.subscribe(probe, JointTrajectory, ifc.STATE_TOPIC, ifc.STREAM_QOS)
+    diagnostics = rh.subscribe(probe, DiagnosticArray, ifc.DIAGNOSTICS_TOPIC,
+                               ifc.DIAGNOSTICS_QOS)
+    return plant, probe, responder, states, diagnostics
+
+
+def _unpack(messages):
+    """Return stamps [ns], states ``(n, 3)`` and efforts ``(n,)`` of state messages."""
+    stamps = np.array([ifc.stamp_to_ns(m.header.stamp) for m in messages])
+    unpacked = [ifc.msg_to_state(m) for m in messages]
+    return (stamps, np.array([s for s, _ in unpacked]), np.array([u for _, u in unpacked]))
+
+
+def test_plant_integrates_the_held_command_exactly():
+    with rh.ros_session() as session:
+        _, _, _, states, _ = _plant_rig(session, initial_depth_m=50.0)
+        assert states.wait_for(lambda m: sum(ifc.msg_to_state(x)[1] == U for x in m) >= 40)
+        stamps, x, u = _unpack(states.snapshot())
+        model = DepthModel()
+        consecutive = np.flatnonzero(np.diff(stamps) == round(STEP_S * 1e9))
+        assert len(consecutive) >= 40 and np.sum(u[consecutive + 1] == U) >= 30
+        for k in consecutive:
+            np.testing.assert_allclose(x[k + 1], model.step_held(x[k], u[k + 1], STEP_S),
+                                       rtol=1e-13, atol=1e-15)
+        assert np.all(stamps % round(STEP_S * 1e9) == 0)  # whole steps in integer ns
+
+
+def test_plant_moves_to_rest_on_initial_depth_unless_a_plan_is_in_force():
+    with rh.ros_session() as session:
+        _, probe, _, states, diagnostics = _plant_rig(session)
+        depth = rh.MatchedPublisher(probe, Float64, ifc.INITIAL_DEPTH_TOPIC, ifc.COMMAND_QOS)
+        plans = rh.MatchedPublisher(probe, JointState, ifc.PLAN_TOPIC, ifc.LATCHED_QOS)
+        assert depth.wait_matched() and plans.wait_matched()
+        assert states.wait_for(lambda m: any(ifc.msg_to_state(x)[0][1] > 0.0 for x in m))
+        depth.publish(Float64(data=250.0))
+        assert states.wait_for(lambda m: any(ifc.msg_to_state(x)[0] == (250.0, 0.0, 0.0)
+                                             for x in m))
+        depth.publish(Float64(data=float('nan')))
+        assert rh.wait_status(diagnostics, 'plant', lambda v: 'finite' in v['last_rejection'])
+        plans.publish(ifc.plan_to_msg({'t_f': 1e5}, Time(nanoseconds=0)))
+        assert rh.wait_status(diagnostics, 'plant',
+                              lambda v: float(v['plan_in_force_until_s']) == 1e5)
+        depth.publish(Float64(data=300.0))
+        assert rh.wait_status(diagnostics, 'plant',
+                              lambda v: 'plan is in force' in v['last_rejection'])
+        seen = len(states.snapshot())
+        assert states.wait_for(lambda m: len(m) > seen + 5)
+        assert not any(ifc.msg_to_state(x)[0][0] == 300.0 for x in states.snapshot())
+
+
+def test_command_timeout_applies_the_safe_command_and_commands_resume():
+    with rh.ros_session() as session:
+        _, _, responder, states, diagnostics = _plant_rig(
+            session, command_timeout_s=0.5, command_wait_s=0.05)
+        assert states.wait_for(lambda m: any(ifc.msg_to_state(x)[1] == U for x in m))
+        responder.command = None
+        assert rh.wait_status(diagnostics, 'plant', lambda v: 'timeout' in v['command'])
+        seen = len(states.snapshot())
+        assert states.wait_for(lambda m: len(m) > seen and ifc.msg_to_state(m[-1])[1] == 0.0)
+        responder.command = U
+        assert rh.wait_status(diagnostics, 'plant', lambda v: v['command'] == 'following u_ref'
+                              and float(v['sim_time_s']) > 1.0)
+        seen = len(states.snapshot())
+        assert states.wait_for(lambda m: len(m) > seen and ifc.msg_to_state(m[-1])[1] == U)
+
+
+def test_plant_refuses_bad_parameter_changes():
+    with rh.ros_session() as session:
+        plant, *_ = _plant_rig(session)
+        for parameter in [Parameter('real_time_factor', value=-1.0),
+                          Parameter('publish_period_s', value=0.0),
+                          Parameter('command_timeout_s', value='long'),
+                          Parameter('step_s', value=0.2),
+                          Parameter('initial_depth_m', value=10.0)]:
+            result = plant.set_parameters([parameter])[0]
+            assert not result.successful and result.reason, parameter.name
+        assert plant.get_parameter('real_time_factor').value == 50.0
+        assert plant.set_parameters([Parameter('real_time_factor', value=200.0)])[0].successful
+
+
+def test_three_node_mission_on_the_plant_clock_surfaces_within_a_millimetre():
+    with rh.ros_session() as session:
+        sim_time = rh.overrides(use_sim_time=True)
+        probe = session.probe()
+        states = rh.subscribe(probe, JointTrajectory, ifc.STATE_TOPIC, ifc.STREAM_QOS)
+        commands = rh.subscribe(probe, Float64, ifc.U_REF_TOPIC, ifc.COMMAND_QOS)
+        plans = rh.subscribe(probe, JointState, ifc.PLAN_TOPIC, ifc.LATCHED_QOS)
+        session.add(ControllerNode, parameter_overrides=sim_time)
+        session.add(PlannerNode, parameter_overrides=sim_time)
+        session.add(PlantNode, parameter_overrides=rh.overrides(real_time_factor=1000.0))
+        request = rh.MatchedPublisher(probe, Float64, ifc.INITIAL_DEPTH_TOPIC, ifc.COMMAND_QOS)
+        assert request.wait_matched(2) and states.wait_for(lambda m: len(m) > 2)
+        request.publish(Float64(data=100.0))
+        assert plans.wait_for(lambda m: len(m) == 1)
+        fields, start_ns = ifc.msg_to_plan_fields(plans.snapshot()[0])
+        end_ns = start_ns + round(fields['t_f'] * 1e9)
+        assert states.wait_for(lambda m: ifc.stamp_to_ns(m[-1].header.stamp) > end_ns,
+                               timeout=90.0), 'the mission did not end in 90 s'
+        stamps, x, _ = _unpack(states.snapshot())
+        final = x[np.flatnonzero(stamps >= end_ns)[0]]
+        assert abs(final[0]) < 1e-3 and abs(final[1]) < 1e-5
+        assert max(abs(m.data) for m in commands.snapshot()) <= 2.5e-5
+        # The same as the offline simulation of the same sampled controller.
+        offline = simulate_feedforward(plan_from_fields(fields, DepthModel()).trajectory,
+                                       control_period_s=STEP_S)
+        index = {stamp: k for k, stamp in enumerate(stamps)}
+        flown = [index.get(start_ns + round(t_s * 1e9)) for t_s in offline.times_s]
+        assert sum(k is None for k in flown) < 10  # a few may drop from a queue, not more
+        kept = [j for j, k in enumerate(flown) if k is not None]
+        np.testing.assert_allclose(x[[flown[j] for j in kept]], offline.states.T[kept],
+                                   rtol=0.0, atol=1e-6)
+
+
+def test_lockstep_never_takes_a_late_command_for_the_current_tick():
+    sync = Lockstep()
+    sync.begin_tick(100)
+    assert sync.await_answer(1.0) == 0.0 and not sync.answering  # free-run before commands
+    sync.on_command(1.0)
+    sync.on_reference(100, 1.0)
+    assert sync.await_answer(1.0) == 1.0 and sync.missed == 0
+    sync.begin_tick(200)
+    sync.on_command(2.0)  # an answer to tick 100 that arrives late, with its reference
+    sync.on_reference(100, 2.0)
+    sync.on_command(3.0)  # the answer to tick 200
+    sync.on_reference(200, 3.0)
+    assert sync.await_answer(1.0) == 3.0 and sync.missed == 0
+    sync.begin_tick(300)
+    sync.on_command(4.0)  # late again, and nothing for tick 300: held, counted, free-run
+    sync.on_reference(200, 4.0)
+    assert sync.await_answer(0.05) == 4.0 and sync.missed == 1 and not sync.answering
