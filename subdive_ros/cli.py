@@ -5,109 +5,27 @@ Every subcommand prints a human-readable report by default and one JSON object w
 ``--json``. Bad arguments give one line on stderr and exit code 2, never a traceback.
 """
 
-import argparse
 import json
 import math
 import sys
 import time
 
+from .arguments import (depth_arg, finite_arg, fraction_arg, non_negative_arg, OneLineParser,
+                        positive_arg, rate_hz_arg, run_count_arg, target_depth_arg)
 from .model import DepthModel
 from .search import ManeuverRequest, NoAdmissibleProfile
 
-DEEPEST_OCEAN_M = 11000.0
-"""No depth beyond the deepest ocean trench is a sensible request [m]."""
-
-
-class _Parser(argparse.ArgumentParser):
-    """An argument parser whose errors are one line and exit code 2."""
-
-    def error(self, message):
-        """Print ``prog: error: message`` alone and exit with status 2."""
-        self.exit(2, f'{self.prog}: error: {message}\n')
-
-
-def _number(text):
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'{text!r} is not a number') from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f'{text!r} is not a finite number')
-    return value
-
-
-def depth_m(text):
-    """Parse a depth [m]: finite, > 0, and no deeper than the deepest ocean."""
-    value = _number(text)
-    if not 0.0 < value <= DEEPEST_OCEAN_M:
-        raise argparse.ArgumentTypeError(f'depth {value:g} m is not in (0, {DEEPEST_OCEAN_M:g}]')
-    return value
-
-
-def target_depth_m(text):
-    """Parse a target depth [m]: like ``depth_m`` but the surface (0) is allowed."""
-    value = _number(text)
-    if not 0.0 <= value <= DEEPEST_OCEAN_M:
-        raise argparse.ArgumentTypeError(f'target depth {value:g} m is not in '
-                                         f'[0, {DEEPEST_OCEAN_M:g}]')
-    return value
-
-
-def finite(text):
-    """Parse any finite number."""
-    return _number(text)
-
-
-def fraction(text):
-    """Parse a fraction in [0, 1)."""
-    value = _number(text)
-    if not 0.0 <= value < 1.0:
-        raise argparse.ArgumentTypeError(f'{value:g} is not in [0, 1)')
-    return value
-
-
-def positive(text):
-    """Parse a finite number > 0."""
-    value = _number(text)
-    if value <= 0.0:
-        raise argparse.ArgumentTypeError(f'{value:g} is not > 0')
-    return value
-
-
-def _rate_hz(text):
-    value = _number(text)
-    if value < 0.0 or value > 1000.0:
-        raise argparse.ArgumentTypeError(f'rate {value:g} Hz is not in [0, 1000]')
-    return value
-
-
-def _non_negative(text):
-    value = _number(text)
-    if value < 0.0:
-        raise argparse.ArgumentTypeError(f'{value:g} is not >= 0')
-    return value
-
-
-def _runs(text):
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'{text!r} is not a whole number') from None
-    if not 1 <= value <= 1_000_000:
-        raise argparse.ArgumentTypeError(f'{value} runs is not in [1, 1000000]')
-    return value
-
 
 def _add_request_arguments(parser):
-    parser.add_argument('--depth', type=depth_m, required=True,
+    parser.add_argument('--depth', type=depth_arg, required=True,
                         help='start depth [m, positive down]')
-    parser.add_argument('--target-depth', type=target_depth_m, default=0.0,
+    parser.add_argument('--target-depth', type=target_depth_arg, default=0.0,
                         help='target depth [m] (default: the surface, 0)')
-    parser.add_argument('--start-velocity', type=finite, default=0.0,
+    parser.add_argument('--start-velocity', type=finite_arg, default=0.0,
                         help='start velocity [m/s, positive down] (default 0)')
-    parser.add_argument('--start-acceleration', type=finite, default=0.0,
+    parser.add_argument('--start-acceleration', type=finite_arg, default=0.0,
                         help='start acceleration [m/s^2] (default 0)')
-    parser.add_argument('--margin', type=fraction, default=0.0,
+    parser.add_argument('--margin', type=fraction_arg, default=0.0,
                         help='share of u_max left unused by the plan, for feedback (0..1)')
     parser.add_argument('--json', action='store_true', help='print one JSON object')
 
@@ -385,8 +303,8 @@ def cmd_compare(args):
 
 def build_parser():
     """Build the ``subdive`` argument parser with all its subcommands."""
-    parser = _Parser(prog='subdive', description=__doc__.strip().splitlines()[0])
-    commands = parser.add_subparsers(dest='command', required=True, parser_class=_Parser)
+    parser = OneLineParser(prog='subdive', description=__doc__.strip().splitlines()[0])
+    commands = parser.add_subparsers(dest='command', required=True, parser_class=OneLineParser)
 
     plan = commands.add_parser('plan', help='plan a maneuver (fitted laws, search, min-time)')
     _add_request_arguments(plan)
@@ -402,7 +320,7 @@ def build_parser():
     search.set_defaults(handler=cmd_search)
 
     fit = commands.add_parser('fit', help='fit the power laws t_f(h0), k(h0) to searches')
-    fit.add_argument('--depths', type=depth_m, nargs='+',
+    fit.add_argument('--depths', type=depth_arg, nargs='+',
                      default=[float(h) for h in range(100, 1001, 100)],
                      help='start depths to search [m] (default 100 200 ... 1000)')
     fit.add_argument('--write', nargs='?', const='', default=None, metavar='PATH',
@@ -414,30 +332,30 @@ def build_parser():
     _add_request_arguments(simulate)
     simulate.add_argument('--method', choices=('fitted', 'search', 'min-time'),
                           default='fitted', help='how the feedforward is planned')
-    simulate.add_argument('--rate', type=_rate_hz, default=10.0,
+    simulate.add_argument('--rate', type=rate_hz_arg, default=10.0,
                           help='controller rate [Hz]; 0 = continuous input (default 10)')
     simulate.add_argument('--hold', choices=('mean', 'sample'), default='mean',
                           help='command held over a period: its mean (default) or u_ref(t_k)')
     simulate.add_argument('--linear', action='store_true',
                           help='also fly the linear state-feedback baseline (Fig. 4)')
-    simulate.add_argument('--omega', type=positive, default=None,
+    simulate.add_argument('--omega', type=positive_arg, default=None,
                           help='baseline triple pole [1/s] (default: peak |u| = u_max)')
     simulate.add_argument('--unsaturated', action='store_true',
                           help='do not clip the baseline at u_max')
-    simulate.add_argument('--linear-duration', type=positive, default=4000.0,
+    simulate.add_argument('--linear-duration', type=positive_arg, default=4000.0,
                           help='baseline simulation length [s] (default 4000)')
     simulate.add_argument('--plot', metavar='FILE.png', help='draw depth, velocity, '
                                                              'acceleration and u against time')
     simulate.set_defaults(handler=cmd_simulate)
 
     montecarlo = commands.add_parser('montecarlo', help="the paper's Monte Carlo (Table 1)")
-    montecarlo.add_argument('--runs', type=_runs, default=1000, help='number of runs')
+    montecarlo.add_argument('--runs', type=run_count_arg, default=1000, help='number of runs')
     montecarlo.add_argument('--seed', type=int, default=0, help='random seed')
-    montecarlo.add_argument('--min-depth', type=depth_m, default=100.0, help='[m]')
-    montecarlo.add_argument('--max-depth', type=depth_m, default=1000.0, help='[m]')
+    montecarlo.add_argument('--min-depth', type=depth_arg, default=100.0, help='[m]')
+    montecarlo.add_argument('--max-depth', type=depth_arg, default=1000.0, help='[m]')
     montecarlo.add_argument('--method', choices=('fitted', 'search', 'min-time'),
                             default='fitted')
-    montecarlo.add_argument('--rate', type=positive, default=10.0,
+    montecarlo.add_argument('--rate', type=positive_arg, default=10.0,
                             help='controller rate [Hz] (default 10)')
     montecarlo.add_argument('--plot', metavar='FILE.png', help='draw all runs overlaid')
     robust = montecarlo.add_argument_group(
@@ -445,33 +363,38 @@ def build_parser():
                       'target scenario, 200 runs advised)')
     robust.add_argument('--robustness', action='store_true',
                         help='run the robustness study instead of the nominal one')
-    robust.add_argument('--velocity-spread', type=_non_negative, default=0.05,
+    robust.add_argument('--velocity-spread', type=non_negative_arg, default=0.05,
                         help='start velocity uniform in +-this [m/s]')
-    robust.add_argument('--damping-spread', type=fraction, default=0.2,
+    robust.add_argument('--damping-spread', type=fraction_arg, default=0.2,
                         help="plant's a uniform in a (1 +- this)")
-    robust.add_argument('--gauge-noise', type=_non_negative, default=0.05,
+    robust.add_argument('--gauge-noise', type=non_negative_arg, default=0.05,
                         help='depth gauge noise std [m]')
-    robust.add_argument('--disturbance', type=fraction, default=0.1,
+    robust.add_argument('--disturbance', type=fraction_arg, default=0.1,
                         help='constant disturbance, share of u_max (random sign)')
-    robust.add_argument('--margin', type=fraction, default=0.3,
+    robust.add_argument('--margin', type=fraction_arg, default=0.3,
                         help='share of u_max the closed-loop plan leaves to feedback')
     montecarlo.add_argument('--json', action='store_true', help='print one JSON object')
     montecarlo.set_defaults(handler=cmd_montecarlo)
 
     replan = commands.add_parser('replan', help='switch to a new target in flight, keeping '
                                                 'u_ref continuous')
-    replan.add_argument('--depth', type=depth_m, default=300.0, help='start depth [m]')
-    replan.add_argument('--target-depth', type=target_depth_m, default=0.0,
+    replan.add_argument('--depth', type=depth_arg, default=300.0, help='start depth [m]')
+    replan.add_argument('--target-depth', type=target_depth_arg, default=0.0,
                         help='first target [m]')
-    replan.add_argument('--new-target', type=target_depth_m, default=150.0,
+    replan.add_argument('--new-target', type=target_depth_arg, default=150.0,
                         help='the target sent in flight [m]')
-    replan.add_argument('--switch-fraction', type=fraction, default=0.4,
+    replan.add_argument('--switch-fraction', type=fraction_arg, default=0.4,
                         help='when the new target arrives, as a share of the first t_f')
-    replan.add_argument('--margin', type=fraction, default=0.2,
+    replan.add_argument('--margin', type=fraction_arg, default=0.2,
                         help='share of u_max the first plan leaves unused')
     replan.add_argument('--plot', metavar='FILE.png', help='depth, velocity, acceleration, u')
     replan.add_argument('--json', action='store_true', help='print one JSON object')
     replan.set_defaults(handler=cmd_replan)
+
+    from .mission import add_mission_arguments
+    add_mission_arguments(commands.add_parser(
+        'mission', help='fly a maneuver in the ROS 2 pipeline: plant, controller, planner '
+                        'and recorder as separate processes'))
 
     bound = commands.add_parser('bound', help='the time-optimal (bang-bang) bound: no '
                                               'command within u_max surfaces faster')
@@ -480,12 +403,12 @@ def build_parser():
 
     compare = commands.add_parser('compare', help='paper vs exponential optimum vs min-time '
                                                   'vs the bound, and the u(t) figure')
-    compare.add_argument('--depths', type=depth_m, nargs='+', default=[100.0, 200.0, 500.0,
-                                                                       1000.0],
+    compare.add_argument('--depths', type=depth_arg, nargs='+',
+                         default=[100.0, 200.0, 500.0, 1000.0],
                          help='start depths [m]; the first is plotted and swept')
-    compare.add_argument('--rate-limit', type=positive, default=2.5e-6,
+    compare.add_argument('--rate-limit', type=positive_arg, default=2.5e-6,
                          help='min-time |du/dt| limit [m/s^4] (default 2.5e-6)')
-    compare.add_argument('--sweep', type=positive, nargs='+',
+    compare.add_argument('--sweep', type=positive_arg, nargs='+',
                          default=[2.5e-6, 5e-6, 1e-5, 5e-5],
                          help='rate limits for the gap sweep [m/s^4]')
     compare.add_argument('--plot', metavar='FILE.png', help='u(t) of the three planners')

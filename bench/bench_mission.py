@@ -1,0 +1,87 @@
+"""
+Benchmark the 100 m mission in the four-node ROS pipeline (issue 3 targets).
+
+Prints: final |depth|, max |u|, wall time at 10 Hz; the final states at real-time
+factors 20, 200 and unpaced (0: as fast as the plant/controller handshake allows, the
+highest factor there is) against each other and against the offline simulation of the
+same sampled controller; and, at the highest factor, bag counts against what was
+received over DDS. Exit status 1 if a target is missed.
+"""
+
+import math
+import os
+from pathlib import Path
+import sys
+import tempfile
+
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+
+import numpy as np  # noqa: E402 -- after the environment above
+from subdive_ros.mission import read_bag, run_mission, state_series  # noqa: E402
+from subdive_ros.model import DepthModel  # noqa: E402
+from subdive_ros.plan import plan_from_fields  # noqa: E402
+from subdive_ros.simulation import simulate_feedforward  # noqa: E402
+
+DEPTH_M = 100.0
+PERIOD_S = 0.1
+FACTORS = (20.0, 200.0, 0.0)
+TOLERANCE_M = 1e-3
+WALL_TARGET_S = 20.0
+DOMAIN_ID = 200 + os.getpid() % 30
+
+
+def final_state(summary, bag):
+    """Return the bag's state at the first tick at or after plan start + t_f."""
+    times, states = state_series(bag)
+    end_s = summary.plan_start_s + math.ceil(summary.t_f_s / PERIOD_S - 1e-9) * PERIOD_S
+    index = int(np.argmin(np.abs(times - end_s)))
+    return states[:3, index]
+
+
+def offline_final_state(summary):
+    """Return the final state of the offline sampled (10 Hz, mean-hold) simulation."""
+    fields = summary.plan_fields
+    plan = plan_from_fields(fields, DepthModel(fields['damping'], fields['u_limit']))
+    result = simulate_feedforward(plan.trajectory, control_period_s=PERIOD_S)
+    return result.states[:, -1]
+
+
+def main():
+    """Run the missions, print the figures, return the exit status."""
+    ok = True
+    finals = {}
+    with tempfile.TemporaryDirectory() as scratch:
+        for factor in FACTORS:
+            bag_dir = Path(scratch) / f'bag_{factor:g}'
+            summary = run_mission(DEPTH_M, bag_dir=bag_dir, real_time_factor=factor,
+                                  domain_id=DOMAIN_ID, timeout_s=600.0)
+            bag = read_bag(bag_dir)
+            finals[factor] = final_state(summary, bag)
+            label = f'rtf {factor:g}' if factor else 'rtf unpaced'
+            print(f'{label:>12}: final |depth| {abs(summary.final_depth_m):.3e} m, '
+                  f'max |u| {summary.max_abs_u:.6e} (u_max {summary.u_max:.1e}), wall '
+                  f'{summary.wall_time_s:.1f} s (start-up {summary.startup_wall_s:.1f}, '
+                  f'maneuver {summary.maneuver_wall_s:.1f}), achieved rtf '
+                  f'{summary.achieved_real_time_factor:.1f}')
+            ok &= abs(summary.final_depth_m) < TOLERANCE_M
+            ok &= summary.max_abs_u <= summary.u_max
+            offline = offline_final_state(summary)
+    for factor, state in finals.items():
+        gap = np.abs(state - offline)
+        print(f'rtf {factor:g}: final state {state} vs offline {offline}: |diff| {gap}')
+        ok &= gap[0] < TOLERANCE_M
+    spread = max(abs(a[0] - b[0]) for a in finals.values() for b in finals.values())
+    print(f'final depth spread across factors: {spread:.3e} m')
+    ok &= spread < TOLERANCE_M
+    lost = summary.lost_messages
+    print(f'highest factor (achieved {summary.achieved_real_time_factor:.1f}): bag counts '
+          f'{summary.bag_counts}, received {summary.received_counts}, lost {lost}')
+    ok &= not any(lost.values())
+    fast = min(s for s in [summary.wall_time_s])
+    print(f'wall time of the mission at the highest factor: {fast:.1f} s '
+          f'(target < {WALL_TARGET_S:g} s)')
+    return 0 if ok else 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,611 @@
+"""
+The launch-free mission runner: four node processes, one surfacing maneuver, a summary.
+
+``run_mission`` starts ``plant``, ``controller``, ``planner`` and ``recorder`` as separate
+processes (``python -c 'from subdive_ros.<name>_node import main; ...' --ros-args
+--params-file config/subdive.yaml -p use_sim_time:=true``), DDS kept on loopback
+(``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) in a domain of its own. Its own node (a
+private context) waits on events, never on fixed sleeps: the planner and the plant
+matched on ``initial_depth``, the planner and controller on simulated time, the recorder
+``ready`` on ``/diagnostics``. It then publishes the initial depth, takes the plan, follows
+``state`` until simulated time passes ``plan start + t_f + settle_s``, stops the nodes
+(plant first, so the streams end; the recorder last, once its counts stop moving; SIGINT,
+then SIGTERM, then SIGKILL), reads the bag back and returns a ``MissionSummary``.
+
+Every process is stopped in every outcome (``try``/``finally``). The runner subscribes
+to every recorded topic with ``raw=True``: what it received over DDS after the recorder
+was ready must be, byte for byte, the tail of what the bag holds (``lost_messages``).
+"""
+
+from dataclasses import asdict, dataclass, field
+import math
+import os
+from pathlib import Path
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+
+from .arguments import (DEEPEST_OCEAN_M, depth_arg, domain_id_arg, positive_arg,
+                        real_time_factor_arg)
+from .fitted_laws import default_laws_path
+from .plan import METHODS
+
+CONFIG_FILE_NAME = 'subdive.yaml'
+NODES = ('plant', 'controller', 'planner', 'recorder')
+STOP_ORDER = ('plant', 'controller', 'planner', 'recorder')
+STREAM_TOPICS = ('depth', 'state', 'u_ref', 'reference')
+RECORDED_TOPICS = ('depth', 'state', 'u_ref', 'reference', 'plan', '/diagnostics')
+DEFAULT_REAL_TIME_FACTOR = 200.0
+DEFAULT_TIMEOUT_S = 300.0
+STARTUP_TIMEOUT_S = 90.0
+STOP_TIMEOUTS_S = (15.0, 5.0)
+QUEUE_DEPTH = 100000
+
+
+class MissionError(RuntimeError):
+    """The mission could not run to its end (a node died, an event never came)."""
+
+
+def config_file(name=CONFIG_FILE_NAME):
+    """
+    Return the path of ``config/<name>`` where the package's data files are installed.
+
+    The same lookup as ``fitted_laws.default_laws_path`` (ament index, source tree, pip
+    prefix): the YAML files are installed side by side.
+    """
+    path = default_laws_path().with_name(name)
+    if not path.is_file():
+        raise FileNotFoundError(f'{name} not found beside {default_laws_path()}')
+    return path
+
+
+def pick_domain_id():
+    """Return ``ROS_DOMAIN_ID`` if set, else one from the pid (runs side by side differ)."""
+    value = os.environ.get('ROS_DOMAIN_ID', '')
+    return int(value) if value.strip().isdigit() else 150 + os.getpid() % 80
+
+
+@dataclass
+class MissionSummary:
+    """
+    What one mission did, read back from the bag (times in simulated seconds).
+
+    ``surfacing_time_s`` is counted from the plan start until ``|depth| < 0.1 m`` for
+    good; ``final_*`` is the last state sample, at or after ``plan start + t_f + settle``;
+    ``max_abs_u`` is over every recorded ``u_ref``. ``bag_counts``: messages per topic in
+    the bag; ``received_counts``: what the runner received over DDS;
+    ``lost_messages``: messages the runner received after the recorder was ready that
+    the bag lacks (0 everywhere: nothing lost). ``achieved_real_time_factor``: simulated
+    over wall seconds during the maneuver.
+    """
+
+    depth_m: float
+    method: str
+    t_f_s: float
+    k_per_s: float
+    plan_start_s: float
+    surfacing_time_s: float
+    final_depth_m: float
+    final_velocity_mps: float
+    final_acceleration_mps2: float
+    max_abs_u: float
+    max_abs_u_received: float
+    u_max: float
+    real_time_factor: float
+    achieved_real_time_factor: float
+    wall_time_s: float
+    startup_wall_s: float
+    maneuver_wall_s: float
+    bag_counts: dict
+    received_counts: dict
+    lost_messages: dict
+    bag_path: str = ''
+    plot_path: str = ''
+    node_pids: dict = field(default_factory=dict)
+    plan_fields: dict = field(default_factory=dict, repr=False)
+    received: dict = field(default_factory=dict, repr=False)
+
+    def to_dict(self):
+        """Return the JSON-ready summary (without the raw messages)."""
+        data = asdict(self)
+        data.pop('received')
+        return _json_safe(data)
+
+    def report(self):
+        """Return the human-readable summary."""
+        counts = ', '.join(f'{t} {n}' for t, n in self.bag_counts.items())
+        lost = sum(self.lost_messages.values())
+        return '\n'.join([
+            f'mission from {self.depth_m:g} m: method {self.method}, t_f = {self.t_f_s:.3f} s,'
+            f' k = {self.k_per_s:.6g} 1/s',
+            f'surfaced (|depth| < 0.1 m) after {self.surfacing_time_s:.2f} s',
+            f'final depth {self.final_depth_m:+.3e} m, velocity {self.final_velocity_mps:+.3e}'
+            f' m/s, acceleration {self.final_acceleration_mps2:+.3e} m/s^2',
+            f'max |u_ref| {self.max_abs_u:.6e} m/s^3 (u_max {self.u_max:.6e})',
+            f'wall time {self.wall_time_s:.2f} s (start-up {self.startup_wall_s:.2f} s, '
+            f'maneuver {self.maneuver_wall_s:.2f} s), real-time factor {self.real_time_factor:g}'
+            f' (achieved {self.achieved_real_time_factor:.1f})',
+            f'bag {self.bag_path or "(temporary)"}: {counts}; lost messages: {lost}'])
+
+
+def _json_safe(value):
+    """Replace non-finite floats (NaN: not reached, no such field) by ``None``, recursively."""
+    if isinstance(value, dict):
+        return {key: _json_safe(item) for key, item in value.items()}
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def run_mission(depth_m=100.0, bag_dir=None, plot_path=None,
+                real_time_factor=DEFAULT_REAL_TIME_FACTOR, domain_id=None, method='fitted',
+                timeout_s=DEFAULT_TIMEOUT_S, settle_s=1.0, log_dir=None):
+    """
+    Fly one surfacing maneuver from ``depth_m`` [m] in the four-node pipeline.
+
+    ``bag_dir``: the bag directory to create (default: a temporary one, removed after);
+    ``plot_path``: a PNG of depth, velocity, acceleration and u against time, from the
+    bag; ``real_time_factor``: the plant's pacing (0: as fast as the handshake allows);
+    ``domain_id``: default ``pick_domain_id()``; ``timeout_s``: wall bound for the whole
+    run; ``log_dir``: where the nodes' output goes (default: temporary). Raises
+    ``MissionError`` if the mission does not complete; every process is stopped anyway.
+    """
+    _check_depth(depth_m)
+    if method not in METHODS:
+        raise ValueError(f'method must be one of {", ".join(METHODS)}, not {method!r}')
+    wall_start = time.monotonic()
+    domain_id = pick_domain_id() if domain_id is None else int(domain_id)
+    scratch = Path(tempfile.mkdtemp(prefix='subdive_mission_'))
+    bag_path = Path(bag_dir) if bag_dir is not None else scratch / 'bag'
+    if bag_path.exists():
+        raise ValueError(f'bag directory {bag_path} exists already')
+    log_path = Path(log_dir) if log_dir is not None else scratch / 'logs'
+    log_path.mkdir(parents=True, exist_ok=True)
+    params_file = write_params_file(scratch / 'mission.yaml', {
+        'plant': {'real_time_factor': float(real_time_factor),
+                  'initial_depth_m': float(depth_m)},
+        'planner': {'method': method},
+        'recorder': {'bag_path': str(bag_path), 'status_period_s': 0.2}})
+    processes = {}
+    try:
+        with _RunnerNode(domain_id) as runner:
+            for name in NODES:
+                processes[name] = _start_node(name, params_file, domain_id, log_path)
+            runner.processes = processes
+            outcome = runner.fly(depth_m, timeout_s, settle_s, wall_start)
+            _stop_all(processes, runner)
+        summary = _summarize(outcome, bag_path, depth_m, real_time_factor,
+                             time.monotonic() - wall_start)
+        summary.node_pids = {name: process.pid for name, process in processes.items()}
+        if bag_dir is not None:
+            summary.bag_path = str(bag_path)
+        if plot_path is not None:
+            plot_mission(bag_path, plot_path, summary)
+            summary.plot_path = str(plot_path)
+        return summary
+    except MissionError as error:
+        error.node_pids = {name: process.pid for name, process in processes.items()}
+        raise
+    finally:
+        _stop_all(processes)
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
+def _check_depth(depth_m):
+    """Raise ``ValueError`` unless ``0 < depth_m <= DEEPEST_OCEAN_M`` and finite."""
+    if not (isinstance(depth_m, (int, float)) and math.isfinite(depth_m)
+            and 0.0 < depth_m <= DEEPEST_OCEAN_M):
+        raise ValueError(f'depth must be a finite number in (0, {DEEPEST_OCEAN_M:g}] m, '
+                         f'not {depth_m!r}')
+
+
+def _node_environment(domain_id):
+    """Return the environment of a node process: DDS on loopback, the mission's domain."""
+    env = dict(os.environ)
+    env.update({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'ROS_DOMAIN_ID': str(domain_id),
+                'PYTHONUNBUFFERED': '1'})
+    return env
+
+
+def write_params_file(path, overrides):
+    """
+    Write ``config/subdive.yaml`` with ``{node: {parameter: value}}`` overrides to ``path``.
+
+    One file rather than ``--params-file`` plus ``-p``: rclpy (Jazzy) gives the file
+    precedence over ``-p``, so a ``-p`` for a parameter the file sets is silently lost.
+    """
+    import yaml
+    with open(config_file(), encoding='utf-8') as stream:
+        params = yaml.safe_load(stream)
+    for node, values in overrides.items():
+        params.setdefault(node, {}).setdefault('ros__parameters', {}).update(values)
+    params.setdefault('/**', {}).setdefault('ros__parameters', {})['use_sim_time'] = True
+    with open(path, 'w', encoding='utf-8') as stream:
+        yaml.safe_dump(params, stream, sort_keys=False)
+    return path
+
+
+def _start_node(name, params_file, domain_id, log_path):
+    """Start one node process with the mission's parameter file; return the ``Popen``."""
+    command = [sys.executable, '-c',
+               f'import sys; from subdive_ros.{name}_node import main; sys.exit(main())',
+               '--ros-args', '--params-file', str(params_file), '-p', 'use_sim_time:=true']
+    log = open(log_path / f'{name}.log', 'w', encoding='utf-8')
+    try:
+        process = subprocess.Popen(command, env=_node_environment(domain_id), stdout=log,
+                                   stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+    finally:
+        log.close()
+    process.log_path = log_path / f'{name}.log'
+    return process
+
+
+def _stop_all(processes, runner=None):
+    """
+    Stop the processes in ``STOP_ORDER``: SIGINT, then SIGTERM, then SIGKILL.
+
+    With ``runner``, the recorder is stopped only once its counts have stopped moving
+    (everything published is written) and every other node has exited.
+    """
+    for name in STOP_ORDER:
+        process = processes.get(name)
+        if process is None:
+            continue
+        if name == 'recorder' and runner is not None:
+            runner.wait_recorder_drained()
+        _stop(process)
+
+
+def _stop(process):
+    """Stop one process, escalating; return its exit status."""
+    for signum, timeout_s in zip((signal.SIGINT, signal.SIGTERM), STOP_TIMEOUTS_S):
+        if process.poll() is not None:
+            return process.returncode
+        process.send_signal(signum)
+        try:
+            return process.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            pass
+    process.kill()
+    return process.wait()
+
+
+def _log_tail(process, lines=15):
+    """Return the last lines of a node's output."""
+    try:
+        text = Path(process.log_path).read_text(encoding='utf-8', errors='replace')
+    except OSError:
+        return ''
+    return '\n'.join(text.splitlines()[-lines:])
+
+
+class _RunnerNode:
+    """The runner's own rclpy node in a private context, spun in a thread."""
+
+    def __init__(self, domain_id):
+        self.domain_id = domain_id
+        self.processes = {}
+        self._condition = threading.Condition()
+        self.raw = {topic: [] for topic in RECORDED_TOPICS}
+        self.statuses = {}
+        self.plan = None
+        self.last_state_ns = None
+        self.recorder_counts = []
+        self._matched = 0
+
+    def __enter__(self):
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
+        saved = os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE')
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+        try:
+            self.context = rclpy.Context()
+            rclpy.init(context=self.context, domain_id=self.domain_id,
+                       signal_handler_options=SignalHandlerOptions.NO)
+        finally:
+            if saved is None:
+                os.environ.pop('ROS_AUTOMATIC_DISCOVERY_RANGE')
+            else:
+                os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = saved
+        try:
+            self.node = rclpy.create_node('mission_runner', context=self.context)
+            self._create_endpoints()
+            self.executor = SingleThreadedExecutor(context=self.context)
+            self.executor.add_node(self.node)
+            self._thread = threading.Thread(target=self._spin, daemon=True,
+                                            name='mission_runner')
+            self._thread.start()
+        except BaseException:
+            rclpy.try_shutdown(context=self.context)
+            raise
+        return self
+
+    def __exit__(self, *exc_info):
+        import rclpy
+        self.executor.shutdown(timeout_sec=5.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+        self._thread.join(timeout=5.0)
+
+    def _spin(self):
+        from rclpy.executors import ExternalShutdownException
+        try:
+            self.executor.spin()
+        except ExternalShutdownException:
+            pass
+
+    def _create_endpoints(self):
+        from rclpy.event_handler import PublisherEventCallbacks
+        from rclpy.qos import HistoryPolicy, QoSProfile
+        from std_msgs.msg import Float64
+
+        from . import interfaces as ifc
+        from .recorder_node import message_class
+        types = {'depth': 'std_msgs/msg/Float64', 'u_ref': 'std_msgs/msg/Float64',
+                 'state': 'trajectory_msgs/msg/JointTrajectory',
+                 'reference': 'trajectory_msgs/msg/JointTrajectory',
+                 'plan': 'sensor_msgs/msg/JointState',
+                 '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray'}
+        self.types = {topic: message_class(name) for topic, name in types.items()}
+        for topic in RECORDED_TOPICS:
+            base = ifc.LATCHED_QOS if topic == 'plan' else ifc.STREAM_QOS
+            qos = QoSProfile(depth=QUEUE_DEPTH, history=HistoryPolicy.KEEP_LAST,
+                             reliability=base.reliability, durability=base.durability)
+            self.node.create_subscription(self.types[topic], topic, self._on_raw(topic), qos,
+                                          raw=True)
+        self.initial_depth_pub = self.node.create_publisher(
+            Float64, ifc.INITIAL_DEPTH_TOPIC, ifc.COMMAND_QOS,
+            event_callbacks=PublisherEventCallbacks(matched=self._on_matched))
+
+    def _on_matched(self, info):
+        with self._condition:
+            self._matched = info.current_count
+            self._condition.notify_all()
+
+    def _on_raw(self, topic):
+        from rclpy.serialization import deserialize_message
+
+        from .interfaces import msg_to_plan_fields, stamp_to_ns
+        msg_type = self.types[topic]
+
+        def on_message(data):
+            with self._condition:
+                self.raw[topic].append(bytes(data))
+                if topic == 'state':
+                    self.last_state_ns = stamp_to_ns(
+                        deserialize_message(data, msg_type).header.stamp)
+                elif topic == 'plan':
+                    self.plan = msg_to_plan_fields(deserialize_message(data, msg_type))
+                elif topic == '/diagnostics':
+                    msg = deserialize_message(data, msg_type)
+                    for status in msg.status:
+                        values = {kv.key: kv.value for kv in status.values}
+                        self.statuses[status.name] = (stamp_to_ns(msg.header.stamp), values)
+                        if status.name == 'recorder':
+                            self.recorder_counts.append(
+                                {t: v for t, v in values.items()
+                                 if t.startswith('/') and t != '/diagnostics'})
+                self._condition.notify_all()
+        return on_message
+
+    def _wait(self, what, predicate, deadline):
+        """Wait until ``predicate()`` (under the lock) or raise; fail fast if a node dies."""
+        with self._condition:
+            while not predicate():
+                for name, process in self.processes.items():
+                    if process.poll() is not None:
+                        raise MissionError(f'{name} exited ({process.returncode}) while '
+                                           f'waiting for {what}:\n{_log_tail(process)}')
+                remaining = deadline - time.monotonic()
+                if remaining <= 0.0:
+                    raise MissionError(f'timed out waiting for {what}')
+                self._condition.wait(min(remaining, 0.5))
+
+    def _subscribers_of(self, topic):
+        return {info.node_name for info in self.node.get_subscriptions_info_by_topic(topic)}
+
+    def fly(self, depth_m, timeout_s, settle_s, wall_start):
+        """Wait for the nodes, publish the initial depth, follow the maneuver to its end."""
+        from std_msgs.msg import Float64
+        startup = min(wall_start + STARTUP_TIMEOUT_S, wall_start + timeout_s)
+        deadline = wall_start + timeout_s
+
+        def clocked(name):
+            return self.statuses.get(name, (0, {}))[0] > 0
+
+        self._wait('planner and plant on initial_depth', lambda: self._matched >= 2 and {
+            'planner', 'plant'} <= self._subscribers_of('initial_depth'), startup)
+        self._wait('planner and controller on simulated time',
+                   lambda: clocked('planner') and clocked('controller'), startup)
+        self._wait('recorder ready', lambda: self.statuses.get(
+            'recorder', (0, {}))[1].get('ready') == 'true', startup)
+        with self._condition:
+            self.ready_index = {topic: len(msgs) for topic, msgs in self.raw.items()}
+        self.initial_depth_pub.publish(Float64(data=float(depth_m)))
+        self._wait('the plan', lambda: self.plan is not None, startup)
+        startup_wall = time.monotonic() - wall_start
+        fields, start_ns = self.plan
+        if not math.isclose(fields.get('start_depth', math.nan), depth_m, rel_tol=1e-12):
+            raise MissionError(f'the plan starts at {fields.get("start_depth")} m, '
+                               f'not {depth_m} m')
+        end_ns = start_ns + round((fields['t_f'] + settle_s) * 1e9)
+        self._wait('the state at plan start', lambda: (self.last_state_ns or 0) >= start_ns,
+                   deadline)
+        maneuver_wall = time.monotonic()
+        self._wait('the end of the maneuver', lambda: self.last_state_ns >= end_ns, deadline)
+        maneuver_wall = time.monotonic() - maneuver_wall
+        return {'fields': fields, 'start_ns': start_ns, 'end_ns': end_ns,
+                'maneuver_wall_s': maneuver_wall, 'startup_wall_s': startup_wall,
+                'runner': self}
+
+    def wait_recorder_drained(self, timeout_s=30.0):
+        """Wait (bounded) until two recorder reports in a row show the same counts."""
+        deadline = time.monotonic() + timeout_s
+        with self._condition:
+            seen = len(self.recorder_counts)
+        try:
+            self._wait_quiet(lambda: len(self.recorder_counts) >= seen + 2
+                             and self.recorder_counts[-1] == self.recorder_counts[-2],
+                             deadline)
+        except MissionError:
+            pass  # the bag is still closed cleanly; the count check reports any loss
+
+    def _wait_quiet(self, predicate, deadline):
+        with self._condition:
+            while not predicate():
+                remaining = deadline - time.monotonic()
+                if remaining <= 0.0 or self.processes['recorder'].poll() is not None:
+                    raise MissionError('recorder did not settle')
+                self._condition.wait(min(remaining, 0.5))
+
+
+def read_bag(bag_path):
+    """Return ``{topic: [(bag timestamp ns, raw bytes, message)]}`` read with rosbags."""
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import get_typestore, Stores
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    topics = {}
+    with Reader(bag_path) as reader:
+        for connection, timestamp, raw in reader.messages():
+            message = typestore.deserialize_cdr(raw, connection.msgtype)
+            topics.setdefault(connection.topic, []).append((timestamp, bytes(raw), message))
+    return topics
+
+
+def _suffix_loss(received, recorded):
+    """Return how many of ``received`` (in order) are not the tail of ``recorded``."""
+    common = 0
+    while (common < len(received) and common < len(recorded)
+           and received[-1 - common] == recorded[-1 - common]):
+        common += 1
+    return len(received) - common
+
+
+def _summarize(outcome, bag_path, depth_m, real_time_factor, wall_time_s):
+    """Build the ``MissionSummary`` from the runner's view and the bag read back."""
+    import numpy as np
+
+    from .simulation import reach_time_s
+    runner, fields, start_ns = outcome['runner'], outcome['fields'], outcome['start_ns']
+    bag = read_bag(bag_path)
+
+    def topic_of(name):
+        return name if name.startswith('/') else f'/{name}'
+
+    lost = {name: _suffix_loss(runner.raw[name][runner.ready_index[name]:],
+                               [raw for _, raw, _ in bag.get(topic_of(name), [])])
+            for name in STREAM_TOPICS + ('plan',)}
+    times, states = state_series(bag)
+    window = times >= start_ns * 1e-9
+    last = np.flatnonzero(times <= outcome['end_ns'] * 1e-9 + 1e-9)[-1]
+    u_values = [m.data for _, _, m in bag.get('/u_ref', [])]
+    from rclpy.serialization import deserialize_message
+    received_u = [deserialize_message(raw, runner.types['u_ref']).data
+                  for raw in runner.raw['u_ref']]
+    return MissionSummary(
+        depth_m=float(depth_m), method=METHODS[int(fields['method'])], t_f_s=fields['t_f'],
+        k_per_s=fields.get('k', math.nan), plan_start_s=start_ns * 1e-9,
+        surfacing_time_s=reach_time_s(times[window] - start_ns * 1e-9, states[0, window]),
+        final_depth_m=float(states[0, last]), final_velocity_mps=float(states[1, last]),
+        final_acceleration_mps2=float(states[2, last]),
+        max_abs_u=float(np.max(np.abs(u_values))) if u_values else math.nan,
+        max_abs_u_received=float(np.max(np.abs(received_u))) if received_u else math.nan,
+        u_max=fields.get('u_limit', math.nan), real_time_factor=float(real_time_factor),
+        achieved_real_time_factor=(outcome['end_ns'] - start_ns) * 1e-9 / max(
+            outcome['maneuver_wall_s'], 1e-9),
+        wall_time_s=wall_time_s, startup_wall_s=outcome['startup_wall_s'],
+        maneuver_wall_s=outcome['maneuver_wall_s'], bag_counts={t: len(m) for t, m in bag.items()},
+        received_counts={topic_of(t): len(m) for t, m in runner.raw.items()},
+        lost_messages={topic_of(t): n for t, n in lost.items()}, plan_fields=dict(fields),
+        received={t: list(m) for t, m in runner.raw.items()})
+
+
+def state_series(bag):
+    """Return state times ``(n,)`` [s, simulated] and states ``(4, n)`` (with u) from a bag."""
+    import numpy as np
+    samples = [(m.header.stamp.sec + m.header.stamp.nanosec * 1e-9, *m.points[0].positions,
+                *m.points[0].velocities, *m.points[0].accelerations, *m.points[0].effort)
+               for _, _, m in bag.get('/state', [])]
+    array = np.array(samples, dtype=float).reshape(-1, 5).T
+    return array[0], array[1:]
+
+
+def plot_mission(bag_path, plot_path, summary):
+    """Plot depth, velocity, acceleration and u against time since the plan start."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    import numpy as np
+    bag = read_bag(bag_path)
+    times, states = state_series(bag)
+    t0 = summary.plan_start_s
+    keep = (times >= t0 - 5.0) & (times <= t0 + summary.t_f_s + 5.0)
+    u_times = np.array([ts * 1e-9 for ts, _, _ in bag.get('/u_ref', [])])
+    u_values = np.array([m.data for _, _, m in bag.get('/u_ref', [])])
+    u_keep = (u_times >= t0 - 5.0) & (u_times <= t0 + summary.t_f_s + 5.0)
+    figure, axes = plt.subplots(4, 1, sharex=True, figsize=(8, 9))
+    labels = ('depth [m]', 'velocity [m/s]', 'acceleration [m/s$^2$]')
+    for axis, signal_values, label in zip(axes, states, labels):
+        axis.plot(times[keep] - t0, signal_values[keep])
+        axis.set_ylabel(label)
+        axis.grid(True)
+    axes[3].step(u_times[u_keep] - t0, u_values[u_keep], where='post', label='u_ref (bag)')
+    axes[3].step(times[keep] - t0, states[3, keep], where='pre', label='u applied (state)',
+                 alpha=0.6)
+    axes[3].axhline(summary.u_max, color='k', linestyle=':', linewidth=0.8)
+    axes[3].axhline(-summary.u_max, color='k', linestyle=':', linewidth=0.8)
+    axes[3].set_ylabel('u [m/s$^3$]')
+    axes[3].set_xlabel('time since plan start [s, simulated]')
+    axes[3].legend(loc='best')
+    axes[3].grid(True)
+    axes[0].set_title(f'{summary.depth_m:g} m mission: t_f = {summary.t_f_s:.1f} s, '
+                      f'{summary.method}')
+    figure.tight_layout()
+    figure.savefig(plot_path, dpi=100)
+    plt.close(figure)
+
+
+def add_mission_arguments(parser):
+    """Add the ``subdive mission`` options to ``parser`` and set its handler."""
+    parser.add_argument('--depth', type=depth_arg, default=100.0,
+                        help='start depth [m, positive down], (0, 11000] (default 100)')
+    parser.add_argument('--json', action='store_true', help='print one JSON object')
+    parser.add_argument('--bag', metavar='DIR', default=None,
+                        help='keep the rosbag2 (MCAP) bag in DIR (must not exist)')
+    parser.add_argument('--plot', metavar='FILE.png', default=None,
+                        help='plot depth, velocity, acceleration and u from the bag')
+    parser.add_argument('--rtf', type=real_time_factor_arg,
+                        default=DEFAULT_REAL_TIME_FACTOR,
+                        help='real-time factor of the simulated plant (0: unpaced; '
+                        f'default {DEFAULT_REAL_TIME_FACTOR:g})')
+    parser.add_argument('--method', choices=METHODS, default='fitted',
+                        help='planning method (default fitted)')
+    parser.add_argument('--domain-id', type=domain_id_arg, default=None,
+                        help='ROS_DOMAIN_ID of the mission (default: $ROS_DOMAIN_ID, else '
+                        'one from the pid)')
+    parser.add_argument('--timeout', type=positive_arg, default=DEFAULT_TIMEOUT_S,
+                        help=f'wall-time bound [s] (default {DEFAULT_TIMEOUT_S:g})')
+    parser.set_defaults(handler=mission_command)
+    return parser
+
+
+def mission_command(args):
+    """Run ``subdive mission``: print the summary (or JSON); return the exit status."""
+    import json
+    try:
+        summary = run_mission(args.depth, bag_dir=args.bag, plot_path=args.plot,
+                              real_time_factor=args.rtf, domain_id=args.domain_id,
+                              method=args.method, timeout_s=args.timeout)
+    except MissionError as error:
+        print(f'subdive mission: failed: {error}', file=sys.stderr)
+        return 1
+    except (ValueError, OSError) as error:
+        print(f'subdive mission: error: {error}', file=sys.stderr)
+        return 2
+    print(json.dumps(summary.to_dict()) if args.json else summary.report())
+    return 0

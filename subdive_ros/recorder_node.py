@@ -1,0 +1,286 @@
+"""
+Record chosen topics to a rosbag2 bag (MCAP or sqlite3) with the ``rosbags`` library.
+
+The node subscribes with ``raw=True`` and stores the serialized CDR bytes unchanged, so
+``ros2 bag info`` / ``ros2 bag play`` on a full Jazzy install read the bag: each
+connection carries the type name (``std_msgs/msg/Float64``), the message definition and
+the RIHS01 type hash of the rosbags Jazzy typestore, and the QoS the publishers offered
+(``ros2 bag play`` republishes with it, so a latched plan stays latched).
+
+- Topic names are resolved against the node namespace (``depth`` under ``/sub1`` is
+  ``/sub1/depth``). A topic is subscribed once a publisher of it appears in the graph
+  (polled on a steady-clock timer, so discovery does not wait for ``/clock``); its type
+  comes from that publisher.
+- QoS adapts to the publishers, as ``ros2 bag record`` does: reliable if they all are,
+  transient local if they all are (so a ``plan`` published before the recorder
+  subscribed is still recorded), with a deep queue (``queue_depth``) so that a burst at a
+  high real-time factor loses nothing.
+- Timestamps: the node clock at reception, i.e. simulated time under ``use_sim_time``
+  (what ``ros2 bag record --use-sim-time`` does) and wall time otherwise.
+- Health on ``/diagnostics``: status ``recorder``, with the bag path, the count per
+  topic and ``ready = true`` once every topic is subscribed and matched to a publisher.
+- SIGINT / SIGTERM close the bag (``metadata.yaml`` written), so it is always readable.
+"""
+
+from concurrent.futures import Future
+from datetime import datetime
+import importlib
+from pathlib import Path
+import queue
+import sys
+import threading
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+import rclpy
+from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import InvalidTopicNameException, ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
+                                QosReliability, QosTime)
+from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
+from rosbags.typesys import get_typestore, Stores
+
+from .interfaces import (DEPTH_TOPIC, DIAGNOSTICS_TOPIC, PLAN_TOPIC, REFERENCE_TOPIC,
+                         STATE_TOPIC, U_REF_TOPIC)
+
+DEFAULT_TOPICS = [DEPTH_TOPIC, STATE_TOPIC, U_REF_TOPIC, REFERENCE_TOPIC, PLAN_TOPIC,
+                  DIAGNOSTICS_TOPIC]
+STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
+STATUS_NAME = 'recorder'
+DIAGNOSTICS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.VOLATILE,
+                             history=HistoryPolicy.KEEP_LAST)
+
+
+def message_class(type_name):
+    """Import the Python class of ``pkg/msg/Name`` (what ``rosidl_runtime_py`` would do)."""
+    package, kind, name = type_name.split('/')
+    return getattr(importlib.import_module(f'{package}.{kind}'), name)
+
+
+def bag_qos(profile):
+    """Convert an rclpy ``QoSProfile`` (as a publisher offers it) to a rosbags ``Qos``."""
+    def duration(value):
+        sec, nsec = divmod(int(value.nanoseconds), 1_000_000_000)
+        return QosTime(sec, nsec)
+
+    return Qos(QosHistory(int(profile.history)), int(profile.depth),
+               QosReliability(int(profile.reliability)),
+               QosDurability(int(profile.durability)), duration(profile.deadline),
+               duration(profile.lifespan), QosLiveliness(int(profile.liveliness)),
+               duration(profile.liveliness_lease_duration),
+               bool(profile.avoid_ros_namespace_conventions))
+
+
+def subscription_qos(offered, queue_depth):
+    """Return the QoS that matches every offered profile, with a queue of ``queue_depth``."""
+    reliable = all(p.reliability == ReliabilityPolicy.RELIABLE for p in offered)
+    latched = all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in offered)
+    return QoSProfile(
+        depth=queue_depth, history=HistoryPolicy.KEEP_LAST,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+
+class BagWriterThread:
+    """
+    Own a rosbags ``Writer`` in a thread of its own; take writes through a queue.
+
+    One thread opens, writes and closes the bag (sqlite3 connections may not change
+    threads), and the executor never waits on the disk.
+    """
+
+    def __init__(self, path, storage_plugin):
+        self._queue = queue.SimpleQueue()
+        opened = Future()
+        self._thread = threading.Thread(target=self._run, args=(path, storage_plugin, opened),
+                                        name='bag-writer', daemon=True)
+        self._thread.start()
+        opened.result()
+
+    def _run(self, path, storage_plugin, opened):
+        try:
+            writer = Writer(path, version=9, storage_plugin=storage_plugin)
+            writer.open()
+        except Exception as error:  # noqa: B902 -- handed to the constructor's caller
+            opened.set_exception(error)
+            return
+        opened.set_result(None)
+        try:
+            while (item := self._queue.get()) is not None:
+                if len(item) == 3:
+                    writer.write(*item)
+                else:
+                    call, result = item
+                    try:
+                        result.set_result(call(writer))
+                    except Exception as error:  # noqa: B902 -- handed to the caller
+                        result.set_exception(error)
+        finally:
+            writer.close()
+
+    def add_connection(self, *args, **kwargs):
+        """Add a connection (``Writer.add_connection``) and return it."""
+        result = Future()
+        self._queue.put((lambda writer: writer.add_connection(*args, **kwargs), result))
+        return result.result()
+
+    def write(self, connection, timestamp_ns, data):
+        """Queue one serialized message (a 3-tuple; a call is a 2-tuple)."""
+        self._queue.put((connection, timestamp_ns, data))
+
+    def close(self):
+        """Write what is queued, close the bag and wait for it."""
+        self._queue.put(None)
+        self._thread.join()
+
+
+class RecorderNode(Node):
+    """Subscribe to the chosen topics as they appear and write every message to a bag."""
+
+    def __init__(self, **kwargs):
+        super().__init__('recorder', **kwargs)
+        topics = self.declare_parameter('topics', DEFAULT_TOPICS, ParameterDescriptor(
+            description='topics to record; relative names resolve against the namespace',
+            read_only=True)).value
+        bag_path = self.declare_parameter('bag_path', '', ParameterDescriptor(
+            description="bag directory to create (must not exist); '' = "
+            'subdive_<YYYYmmdd_HHMMSS> in the working directory', read_only=True)).value
+        storage = self.declare_parameter('storage', 'mcap', ParameterDescriptor(
+            description="storage plugin: 'mcap' or 'sqlite3'", read_only=True)).value
+        self._queue_depth = self.declare_parameter('queue_depth', 1000, ParameterDescriptor(
+            description='subscription queue per topic [messages]', read_only=True,
+            integer_range=[IntegerRange(from_value=1, to_value=100000, step=1)])).value
+        period_s = self.declare_parameter('discovery_period_s', 0.1, ParameterDescriptor(
+            description='graph polling period until every topic is found [s, wall]',
+            read_only=True,
+            floating_point_range=[FloatingPointRange(from_value=0.01, to_value=10.0)])).value
+        status_period_s = self.declare_parameter('status_period_s', 1.0, ParameterDescriptor(
+            description='period of the /diagnostics status [s, wall]', read_only=True,
+            floating_point_range=[FloatingPointRange(from_value=0.05, to_value=60.0)])).value
+        if storage not in STORAGES:
+            raise ValueError(f"storage must be one of {', '.join(STORAGES)}, not {storage!r}")
+        if not topics or any(not t for t in topics):
+            raise ValueError('topics must be a non-empty list of topic names')
+        self.bag_path = Path(bag_path or datetime.now().strftime('subdive_%Y%m%d_%H%M%S'))
+        names = [self.resolve_topic_name(t) for t in topics]
+        self._typestore = get_typestore(Stores.ROS2_JAZZY)
+        self._waiting = list(dict.fromkeys(names))
+        self._unsupported = set()
+        self.counts = dict.fromkeys(self._waiting, 0)
+        self._recorded = {}
+        self._writer = BagWriterThread(self.bag_path, STORAGES[storage])
+        try:
+            steady = Clock(clock_type=ClockType.STEADY_TIME)
+            self._discovery_timer = self.create_timer(period_s, self._discover, clock=steady)
+            self._diagnostics = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC,
+                                                      DIAGNOSTICS_QOS)
+            self.create_timer(status_period_s, self._publish_status, clock=steady)
+            self._discover()
+            self.get_logger().info(f'recording {", ".join(self.counts)} to '
+                                   f'{self.bag_path} ({storage})')
+        except BaseException:  # Ctrl-C while starting included: leave a readable bag
+            self.close()
+            raise
+
+    def _discover(self):
+        """Subscribe to every pending topic that now has a publisher."""
+        for topic in list(self._waiting):
+            offered = self.get_publishers_info_by_topic(topic)
+            if not offered:
+                continue
+            type_name = offered[0].topic_type
+            if type_name not in self._typestore.types:
+                if topic not in self._unsupported:
+                    self._unsupported.add(topic)
+                    self.get_logger().error(f'{topic}: type {type_name} unknown to the '
+                                            'rosbags Jazzy typestore, not recorded')
+                continue
+            offered = [info for info in offered if info.topic_type == type_name]
+            connection = self._writer.add_connection(
+                topic, type_name, typestore=self._typestore,
+                offered_qos_profiles=[bag_qos(info.qos_profile) for info in offered])
+            self._recorded[topic] = self.create_subscription(
+                message_class(type_name), topic, self._writer_callback(topic, connection),
+                subscription_qos([info.qos_profile for info in offered], self._queue_depth),
+                raw=True)
+            self._waiting.remove(topic)
+            self.get_logger().info(f'{topic}: subscribed ({type_name})')
+            self._publish_status()
+        if not self._waiting:
+            self._discovery_timer.cancel()
+
+    def _writer_callback(self, topic, connection):
+        def record(data):
+            if self._writer is not None:
+                self._writer.write(connection, self.get_clock().now().nanoseconds, data)
+                self.counts[topic] += 1
+        return record
+
+    @property
+    def ready(self):
+        """Tell whether every topic is subscribed and matched to at least one publisher."""
+        return not self._waiting and all(
+            s.get_publisher_count() > 0 for s in self._recorded.values())
+
+    def _publish_status(self):
+        status = DiagnosticStatus(name=STATUS_NAME, hardware_id=self.get_fully_qualified_name())
+        status.level = DiagnosticStatus.OK if self.ready else DiagnosticStatus.WARN
+        status.message = (f'recording {len(self._recorded)}/{len(self.counts)} topics'
+                          + (f', waiting for {", ".join(self._waiting)}'
+                             if self._waiting else ''))
+        status.values = [KeyValue(key='bag', value=str(self.bag_path)),
+                         KeyValue(key='ready', value=str(self.ready).lower())]
+        status.values += [KeyValue(key=topic, value=str(count))
+                          for topic, count in self.counts.items()]
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self._diagnostics.publish(msg)
+
+    def close(self):
+        """Close the bag (writes ``metadata.yaml``); idempotent."""
+        if self._writer is not None:
+            writer, self._writer = self._writer, None
+            writer.close()
+            text = f'closed {self.bag_path}: ' + ', '.join(
+                f'{t} {c}' for t, c in self.counts.items())
+            if self.context.ok():
+                self.get_logger().info(text)
+            else:  # after a signal: rosout is gone, the console is not
+                print(f'[recorder] {text}', file=sys.stderr)
+
+    def destroy_node(self):
+        """Close the bag, then destroy the node."""
+        self.close()
+        super().destroy_node()
+
+
+def main(args=None):
+    """Run the recorder until Ctrl-C or SIGTERM, then close the bag; return the exit status."""
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.ALL)
+    node = None
+    try:
+        node = RecorderNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ParameterException, InvalidTopicNameException, ValueError, OSError,
+            WriterError) as error:
+        print(f'recorder: cannot start: {error}', file=sys.stderr)
+        return 1
+    except Exception:  # a call that ran into the shutdown a signal started
+        if rclpy.ok():
+            raise
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,104 @@
+"""
+The launch-free multi-node test: four node processes, one mission, checked over DDS.
+
+``run_mission`` starts plant, controller, planner and recorder as separate processes;
+its own node is the test-side subscriber: everything asserted on ``received`` came over
+DDS. DDS stays on loopback, in a domain of this test's own.
+"""
+
+import math
+import os
+
+from mission_helpers import domain_id_for
+import numpy as np
+import pytest
+from rclpy.serialization import deserialize_message
+from std_msgs.msg import Float64
+from subdive_ros.mission import MissionError, read_bag, run_mission, state_series
+from trajectory_msgs.msg import JointTrajectory
+
+pytestmark = pytest.mark.ros
+STEP_S = 0.1
+
+
+def assert_gone(pids):
+    """Assert that none of ``pids`` is a live process."""
+    for name, pid in pids.items():
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
+            pytest.fail(f'{name} (pid {pid}) is still running')
+
+
+@pytest.fixture(scope='module')
+def mission(tmp_path_factory):
+    """Fly the 100 m mission once for the whole module; keep its bag."""
+    bag = tmp_path_factory.mktemp('mission') / 'bag'
+    summary = run_mission(100.0, bag_dir=bag, real_time_factor=0.0,
+                          domain_id=domain_id_for('test_mission'), timeout_s=600.0)
+    return summary, read_bag(bag)
+
+
+def test_reaches_the_surface_within_a_millimetre(mission):
+    summary, _ = mission
+    assert abs(summary.final_depth_m) < 1e-3
+    assert abs(summary.final_velocity_mps) < 1e-5
+    assert summary.method == 'fitted'
+    assert 0.0 < summary.surfacing_time_s <= summary.t_f_s
+
+
+def test_received_states_reach_the_surface(mission):
+    summary, _ = mission
+    states = [deserialize_message(raw, JointTrajectory) for raw in summary.received['state']]
+    end_s = summary.plan_start_s + summary.t_f_s
+    last = [s for s in states if s.header.stamp.sec + s.header.stamp.nanosec * 1e-9 >= end_s]
+    assert last, 'no state received after the maneuver'
+    assert abs(last[-1].points[0].positions[0]) < 1e-3
+
+
+def test_u_ref_never_exceeds_u_max_in_any_received_sample(mission):
+    summary, _ = mission
+    u = np.array([deserialize_message(raw, Float64).data for raw in summary.received['u_ref']])
+    assert u.size > summary.t_f_s / STEP_S
+    assert np.all(np.abs(u) <= summary.u_max)
+    assert np.max(np.abs(u)) > 0.99 * summary.u_max  # the maneuver does use the limit
+
+
+def test_bag_holds_every_message_received_after_the_recorder_was_ready(mission):
+    summary, bag = mission
+    assert set(bag) == {'/depth', '/state', '/u_ref', '/reference', '/plan', '/diagnostics'}
+    assert summary.lost_messages == {'/depth': 0, '/state': 0, '/u_ref': 0, '/reference': 0,
+                                     '/plan': 0}
+    assert summary.bag_counts['/plan'] == 1
+    assert summary.bag_counts['/reference'] == summary.received_counts['/reference']
+
+
+def test_bag_states_cover_every_tick_of_the_maneuver(mission):
+    summary, bag = mission
+    times, _ = state_series(bag)
+    ticks = np.round(times / STEP_S).astype(int)
+    start = math.ceil(summary.plan_start_s / STEP_S - 1e-6)
+    end = math.floor((summary.plan_start_s + summary.t_f_s) / STEP_S)
+    assert ticks[0] <= start and ticks[-1] >= end
+    window = ticks[(ticks >= start) & (ticks <= end)]
+    assert np.all(np.diff(window) == 1), 'a state tick is missing or repeated in the bag'
+    assert window.size == end - start + 1
+
+
+def test_every_node_process_is_stopped(mission):
+    summary, _ = mission
+    assert set(summary.node_pids) == {'plant', 'controller', 'planner', 'recorder'}
+    assert_gone(summary.node_pids)
+
+
+def test_every_node_process_is_stopped_when_the_mission_fails(tmp_path):
+    with pytest.raises(MissionError) as failure:
+        run_mission(100.0, bag_dir=tmp_path / 'bag', real_time_factor=0.0,
+                    domain_id=domain_id_for('test_mission_fails'), timeout_s=2.0)
+    assert set(failure.value.node_pids) == {'plant', 'controller', 'planner', 'recorder'}
+    assert_gone(failure.value.node_pids)
+
+
+@pytest.mark.parametrize('depth', [0.0, -5.0, math.nan, math.inf, 11000.5])
+def test_refuses_a_bad_depth_before_starting_anything(depth):
+    with pytest.raises(ValueError, match='depth'):
+        run_mission(depth)
