@@ -12,7 +12,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 
 
@@ -62,29 +62,36 @@ class ChangeChecks:
         return SetParametersResult(successful=True)
 
 
-def run_node(node_class, args=None):
+def run_node(node_class, args=None, startup_errors=()):
     """
     Run one node until Ctrl-C or SIGTERM, then shut down cleanly (the Jazzy ``main()``).
 
     rclpy's signal handlers (SIGINT and SIGTERM, installed by ``rclpy.init``) shut the
     context down, which ends the spin with ``ExternalShutdownException``: both signals
-    take the same clean path, without a traceback. A node that cannot start (a bad
-    parameter in a params file) exits with status 1 and one line of error.
+    take the same clean path, without a traceback. The executor is made before the node,
+    first thing after ``init``: a signal that lands while rclpy would otherwise be making
+    it inside ``spin`` leaves a half-built executor whose finalizer prints a traceback.
+    A node that cannot start (a bad parameter in a params file, or one of
+    ``startup_errors``) exits with status 1 and one line of error. Returns the exit status.
     """
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.ALL)
+    node = None
     try:
+        executor = SingleThreadedExecutor()
         node = node_class()
-    except (ParameterException, ValueError, OSError) as error:
-        print(f'{node_class.__name__}: cannot start: {error}', file=sys.stderr)
-        rclpy.try_shutdown()
-        sys.exit(1)
-    try:
-        rclpy.spin(node)
+        executor.add_node(node)
+        executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except (ParameterException, ValueError, OSError, *startup_errors) as error:
+        if rclpy.ok():
+            print(f'{node_class.__name__}: cannot start: {error}', file=sys.stderr)
+            return 1
     except Exception:  # a callback that ran into the shutdown a signal started
-        if node.context.ok():
+        if rclpy.ok():
             raise
     finally:
-        node.destroy_node()
+        if node is not None:
+            node.destroy_node()
         rclpy.try_shutdown()
+    return 0

@@ -31,29 +31,23 @@ import sys
 import threading
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-import rclpy
 from rclpy.clock import Clock, ClockType
-from rclpy.exceptions import InvalidTopicNameException, ParameterException
-from rclpy.executors import ExternalShutdownException
+from rclpy.exceptions import InvalidTopicNameException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
                                 QosReliability, QosTime)
 from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 from rosbags.typesys import get_typestore, Stores
 
-from .interfaces import (DEPTH_TOPIC, DIAGNOSTICS_TOPIC, PLAN_TOPIC, REFERENCE_TOPIC,
-                         STATE_TOPIC, U_REF_TOPIC)
+from .interfaces import (DEPTH_TOPIC, DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, PLAN_TOPIC,
+                         REFERENCE_TOPIC, STATE_TOPIC, U_REF_TOPIC)
+from .node_runtime import declare, run_node
 
 DEFAULT_TOPICS = [DEPTH_TOPIC, STATE_TOPIC, U_REF_TOPIC, REFERENCE_TOPIC, PLAN_TOPIC,
                   DIAGNOSTICS_TOPIC]
 STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
 STATUS_NAME = 'recorder'
-DIAGNOSTICS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.VOLATILE,
-                             history=HistoryPolicy.KEEP_LAST)
 
 
 def message_class(type_name):
@@ -144,24 +138,22 @@ class RecorderNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('recorder', **kwargs)
-        topics = self.declare_parameter('topics', DEFAULT_TOPICS, ParameterDescriptor(
-            description='topics to record; relative names resolve against the namespace',
-            read_only=True)).value
-        bag_path = self.declare_parameter('bag_path', '', ParameterDescriptor(
-            description="bag directory to create (must not exist); '' = "
-            'subdive_<YYYYmmdd_HHMMSS> in the working directory', read_only=True)).value
-        storage = self.declare_parameter('storage', 'mcap', ParameterDescriptor(
-            description="storage plugin: 'mcap' or 'sqlite3'", read_only=True)).value
-        self._queue_depth = self.declare_parameter('queue_depth', 1000, ParameterDescriptor(
-            description='subscription queue per topic [messages]', read_only=True,
-            integer_range=[IntegerRange(from_value=1, to_value=100000, step=1)])).value
-        period_s = self.declare_parameter('discovery_period_s', 0.1, ParameterDescriptor(
-            description='graph polling period until every topic is found [s, wall]',
-            read_only=True,
-            floating_point_range=[FloatingPointRange(from_value=0.01, to_value=10.0)])).value
-        status_period_s = self.declare_parameter('status_period_s', 1.0, ParameterDescriptor(
-            description='period of the /diagnostics status [s, wall]', read_only=True,
-            floating_point_range=[FloatingPointRange(from_value=0.05, to_value=60.0)])).value
+        topics = declare(self, 'topics', DEFAULT_TOPICS, 'topics to record; relative names '
+                         'resolve against the namespace', read_only=True)
+        bag_path = declare(self, 'bag_path', '', 'bag directory to create (must not exist); '
+                           "'' = subdive_<YYYYmmdd_HHMMSS> in the working directory",
+                           read_only=True)
+        storage = declare(self, 'storage', 'mcap', "storage plugin: 'mcap' or 'sqlite3'",
+                          read_only=True)
+        self._queue_depth = declare(self, 'queue_depth', 1000,
+                                    'subscription queue per topic [messages]', 1, 100000,
+                                    read_only=True)
+        period_s = declare(self, 'discovery_period_s', 0.1,
+                           'graph polling period until every topic is found [s, wall]',
+                           0.01, 10.0, read_only=True)
+        status_period_s = declare(self, 'status_period_s', 1.0,
+                                  'period of the /diagnostics status [s, wall]', 0.05, 60.0,
+                                  read_only=True)
         if storage not in STORAGES:
             raise ValueError(f"storage must be one of {', '.join(STORAGES)}, not {storage!r}")
         if not topics or any(not t for t in topics):
@@ -261,25 +253,7 @@ class RecorderNode(Node):
 
 def main(args=None):
     """Run the recorder until Ctrl-C or SIGTERM, then close the bag; return the exit status."""
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.ALL)
-    node = None
-    try:
-        node = RecorderNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ParameterException, InvalidTopicNameException, ValueError, OSError,
-            WriterError) as error:
-        print(f'recorder: cannot start: {error}', file=sys.stderr)
-        return 1
-    except Exception:  # a call that ran into the shutdown a signal started
-        if rclpy.ok():
-            raise
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(RecorderNode, args, startup_errors=(InvalidTopicNameException, WriterError))
 
 
 if __name__ == '__main__':
