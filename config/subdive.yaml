@@ -15,12 +15,20 @@ planner:
     u_max: 2.5e-05                # |u| limit [m/s^3], read-only
     max_operating_depth_m: 1500.0 # deepest accepted initial_depth [m]
     start_delay_s: 0.5            # a plan starts this long after its request [s]
+    margin: 0.0                   # share of u_max plans leave to feedback (0.3 in feedback mode)
+    request_period_s: 0.05        # at most one request planned per period [s, steady clock]
+    max_state_age_s: 5.0          # a target_depth needs a vehicle state at most this old [s]
 
 controller:
   ros__parameters:
     rate_hz: 10.0                 # command rate [Hz], read-only; = 1 / plant step_s
     damping_per_s: 0.005          # a [1/s], read-only
     u_max: 2.5e-05                # |u| limit [m/s^3]; plans beyond it refused, commands clamped
+    mode: feedforward             # feedforward (the paper's open loop) | feedback (Kalman + LQR);
+                                  # feedback needs plans with the planner's margin (e.g. 0.3)
+    depth_timeout_s: 1.0          # simulated s without a depth reading before it is stale
+                                  # (reported; feedback mode then flies the feedforward)
+    filter_gauge_noise_std_m: 0.05  # gauge noise the feedback filter assumes [m], read-only
 
 plant:
   ros__parameters:
@@ -32,9 +40,17 @@ plant:
     real_time_factor: 20.0        # simulated s per wall s; 0 = as fast as the handshake allows
     command_timeout_s: 1.0        # simulated s without u_ref before the safe u = 0 [s]
     command_wait_s: 0.5           # wall s to wait for the controller's answer per tick
+    # Water, read-only, all off by default (the paper's ideal plant):
+    gauge_noise_std_m: 0.0        # depth-gauge noise, std per reading [m] (state stays true)
+    constant_disturbance_mps3: 0.0  # buoyancy error added to u [m/s^3]
+    slow_disturbance_std_mps3: 0.0  # slowly varying disturbance, stationary std [m/s^3]
+    slow_disturbance_time_constant_s: 300.0  # its correlation time [s]
+    plant_damping_per_s: 0.005    # the true plant's a [1/s]; = damping_per_s: no mismatch
+    seed: 0                       # seed of the noise and the slow disturbance
 
 recorder:
   ros__parameters:
     topics: ['depth', 'state', 'u_ref', 'reference', 'plan', '/diagnostics']
-    bag_path: ''                  # '' = the recorder's default
+    # bag_path is left to -p bag_path:=DIR (an entry here would win over -p);
+    # without it the bag is subdive_<YYYYmmdd_HHMMSS> in the working directory.
     storage: mcap

@@ -1,16 +1,24 @@
 """
-The controller node: the latched ``plan`` in, ``u_ref`` and ``reference`` out on a timer.
+The controller node: the latched ``plan`` (and the ``depth`` gauge) in, ``u_ref`` out on a timer.
 
-Each received plan is rebuilt and checked with ``plan_from_fields``; a malformed plan, or
-one whose exact ``max |u|`` exceeds ``u_max``, is refused and the plan in force kept. At
-every tick ``t_k`` (``rate_hz``, on the node's clock: simulated time with
-``use_sim_time``) it publishes the command to hold over ``[t_k, t_k + period]``: the exact
-mean of ``u_ref`` over that period (``held_command``), zero before a plan and after
-``t_f``, clamped to ``+-u_max`` as a last defence (never NaN); and, once a plan is known,
-the reference state at ``t_k`` (effort = the published command).
+A thin wrapper of ``control_loop.ControlLoop`` (the per-tick logic, free of rclpy: plans
+in force and pending, feedforward or feedback, depth watchdog, the final clamp). Each
+received plan is rebuilt and checked; a malformed plan, or one whose exact ``max |u|``
+exceeds ``u_max``, is refused and the plan in force kept. A plan stamped later than the
+one in force is pending until its start (a replan's switch time), then flown; a newer
+plan replaces a pending one. At every tick ``t_k`` (``rate_hz``, on the node's clock:
+simulated time with ``use_sim_time``) it publishes the command to hold over
+``[t_k, t_k + period]``, clamped to ``+-u_max`` as the last step (never NaN), and, once a
+plan is known, the reference state at ``t_k`` (effort = the published command).
+
+``mode``: ``feedforward`` (default, the paper's open loop: the exact mean of ``u_ref`` over
+the period) or ``feedback`` (Kalman filter on ``depth`` plus LQR state feedback; plans
+must leave a margin of ``u_max``, the planner's ``margin``, e.g. 0.3). With no usable
+``depth`` for ``depth_timeout_s`` (simulated) seconds the controller reports it (WARN in
+feedforward mode, ERROR in feedback mode, with the age) and, in feedback mode, flies the
+feedforward alone until readings return. A restarted controller picks up the latched plan
+and flies it from ``t - plan start``.
 """
-
-import math
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
@@ -19,116 +27,155 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory
 
-from .interfaces import (COMMAND_QOS, DIAGNOSTICS_QOS, diagnostics_to_msg,
-                         DIAGNOSTICS_TOPIC, LATCHED_QOS, LEVEL_ERROR, LEVEL_OK, LEVEL_WARN,
-                         msg_to_plan_fields, PLAN_TOPIC, REFERENCE_TOPIC, state_to_msg,
-                         STREAM_QOS, U_REF_TOPIC)
+from . import interfaces as ifc
+from .control_loop import check_depth_timeout, ControlLoop, MODES
 from .model import DEFAULT_DAMPING_PER_S, DEFAULT_U_MAX, DepthModel
 from .node_runtime import ChangeChecks, declare, run_node
-from .plan import held_command, plan_from_fields
+from .state_estimator import FilterNoise
+
+THROTTLE_S = 5.0
+"""Repeated warnings (a stale depth stream, refused readings) are logged this often [s]."""
 
 
 class ControllerNode(Node):
-    """Fly the plan in force open loop, one held command per tick."""
+    """Fly the plan in force, one held command per tick, open or closed loop."""
 
     def __init__(self, *, context=None, parameter_overrides=None, namespace=None):
         super().__init__('controller', context=context, namespace=namespace,
                          parameter_overrides=parameter_overrides)
         rate_hz = declare(self, 'rate_hz', 10.0, 'Command rate [Hz]; the period is the hold',
                           0.01, 1000.0, read_only=True)
-        self._damping = declare(self, 'damping_per_s', DEFAULT_DAMPING_PER_S,
-                                'Damping a [1/s]', 0.0, 1.0, read_only=True)
-        self._u_max = declare(self, 'u_max', DEFAULT_U_MAX,
-                              'Limit of |u| [m/s^3]: plans beyond it are refused, every '
-                              'command clamped to it; may be lowered at run time', 1e-9, 1e-3)
-        self._period_ns = round(1e9 / rate_hz)
-        ChangeChecks(self, {}, self._apply_changes)
-        self._u_pub = self.create_publisher(Float64, U_REF_TOPIC, COMMAND_QOS)
-        self._reference_pub = self.create_publisher(JointTrajectory, REFERENCE_TOPIC, STREAM_QOS)
-        self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC,
-                                               DIAGNOSTICS_QOS)
-        self.create_subscription(JointState, PLAN_TOPIC, self._on_plan, LATCHED_QOS)
-        self._plan = None
-        self._start_ns = 0
-        self._state = 'idle'
-        self._refused = 0
-        self._last_refusal = ''
-        self._last_u = 0.0
-        self.create_timer(self._period_ns * 1e-9, self._on_tick)
+        damping = declare(self, 'damping_per_s', DEFAULT_DAMPING_PER_S, 'Damping a [1/s]',
+                          0.0, 1.0, read_only=True)
+        u_max = declare(self, 'u_max', DEFAULT_U_MAX,
+                        'Limit of |u| [m/s^3]: plans beyond it are refused, every command '
+                        'clamped to it; may be lowered at run time', 1e-9, 1e-3)
+        mode = declare(self, 'mode', 'feedforward', 'feedforward (open loop) or feedback',
+                       read_only=True, constraints='one of ' + ', '.join(MODES))
+        depth_timeout_s = declare(self, 'depth_timeout_s', 1.0,
+                                  'Simulated s without a depth reading before it is stale',
+                                  1e-3, 3600.0)
+        noise_m = declare(self, 'filter_gauge_noise_std_m', 0.05,
+                          'Gauge noise the feedback filter assumes [m]', 1e-4, 10.0,
+                          read_only=True)
+        period_ns = round(1e9 / rate_hz)
+        self._loop = ControlLoop(DepthModel(damping, u_max), period_ns, mode, depth_timeout_s,
+                                 FilterNoise(gauge_noise_std_m=noise_m))
+        ChangeChecks(self, {'depth_timeout_s': _refusal(check_depth_timeout)},
+                     self._apply_changes)
+        self._u_pub = self.create_publisher(Float64, ifc.U_REF_TOPIC, ifc.COMMAND_QOS)
+        self._reference_pub = self.create_publisher(JointTrajectory, ifc.REFERENCE_TOPIC,
+                                                    ifc.STREAM_QOS)
+        self._diag_pub = self.create_publisher(DiagnosticArray, ifc.DIAGNOSTICS_TOPIC,
+                                               ifc.DIAGNOSTICS_QOS)
+        self.create_subscription(JointState, ifc.PLAN_TOPIC, self._on_plan, ifc.LATCHED_QOS)
+        self.create_subscription(Float64, ifc.DEPTH_TOPIC, self._on_depth, ifc.STREAM_QOS)
+        self._state, self._refused, self._last_refusal, self._last_u = 'idle', 0, '', 0.0
+        self._last_event = ('info', '')
+        self.create_timer(period_ns * 1e-9, self._on_tick)
         self.create_timer(1.0, self._publish_diagnostics,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def _on_plan(self, msg):
-        """Take a checked plan into force, or refuse it and keep the one in force."""
+        """Take a checked plan into force (or pending), or refuse it and keep the plan in force."""
         try:
-            fields, start_ns = msg_to_plan_fields(msg)
-            plan = plan_from_fields(fields, DepthModel(self._damping, self._u_max))
-        except ValueError as error:
+            fields, start_ns = ifc.msg_to_plan_fields(msg)
+            outcome = self._loop.offer_plan(fields, start_ns)
+        except (ValueError, KeyError, TypeError, OverflowError) as error:
             self._refused += 1
             self._last_refusal = f'plan refused: {error}'
             self.get_logger().error(f'{self._last_refusal} (keeping the plan in force)')
             self._publish_diagnostics()
             return
-        self._plan, self._start_ns, self._last_refusal = plan, start_ns, ''
-        self.get_logger().info(f'plan accepted: t_f={plan.trajectory.duration_s:.3f} s, '
-                               f'start t={start_ns * 1e-9:.3f} s, method {plan.method}')
+        self._last_refusal = ''
+        scheduled = self._loop.active if outcome == 'in force' else self._loop.pending
+        self.get_logger().info(f'plan {outcome}: t_f={scheduled.trajectory.duration_s:.3f} s, '
+                               f'start t={scheduled.start_ns * 1e-9:.3f} s, '
+                               f'method {scheduled.plan.method}')
+        warning = self._loop.plan_warning(scheduled)
+        if warning:
+            self.get_logger().warning(warning)
         self._publish_diagnostics()
+
+    def _on_depth(self, msg):
+        """Pass a gauge reading to the loop; log (throttled) one it refuses."""
+        reason = self._loop.on_depth(msg.data, self.get_clock().now().nanoseconds)
+        if reason is not None:
+            self.get_logger().error(reason, throttle_duration_sec=THROTTLE_S)
 
     def _on_tick(self):
         """Publish the command held over the coming period and the reference now."""
         now = self.get_clock().now()
-        u = 0.0
-        if self._plan is not None:
-            trajectory = self._plan.trajectory
-            since_start_s = (now.nanoseconds - self._start_ns) * 1e-9
-            state = ('pending' if since_start_s + self._period_ns * 1e-9 <= 0.0 else
-                     'done' if since_start_s >= trajectory.duration_s else 'active')
-            if state == 'active':
-                u = held_command(trajectory, since_start_s, self._period_ns * 1e-9)
-            if state != self._state:
-                self._state = state
-                self.get_logger().info(f'maneuver {state} at t={now.nanoseconds * 1e-9:.3f} s')
-        u = self._clamp(u)
-        self._u_pub.publish(Float64(data=u))
-        if self._plan is not None:
-            self._reference_pub.publish(state_to_msg(now, trajectory.states(since_start_s), u,
-                                                     since_start_s))
-        self._last_u = u
-
-    def _clamp(self, u):
-        """Return ``u`` within ``+-u_max``; 0 (with an error) if it is not a number."""
-        if not math.isfinite(u):
-            self.get_logger().error(f'command {u!r} is not finite: publishing 0')
-            return 0.0
-        return min(max(u, -self._u_max), self._u_max)
+        result = self._loop.tick(now.nanoseconds)
+        if result.phase != self._state:
+            self._state = result.phase
+            self.get_logger().info(f'maneuver {result.phase} at t={now.nanoseconds * 1e-9:.3f} s')
+        self._u_pub.publish(Float64(data=result.u))
+        if result.reference is not None:
+            self._reference_pub.publish(ifc.state_to_msg(now, result.reference, result.u,
+                                                         result.since_start_s))
+        self._last_u = result.u
+        for level, text in result.events:
+            self._last_event = (level, text)
+            if level == 'error':  # one call site per severity (rclpy requires it)
+                self.get_logger().error(text)
+            elif level == 'warn':
+                self.get_logger().warning(text)
+            else:
+                self.get_logger().info(text)
+        if result.events:
+            self._publish_diagnostics()
+        elif self._loop.depth_stale:
+            self.get_logger().warning(f'depth stream stale for {self._loop.depth_age_s:.3f} s',
+                                      throttle_duration_sec=THROTTLE_S)
 
     def _publish_diagnostics(self):
-        """Report the controller's state, the plan in force and refused plans."""
-        level = LEVEL_WARN if self._last_refusal else LEVEL_OK
-        if self._plan is not None and self._plan.trajectory.max_abs_u > self._u_max:
-            level = LEVEL_ERROR
+        """Report the state, the plans in force and pending, the depth stream, refusals."""
+        loop = self._loop
+        level = ifc.LEVEL_WARN if self._last_refusal else ifc.LEVEL_OK
+        message = self._state
+        if loop.depth_stale:
+            level = max(level, ifc.LEVEL_ERROR if loop.feedback else ifc.LEVEL_WARN)
+            message += f'; depth stale for {loop.depth_age_s:.3f} s'
+        if loop.active is not None and loop.active.trajectory.max_abs_u > loop.u_max:
+            level = ifc.LEVEL_ERROR
         values = {'state': self._state, 'refused_plans': self._refused,
                   'last_refusal': self._last_refusal, 'last_u': self._last_u,
-                  'u_max': self._u_max, 'period_s': self._period_ns * 1e-9}
-        message = f'{self._state}'
-        if self._plan is not None:
-            values.update({'plan_start_s': self._start_ns * 1e-9,
-                           't_f_s': self._plan.trajectory.duration_s,
-                           'method': self._plan.method,
-                           'plan_max_abs_u': self._plan.trajectory.max_abs_u})
-            message += f': plan t_f={self._plan.trajectory.duration_s:.3f} s'
+                  'u_max': loop.u_max, 'period_s': loop.period_s,
+                  'last_event': self._last_event[1]}
+        values.update(loop.status())
+        if loop.active is not None:
+            values.update({'t_f_s': loop.active.trajectory.duration_s,
+                           'plan_max_abs_u': loop.active.trajectory.max_abs_u})
+            message += f': plan t_f={loop.active.trajectory.duration_s:.3f} s'
+        if loop.pending is not None:
+            message += f'; pending plan from t={loop.pending.start_ns * 1e-9:.3f} s'
         if self._last_refusal:
             message += f'; {self._last_refusal}'
-        self._diag_pub.publish(diagnostics_to_msg(self.get_clock().now(), self.get_name(),
-                                                  level, message, values))
+        self._diag_pub.publish(ifc.diagnostics_to_msg(self.get_clock().now(), self.get_name(),
+                                                      level, message, values))
 
     def _apply_changes(self, values):
-        """Take a new ``u_max`` into use: it clamps at once and checks the next plan."""
+        """Take a new ``u_max`` or ``depth_timeout_s`` into use at once."""
+        if 'depth_timeout_s' in values:
+            self._loop.depth_timeout_s = values['depth_timeout_s']
         if 'u_max' in values:
-            self._u_max = values['u_max']
-            if self._plan is not None and self._plan.trajectory.max_abs_u > self._u_max:
+            self._loop.u_max = values['u_max']
+            active = self._loop.active
+            if active is not None and active.trajectory.max_abs_u > self._loop.u_max:
                 self.get_logger().warning('the plan in force exceeds the new u_max: '
                                           'its commands are clamped')
+
+
+def _refusal(check):
+    """Turn a check that raises ``ValueError`` into a ``ChangeChecks`` check."""
+    def refusal(value):
+        try:
+            check(value)
+        except ValueError as error:
+            return str(error)
+        return None
+    return refusal
 
 
 def main(args=None):

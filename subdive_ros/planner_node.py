@@ -1,39 +1,51 @@
 """
-The planner node: an ``initial_depth`` request in, a latched ``plan`` out.
+The planner node: ``initial_depth`` / ``target_depth`` requests in, a latched ``plan`` out.
 
-On each valid ``initial_depth`` (std_msgs/Float64, m, positive down) it plans a maneuver
-from rest there to the surface with ``plan_maneuver`` and publishes it latched, stamped
-with its start time ``now + start_delay_s`` so that it reaches the controller first.
-One maneuver at a time: a request while a plan is in force (from its publication until
-its start + ``t_f``, also one learnt from the latched topic after a restart) is refused,
-as is a depth that is not finite, <= 0 or beyond ``max_operating_depth_m``. Refusals are
-logged and reported on ``/diagnostics``; nothing is published for them.
+- ``initial_depth`` (std_msgs/Float64, m, positive down): a maneuver from rest there to
+  the surface (``plan_maneuver`` with ``method``). Refused while a maneuver is in force
+  (from its publication until its start + duration, also one learnt from the latched
+  topic after a restart): the vehicle is not at rest there; ``target_depth`` changes course.
+- ``target_depth`` (m, 0 = the surface): with no maneuver in force, a plan from the last
+  ``state`` received (refused if there is none, or it is older than ``max_state_age_s``);
+  during a maneuver, a replan (``planner.replan``, always the exponential family) from
+  the reference of the plan in force at the switch, ``now + start_delay_s`` (never before
+  that plan's start), stamped with its own start so that ``u_ref`` stays continuous.
+- Every plan keeps ``|u| <= (1 - margin) u_max``; the rest is left to feedback.
+
+Storms: callbacks only check the number and keep the latest valid request
+(``request_queue``); a steady-clock timer plans at most one every ``request_period_s``.
+Refusals (bad numbers, a maneuver in force, no admissible maneuver) change nothing, are
+counted, logged (throttled) and reported on ``/diagnostics``; nothing is published for them.
 """
 
+import collections
 import importlib.util
 import math
+import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
-from rclpy.duration import Duration
 from rclpy.node import Node
+from rclpy.time import Time
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
+from trajectory_msgs.msg import JointTrajectory
 
+from . import interfaces as ifc
 from .fitted_laws import load_laws
-from .interfaces import (COMMAND_QOS, DIAGNOSTICS_QOS, diagnostics_to_msg,
-                         DIAGNOSTICS_TOPIC, INITIAL_DEPTH_TOPIC, LATCHED_QOS, LEVEL_OK,
-                         LEVEL_WARN, msg_to_plan_fields, plan_duration_s, plan_to_msg,
-                         PLAN_TOPIC)
 from .model import DEFAULT_DAMPING_PER_S, DEFAULT_U_MAX, DepthModel
 from .node_runtime import ChangeChecks, declare, run_node
-from .plan import METHODS
-from .planner import plan_maneuver
-from .search import ManeuverRequest, NoAdmissibleProfile
+from .plan import METHODS, plan_from_fields
+from .planner import plan_maneuver, replan
+from .request_queue import INITIAL_DEPTH, RequestQueue, TARGET_DEPTH
+from .search import ManeuverRequest
+
+LOG_THROTTLE_S = 1.0
+"""At most one refusal line per this many seconds in the log (all are counted)."""
 
 
 class PlannerNode(Node):
-    """Plan a surfacing maneuver for each accepted ``initial_depth`` request."""
+    """Plan (or replan) a maneuver for each accepted depth request."""
 
     def __init__(self, *, context=None, parameter_overrides=None, namespace=None):
         super().__init__('planner', context=context, namespace=namespace,
@@ -42,108 +54,184 @@ class PlannerNode(Node):
                                constraints='one of ' + ', '.join(METHODS))
         self._laws_file = declare(self, 'laws_file', '',
                                   'Fitted-laws YAML file; empty: the installed default')
-        model = DepthModel(
+        self._model = DepthModel(
             declare(self, 'damping_per_s', DEFAULT_DAMPING_PER_S, 'Damping a [1/s]', 0.0, 1.0,
                     read_only=True),
             declare(self, 'u_max', DEFAULT_U_MAX, 'Limit of |u| [m/s^3]', 1e-9, 1e-3,
                     read_only=True))
-        self._model = model
-        self._max_depth_m = declare(self, 'max_operating_depth_m', 1500.0,
-                                    'Deepest accepted initial depth [m]', 1.0, 11000.0)
-        self._start_delay_s = declare(self, 'start_delay_s', 0.5,
-                                      'Plan start after the request [s]', 0.0, 60.0)
+        self._p = {name: declare(self, name, default, text, low, high) for name, default, text,
+                   low, high in (
+            ('max_operating_depth_m', 1500.0, 'Deepest accepted depth [m]', 1.0, 11000.0),
+            ('start_delay_s', 0.5, 'Plan start (or switch) after the request [s]', 0.0, 60.0),
+            ('margin', 0.0, 'Fraction of u_max plans leave to feedback [-]', 0.0, 0.9),
+            ('request_period_s', 0.05, 'At most one request planned per period [s, steady]',
+             1e-3, 10.0),
+            ('max_state_age_s', 5.0, 'Oldest vehicle state a target_depth plans from [s]',
+             1e-3, 3600.0))}
         self._laws = load_laws(self._laws_file) if self._laws_file else _default_laws()
         if self._check_method(self._method) is not None:
             raise ValueError(f'method: {self._check_method(self._method)}')
         ChangeChecks(self, {'method': self._check_method, 'laws_file': self._check_laws},
                      self._apply_changes)
-        self._plan_pub = self.create_publisher(JointState, PLAN_TOPIC, LATCHED_QOS)
-        self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC,
-                                               DIAGNOSTICS_QOS)
-        self.create_subscription(Float64, INITIAL_DEPTH_TOPIC, self._on_request, COMMAND_QOS)
-        self.create_subscription(JointState, PLAN_TOPIC, self._on_plan_seen, LATCHED_QOS)
-        self._in_force = {}
-        self._in_force_end_ns = 0
-        self._rejected = 0
-        self._last_rejection = ''
-        self.create_timer(1.0, self._publish_diagnostics,
-                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._queue = RequestQueue()
+        self._active = None  # the plan in force: dict of plan, fields, start_ns, end_ns, note
+        self._own = collections.deque(maxlen=16)  # (start_ns, duration) of plans published
+        self._state = None  # ((depth, velocity, acceleration), stamp_ns) last received
+        self._bad_states = 0
+        self._dirty, self._next_log = False, 0.0
+        self._plan_pub = self.create_publisher(JointState, ifc.PLAN_TOPIC, ifc.LATCHED_QOS)
+        self._diag_pub = self.create_publisher(DiagnosticArray, ifc.DIAGNOSTICS_TOPIC,
+                                               ifc.DIAGNOSTICS_QOS)
+        for kind, topic in ((INITIAL_DEPTH, ifc.INITIAL_DEPTH_TOPIC),
+                            (TARGET_DEPTH, ifc.TARGET_DEPTH_TOPIC)):
+            self.create_subscription(Float64, topic, lambda msg, kind=kind: self._on_request(
+                kind, msg.data), ifc.COMMAND_QOS)
+        self.create_subscription(JointTrajectory, ifc.STATE_TOPIC, self._on_state,
+                                 ifc.STREAM_QOS)
+        self.create_subscription(JointState, ifc.PLAN_TOPIC, self._on_plan_seen,
+                                 ifc.LATCHED_QOS)
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._request_timer = self.create_timer(self._p['request_period_s'], self._process,
+                                                clock=self._steady)
+        self.create_timer(1.0, self._publish_diagnostics, clock=self._steady)
 
-    def _on_request(self, msg):
-        """Plan from rest at ``msg.data`` metres, or refuse with the reason."""
-        depth = msg.data
-        now = self.get_clock().now()
-        reason = self._refusal(depth, now.nanoseconds)
-        if reason is None:
-            try:
-                plan = plan_maneuver(ManeuverRequest(depth, model=self._model), self._method,
-                                     self._laws)
-                fields = plan.to_fields()
-            except (ValueError, ImportError, NoAdmissibleProfile) as error:
-                reason = f'planning failed: {error}'
+    def _on_request(self, kind, depth):
+        """Check a request cheaply and keep it for the timer, or refuse it."""
+        reason = self._queue.offer(kind, depth, self._p['max_operating_depth_m'])
         if reason is not None:
-            self._rejected += 1
-            self._last_rejection = f'initial_depth {depth!r} refused: {reason}'
-            self.get_logger().error(self._last_rejection)
+            self._log_refusal(reason)
+        self._dirty = True
+
+    def _on_state(self, msg):
+        """Keep the vehicle's last state (depth, velocity, acceleration) and its stamp."""
+        try:
+            state, _ = ifc.msg_to_state(msg)
+            state = tuple(float(x) for x in state)
+        except (IndexError, TypeError, ValueError):
+            state = (math.nan,)
+        if all(math.isfinite(x) for x in state):
+            self._state = (state, ifc.stamp_to_ns(msg.header.stamp))
+        else:
+            self._bad_states += 1
+
+    def _process(self):
+        """Plan the pending request, if any (at most one per period)."""
+        request = self._queue.take()
+        if request is None:
+            if self._dirty:
+                self._publish_diagnostics()
+            return
+        now = self.get_clock().now()
+        try:
+            start_ns, plan, jump = self._plan_for(request, now.nanoseconds)
+        except (ValueError, ImportError) as error:  # incl. NoAdmissibleProfile
+            self._log_refusal(self._queue.refuse(request, str(error)))
             self._publish_diagnostics()
             return
-        start = now + Duration(nanoseconds=round(self._start_delay_s * 1e9))
-        self._plan_pub.publish(plan_to_msg(fields, start))
-        self._last_rejection = ''
-        self._note_plan(fields, plan.trajectory.duration_s, start.nanoseconds, plan.method,
-                        plan.note)
+        fields = plan.to_fields()
+        self._own.append((start_ns, plan.trajectory.duration_s))
+        self._plan_pub.publish(ifc.plan_to_msg(fields, Time(nanoseconds=start_ns)))
+        self._queue.note_planned()
+        self._note_plan(plan, fields, start_ns, plan.note, jump)
         self.get_logger().info(
-            f'plan from {depth:g} m: t_f={plan.trajectory.duration_s:.3f} s, '
-            f'k={fields.get("k", math.nan):.6g} 1/s, method {plan.method} ({plan.note}), '
-            f'starts at t={start.nanoseconds * 1e-9:.3f} s')
+            f'plan for {request.describe()}: from {fields["start_depth"]:g} m, '
+            f'{plan.trajectory.duration_s:.3f} s, method {plan.method} ({plan.note}), '
+            f'starts at t={start_ns * 1e-9:.3f} s')
         self._publish_diagnostics()
 
-    def _refusal(self, depth, now_ns):
-        """Return why a request for ``depth`` is refused now, or ``None``."""
-        if not math.isfinite(depth):
-            return 'the depth is not a finite number'
-        if depth <= 0.0:
-            return 'the depth must be > 0 m (positive down; 0 is the surface)'
-        if depth > self._max_depth_m:
-            return f'deeper than max_operating_depth_m = {self._max_depth_m:g} m'
+    def _plan_for(self, request, now_ns):
+        """Return ``(start_ns, plan, command_jump)`` for a request, or raise with the reason."""
         if now_ns == 0:
-            return 'the clock has not started (no /clock received yet with use_sim_time)'
-        if now_ns < self._in_force_end_ns:
-            return (f'a maneuver is in force until t={self._in_force_end_ns * 1e-9:.3f} s '
-                    '(one at a time)')
-        return None
+            raise ValueError('the clock has not started (no /clock received yet with '
+                             'use_sim_time)')
+        delay_ns = round(self._p['start_delay_s'] * 1e9)
+        limit = (1.0 - self._p['margin']) * self._model.u_max
+        active = self._active if self._active and now_ns < self._active['end_ns'] else None
+        if request.kind == INITIAL_DEPTH:
+            if active is not None:
+                raise ValueError(f'a maneuver is in force until t={active["end_ns"] * 1e-9:.3f}'
+                                 ' s (the vehicle is not at rest there; use target_depth)')
+            plan = plan_maneuver(ManeuverRequest(request.depth_m, model=self._model,
+                                                 u_limit=limit), self._method, self._laws)
+            return now_ns + delay_ns, plan, 0.0
+        if active is not None:
+            since_start_s = max(0.0, (now_ns + delay_ns - active['start_ns']) * 1e-9)
+            switch = replan(active['plan'].trajectory, since_start_s, request.depth_m, limit)
+            return (active['start_ns'] + round(switch.switch_after_start_s * 1e9), switch.plan,
+                    switch.command_jump)
+        if self._state is None:
+            raise ValueError(f'no vehicle state received yet on {ifc.STATE_TOPIC}')
+        (depth, velocity, acceleration), stamp_ns = self._state
+        if now_ns - stamp_ns > self._p['max_state_age_s'] * 1e9:
+            raise ValueError(f'the vehicle state is {(now_ns - stamp_ns) * 1e-9:.3f} s old '
+                             f'(max_state_age_s = {self._p["max_state_age_s"]:g} s)')
+        plan = plan_maneuver(ManeuverRequest(depth, request.depth_m, velocity, acceleration,
+                                             model=self._model, u_limit=limit),
+                             self._method, self._laws)
+        return now_ns + delay_ns, plan, 0.0
 
     def _on_plan_seen(self, msg):
-        """Learn the plan in force from the latched topic (after a restart, say)."""
+        """Learn a plan in force published by someone else (this planner before a restart)."""
         try:
-            fields, start_ns = msg_to_plan_fields(msg)
-            method = METHODS[int(fields['method'])]
-            duration_s = plan_duration_s(fields)
+            fields, start_ns = ifc.msg_to_plan_fields(msg)
+            plan = plan_from_fields(fields, self._model)
         except (ValueError, KeyError, IndexError, OverflowError):
+            return  # the controller refuses it too: it is not in force
+        if (start_ns, plan.trajectory.duration_s) in self._own:
             return
-        if start_ns + round(duration_s * 1e9) > self._in_force_end_ns:
-            self._note_plan(fields, duration_s, start_ns, method, 'learnt from the plan topic')
+        if self._active is None or start_ns >= self._active['start_ns']:
+            self._note_plan(plan, fields, start_ns, 'learnt from the plan topic', 0.0)
 
-    def _note_plan(self, fields, duration_s, start_ns, method, note):
-        """Remember the plan in force for refusals and diagnostics."""
-        self._in_force = {'start_s': start_ns * 1e-9, 't_f_s': duration_s,
-                          'k_per_s': fields.get('k', math.nan),
-                          'start_depth_m': fields.get('start_depth', math.nan),
-                          'method': method, 'note': note}
-        self._in_force_end_ns = start_ns + round(duration_s * 1e9)
+    def _note_plan(self, plan, fields, start_ns, note, jump):
+        """Remember the plan in force for replans, refusals and diagnostics."""
+        self._active = {'plan': plan, 'fields': fields, 'start_ns': start_ns, 'note': note,
+                        'jump': jump,
+                        'end_ns': start_ns + round(plan.trajectory.duration_s * 1e9)}
+
+    def _log_refusal(self, text):
+        """
+        Log a refusal, at most once per ``LOG_THROTTLE_S`` (all are counted).
+
+        The logger's own throttle inspects the caller's frame (~1 ms a call): a storm is
+        first gated here on the monotonic clock, at the cost of a float comparison.
+        """
+        now = time.monotonic()
+        if now >= self._next_log:
+            self._next_log = now + LOG_THROTTLE_S
+            self.get_logger().error(f'{text} ({self._queue.refused} refused so far)',
+                                    throttle_duration_sec=LOG_THROTTLE_S)
 
     def _publish_diagnostics(self):
-        """Report the plan in force and the refused requests."""
-        level = LEVEL_WARN if self._last_rejection else LEVEL_OK
-        message = self._last_rejection or (
-            f'plan in force: t_f={self._in_force["t_f_s"]:.3f} s ({self._in_force["method"]})'
-            if self._in_force else 'waiting for initial_depth')
-        values = {f'plan_{key}': value for key, value in self._in_force.items()}
-        values.update({'rejected_inputs': self._rejected,
-                       'last_rejection': self._last_rejection, 'method': self._method,
+        """Report the plan in force, the requests and the last refusal."""
+        self._dirty = False
+        queue, active = self._queue, self._active
+        values = {}
+        if active is not None:
+            fields = active['fields']
+            values = {'plan_start_s': active['start_ns'] * 1e-9,
+                      'plan_t_f_s': active['plan'].trajectory.duration_s,
+                      'plan_method': active['plan'].method, 'plan_note': active['note'],
+                      'plan_start_depth_m': fields['start_depth'],
+                      'plan_target_depth_m': fields['target_depth'],
+                      'plan_max_abs_u': fields['max_abs_u'], 'plan_u_limit': fields['u_limit'],
+                      'plan_command_jump': active['jump']}
+            values.update({f'plan_{key}': fields[key] for key in ('k', 'n_knots')
+                           if key in fields})
+        values.update(queue.counts())
+        values.update({'rejected_inputs': queue.refused, 'last_rejection': queue.last_refusal,
+                       'rejected_states': self._bad_states, 'method': self._method,
+                       'margin': self._p['margin'],
+                       'u_limit': (1.0 - self._p['margin']) * self._model.u_max,
                        'fitted_laws': 'loaded' if self._laws is not None else 'none'})
-        self._diag_pub.publish(diagnostics_to_msg(self.get_clock().now(), self.get_name(),
-                                                  level, message, values))
+        if self._state is not None:
+            values['state_age_s'] = (self.get_clock().now().nanoseconds
+                                     - self._state[1]) * 1e-9
+        level = ifc.LEVEL_WARN if queue.last_was_refused else ifc.LEVEL_OK
+        message = queue.last_refusal if queue.last_was_refused else (
+            f'plan in force: {values["plan_t_f_s"]:.3f} s ({values["plan_method"]})'
+            if active else 'waiting for initial_depth or target_depth')
+        self._diag_pub.publish(ifc.diagnostics_to_msg(self.get_clock().now(), self.get_name(),
+                                                      level, message, values))
 
     def _check_method(self, method):
         """Refuse an unknown method or one this build lacks."""
@@ -162,12 +250,15 @@ class PlannerNode(Node):
         return None
 
     def _apply_changes(self, values):
-        """Take accepted values into use."""
+        """Take accepted values into use (a new request period restarts its timer)."""
         self._method = values.get('method', self._method)
         if 'laws_file' in values:
             self._laws_file, self._laws = values['laws_file'], self._pending_laws
-        self._max_depth_m = values.get('max_operating_depth_m', self._max_depth_m)
-        self._start_delay_s = values.get('start_delay_s', self._start_delay_s)
+        self._p.update({name: value for name, value in values.items() if name in self._p})
+        if 'request_period_s' in values:
+            self.destroy_timer(self._request_timer)
+            self._request_timer = self.create_timer(values['request_period_s'], self._process,
+                                                    clock=self._steady)
 
 
 def _default_laws():
@@ -181,3 +272,7 @@ def _default_laws():
 def main(args=None):
     """Run the planner node until Ctrl-C or SIGTERM."""
     run_node(PlannerNode, args)
+
+
+if __name__ == '__main__':
+    main()

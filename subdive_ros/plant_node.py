@@ -18,6 +18,14 @@ depth (at the next tick) unless a plan is in force: from the plan's receipt unti
 start + ``t_f`` -- the planner's own rule, so the two agree. The clock then waits (at
 most ``plan_wait_s`` wall) for the plan, so that the plan's start, ``start_delay_s`` after
 the planner's clock, lies the same number of ticks ahead at any speed.
+
+Water (``disturbances.WaterPlant``), each off by default and read-only: gauge noise
+``gauge_noise_std_m``, a constant and a slowly varying (Gauss-Markov) disturbance added to
+``u``, a model mismatch ``plant_damping_per_s`` (the true plant's ``a``; default: the same
+as ``damping_per_s``) and the ``seed`` of the noise. The disturbance is held over each step
+like the command (exact ZOH); with all of it off the plant is exactly the ideal model.
+``depth`` is the gauge (noisy); ``state`` is the TRUE state -- a simulator's ground truth,
+for recording and checking, never for control.
 """
 
 import math
@@ -37,6 +45,7 @@ from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory
 
 from . import interfaces as ifc
+from .disturbances import WaterConditions, WaterPlant
 from .lockstep import Lockstep
 from .model import DEFAULT_DAMPING_PER_S, DepthModel
 from .node_runtime import ChangeChecks, declare, run_node
@@ -63,14 +72,15 @@ class PlantNode(Node):
             ('command_timeout_s', 1.0, 'Simulated s without u_ref before u = 0', 1e-3, 3600.0),
             ('command_wait_s', 0.5, 'Wall s to wait for the answer to a tick', 0.0, 10.0),
             ('plan_wait_s', 2.0, 'Wall s to wait for a plan after initial_depth', 0.0, 60.0))}
+        water = self._declare_water(damping)
         if drive_clock and self.get_parameter('use_sim_time').value:
             self.set_parameters([Parameter('use_sim_time', value=False)])
         ChangeChecks(self, {}, lambda values: self._p.update(
             {name: value for name, value in values.items() if name in self._p}))
-        transition = DepthModel(damping).zoh_matrices(step_s)
-        self._phi, self._gamma = transition[:, :3], transition[:, 3]
+        self._water = WaterPlant(water, DepthModel(damping), step_s, (depth, 0.0, 0.0),
+                                 self.get_parameter('seed').value)
         self._step_ns = round(step_s * 1e9)
-        self._x, self._t_ns, self._ticks, self._u_held = np.array([depth, 0., 0.]), 0, 0, 0.
+        self._t_ns, self._ticks, self._u_held = 0, 0, 0.0
         self._sync = Lockstep()
         self._reset_lock = threading.Lock()
         self._reset_to, self._plan_end_ns, self._timed_out = None, 0, False
@@ -94,6 +104,28 @@ class PlantNode(Node):
             self._thread.start()
         else:
             self.create_timer(step_s, self._on_timer)
+
+    def _declare_water(self, damping):
+        """Declare the water parameters (read-only, off by default); return the conditions."""
+        values = {name: declare(self, name, default, text, low, high, read_only=True)
+                  for name, default, text, low, high in (
+            ('gauge_noise_std_m', 0.0, 'Depth-gauge noise, std per reading [m]', 0.0, 100.0),
+            ('constant_disturbance_mps3', 0.0, 'Constant disturbance added to u [m/s^3]',
+             -1e-3, 1e-3),
+            ('slow_disturbance_std_mps3', 0.0, 'Slow disturbance, stationary std [m/s^3]',
+             0.0, 1e-3),
+            ('slow_disturbance_time_constant_s', 300.0, 'Slow disturbance correlation time [s]',
+             1e-3, 1e7),
+            ('plant_damping_per_s', damping, "The true plant's a [1/s] (model mismatch)",
+             0.0, 1.0))}
+        declare(self, 'seed', 0, 'Seed of the noise and the slow disturbance', 0, 2 ** 31 - 1,
+                read_only=True)
+        return WaterConditions(**values)
+
+    @property
+    def _x(self):
+        """Return the true state (depth, velocity, acceleration)."""
+        return self._water.state
 
     def _run(self):
         """Tick until stopped: publish, await the answer, integrate, pace."""
@@ -125,11 +157,11 @@ class PlantNode(Node):
         with self._reset_lock:
             reset_to, self._reset_to = self._reset_to, None
         if reset_to is not None:
-            self._x, self._u_held = np.array([reset_to, 0.0, 0.0]), 0.0
+            self._water.state, self._u_held = np.array([reset_to, 0.0, 0.0]), 0.0
             self.get_logger().info(f'at rest at {reset_to:g} m')
         self._sync.begin_tick(self._t_ns)
         if self._ticks % max(1, round(self._p['publish_period_s'] * 1e9 / self._step_ns)) == 0:
-            self._depth_pub.publish(Float64(data=float(self._x[0])))
+            self._depth_pub.publish(Float64(data=self._water.measure_depth_m()))
             self._state_pub.publish(ifc.state_to_msg(Time(nanoseconds=self._t_ns), self._x,
                                                      self._u_held))
         if publish_clock:
@@ -147,7 +179,7 @@ class PlantNode(Node):
                                       if timed_out else 'u_ref is back: following it')
             self._publish_diagnostics()
         self._u_held = 0.0 if timed_out else u
-        self._x = self._phi @ self._x + self._gamma * self._u_held
+        self._water.step(self._u_held)
         self._t_ns += self._step_ns
         self._ticks += 1
 
@@ -199,6 +231,7 @@ class PlantNode(Node):
         values = {'sim_time_s': self._t_ns * 1e-9, 'depth_m': float(self._x[0]),
                   'velocity_mps': float(self._x[1]), 'acceleration_mps2': float(self._x[2]),
                   'u_applied': self._u_held, 'command': status,
+                  'disturbance_mps3': float(self._water.disturbance_mps3),
                   'lockstep': 'on' if self._sync.answering else 'free-run',
                   'missed_answers': self._sync.missed,
                   'plan_in_force_until_s': self._plan_end_ns * 1e-9,

@@ -5,6 +5,8 @@ The test publishes ``/clock`` ticks itself and waits for the answer to each one,
 time of every command is known exactly.
 """
 
+import math
+
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 import pytest
@@ -19,7 +21,7 @@ from subdive_ros.controller_node import ControllerNode
 from subdive_ros.fitted_laws import load_laws
 from subdive_ros.model import DepthModel
 from subdive_ros.plan import held_command, plan_from_fields
-from subdive_ros.planner import plan_maneuver
+from subdive_ros.planner import plan_maneuver, replan
 from subdive_ros.search import ManeuverRequest
 from trajectory_msgs.msg import JointTrajectory
 
@@ -37,10 +39,12 @@ def _since_start_s(t_s):
 class Rig:
     """A controller on simulated time, and the test's clock, plan and listeners."""
 
-    def __init__(self, session):
-        self.controller = session.add(ControllerNode,
-                                      parameter_overrides=rh.overrides(use_sim_time=True))
-        probe = session.probe()
+    def __init__(self, session, **params):
+        self.session = session
+        self.controller = session.add(
+            ControllerNode, parameter_overrides=rh.overrides(use_sim_time=True, **params))
+        self.probe = probe = session.probe()
+        self.depth = rh.MatchedPublisher(probe, Float64, ifc.DEPTH_TOPIC, ifc.STREAM_QOS)
         self.commands = rh.subscribe(probe, Float64, ifc.U_REF_TOPIC, ifc.COMMAND_QOS)
         self.references = rh.subscribe(probe, JointTrajectory, ifc.REFERENCE_TOPIC,
                                        ifc.STREAM_QOS)
@@ -48,7 +52,8 @@ class Rig:
                                         ifc.DIAGNOSTICS_QOS)
         self.clock = rh.MatchedPublisher(probe, Clock, ifc.CLOCK_TOPIC, ifc.CLOCK_QOS)
         self.plans = rh.MatchedPublisher(probe, JointState, ifc.PLAN_TOPIC, ifc.LATCHED_QOS)
-        assert self.clock.wait_matched() and self.plans.wait_matched()
+        assert (self.clock.wait_matched() and self.plans.wait_matched()
+                and self.depth.wait_matched())
         self.plan = plan_maneuver(ManeuverRequest(100.0), 'fitted', load_laws())
         self.flown = plan_from_fields(self.plan.to_fields(), DepthModel()).trajectory
         """What the controller flies: the plan rebuilt from its message fields."""
@@ -149,3 +154,122 @@ def test_u_max_limits_every_command_and_bad_changes_are_refused():
         assert abs(rig.tick(peak_s)) > 2e-5
         assert controller.set_parameters([Parameter('u_max', value=1e-5)])[0].successful
         assert abs(rig.tick(peak_s + 0.1)) == 1e-5  # clamped by the lowered limit
+
+
+def _restart_controller(rig, **params):
+    """Destroy the rig's controller and start a new one; return once it has the plan."""
+    session, seen = rig.session, len(rig.diagnostics.snapshot())
+    session.executor.remove_node(rig.controller)
+    session.nodes.remove(rig.controller)
+    rig.controller.destroy_node()
+    rig.controller = session.add(ControllerNode,
+                                 parameter_overrides=rh.overrides(use_sim_time=True, **params))
+    rig.clock = rh.MatchedPublisher(rig.probe, Clock, ifc.CLOCK_TOPIC, ifc.CLOCK_QOS)
+    assert rig.clock.wait_matched()
+    assert rig.diagnostics.wait_for(lambda messages: any(
+        status.name == 'controller' and 't_f_s' in ifc.diagnostic_values(status)
+        for array in messages[seen:] for status in array.status))
+
+
+@pytest.mark.parametrize('mode', ['feedforward', 'feedback'])
+def test_a_restarted_controller_picks_up_the_latched_plan_at_the_right_time(mode):
+    with rh.ros_session() as session:
+        rig = Rig(session, mode=mode)
+        rig.send_plan(rig.plan.to_fields())
+        for t_s in (100.0, 100.1, 100.2):
+            assert rig.tick(t_s) == pytest.approx(rig.expected(t_s), rel=1e-12)
+        _restart_controller(rig, mode=mode)
+        # the first command of the new controller, 50 s later into the same plan
+        assert rig.tick(150.0) == pytest.approx(rig.expected(150.0), rel=1e-9)
+        assert rig.tick(150.1) == pytest.approx(rig.expected(150.1), rel=1e-9)
+
+
+def test_replan_takes_over_at_its_start_without_a_step_in_u_ref():
+    with rh.ros_session() as session:
+        rig = Rig(session)
+        first = plan_maneuver(ManeuverRequest(300.0, u_limit=0.8 * U_MAX), 'search')
+        switched = replan(first.trajectory, 0.4 * first.trajectory.duration_s + 0.0123, 150.0)
+        rig.send_plan(first.to_fields())
+        switch_s = START_S + switched.switch_after_start_s
+        seen = len(rig.diagnostics.snapshot())
+        rig.plans.publish(ifc.plan_to_msg(switched.plan.to_fields(),
+                                          Time(nanoseconds=round(switch_s * 1e9))))
+        assert rig.diagnostics.wait_for(lambda messages: any(
+            'pending_start_s' in ifc.diagnostic_values(status)
+            for array in messages[seen:] for status in array.status))
+        ticks = np.round(np.arange(math.floor(switch_s) - 3.0, math.floor(switch_s) + 3.0,
+                                   PERIOD_S), 1)
+        commands = np.array([rig.tick(float(t_s)) for t_s in ticks])
+        old = plan_from_fields(first.to_fields(), DepthModel()).trajectory
+        new = plan_from_fields(switched.plan.to_fields(), DepthModel()).trajectory
+        fine = np.arange(ticks[0], ticks[-1] + PERIOD_S, 1e-3)
+        u_ref = np.where(fine < switch_s, old.u(fine - START_S), new.u(fine - switch_s))
+        slope_step = np.max(np.abs(np.diff(u_ref))) * (PERIOD_S / 1e-3)
+        assert np.max(np.abs(np.diff(commands))) <= 1.01 * slope_step
+        after = ticks[-1]
+        assert commands[-1] == pytest.approx(
+            held_command(new, _since_start_s(after) - switched.switch_after_start_s, PERIOD_S),
+            rel=1e-9)
+        assert rh.wait_status(rig.diagnostics, 'controller',
+                              lambda v: v['plan_switches'] == '1' and 'pending_start_s' not in v)
+
+
+def test_depth_watchdog_reports_the_stale_stream_and_its_recovery():
+    with rh.ros_session() as session:
+        rig = Rig(session, mode='feedback', depth_timeout_s=0.5)
+        rig.send_plan(rig.plan.to_fields())
+        t_s = 10.0
+        for _ in range(5):
+            rig.depth.publish(Float64(data=100.0))
+            rig.tick(t_s)
+            t_s += PERIOD_S
+        for _ in range(8):  # no depth for 0.8 s of simulated time
+            rig.tick(t_s)
+            t_s += PERIOD_S
+        assert rh.wait_status(rig.diagnostics, 'controller',
+                              lambda v: v['depth_status'] == 'stale'
+                              and 0.5 < float(v['depth_age_s']) <= 0.5 + 2 * PERIOD_S)
+        stale = [s for s in rh.statuses(rig.diagnostics, 'controller')
+                 if ifc.diagnostic_values(s)['depth_status'] == 'stale']
+        assert stale[0].level == ifc.LEVEL_ERROR and 'depth stale' in stale[0].message
+        assert rig.tick(t_s) == pytest.approx(rig.expected(t_s), rel=1e-12)  # feedforward
+        rig.depth.publish(Float64(data=100.0))
+        assert rig.depth.wait_matched()
+        for _ in range(3):
+            t_s += PERIOD_S
+            rig.depth.publish(Float64(data=100.0))
+            rig.tick(t_s)
+        assert rh.wait_status(rig.diagnostics, 'controller',
+                              lambda v: v['depth_status'] == 'fresh'
+                              and 'back' in v['last_event'])
+
+
+def test_hostile_depth_readings_never_make_a_bad_command():
+    with rh.ros_session() as session:
+        rig = Rig(session, mode='feedback')
+        rig.send_plan(rig.plan.to_fields())
+        t_s = 50.0
+        for reading in [float('nan'), float('inf'), -float('inf'), 1e12, -1e12, 1e308] * 3:
+            rig.depth.publish(Float64(data=reading))
+            u = rig.tick(t_s)
+            assert math.isfinite(u) and abs(u) <= U_MAX
+            t_s += PERIOD_S
+        assert rh.wait_status(rig.diagnostics, 'controller',
+                              lambda v: int(v['refused_readings']) >= 15)
+        assert all(math.isfinite(m.data) and abs(m.data) <= U_MAX
+                   for m in rig.commands.snapshot())
+
+
+def test_mode_and_depth_timeout_are_checked():
+    with rh.ros_session() as session:
+        rig = Rig(session)
+        for parameter in [Parameter('mode', value='feedback'),
+                          Parameter('depth_timeout_s', value=0.0),
+                          Parameter('depth_timeout_s', value='soon')]:
+            result = rig.controller.set_parameters([parameter])[0]
+            assert not result.successful and result.reason
+        assert rig.controller.set_parameters([Parameter('depth_timeout_s',
+                                                        value=2.0)])[0].successful
+    with pytest.raises(ValueError, match='mode'):
+        with rh.ros_session() as session:
+            session.add(ControllerNode, parameter_overrides=rh.overrides(mode='closed'))

@@ -1,0 +1,305 @@
+"""
+The controller's per-tick logic, free of rclpy: plans in force and pending, feedback, watchdog.
+
+Times are integer nanoseconds of the node's clock (simulated time with ``use_sim_time``);
+commands m/s^3, depths m (positive down).
+
+- **Plans.** ``offer_plan`` rebuilds and checks a plan (``plan.plan_from_fields``; a bad one
+  raises ``ValueError`` and changes nothing). With no plan in force, or one stamped no
+  later than the plan in force, it takes force at once; otherwise it is *pending* until its
+  own start time (the switch time), and a newer pending plan replaces an older one. The
+  plan in force is flown until the switch; the tick whose period contains the switch holds
+  the exact mean of the spliced ``u_ref`` (old plan up to the switch, new plan after it),
+  so a continuous replan gives no step in the command.
+- **Feedforward** (the paper's mode): ``u = clip(u_ff)``, ``u_ff`` the exact mean of
+  ``u_ref`` over the coming period (``plan.held_command``): 0 before a plan's start and
+  after its end.
+- **Feedback**: the ``tracking_controller`` law, ``u = clip(u_ff + K (x_ref - x_hat) - b_hat)``
+  with the LQR gain ``K`` (``lqr_gain``) and a ``DepthKalmanFilter`` (depth, velocity,
+  acceleration, input bias) driven by the gauge and the command applied. The filter starts
+  at the reference state when the first plan starts (or, for a restarted controller, at
+  the reference state of the plan in force at that moment); from then on it runs at every
+  tick. Between maneuvers the feedback holds the last target at rest (the reference after
+  ``t_f``); before the first plan's start the command is 0. Plans must leave a margin of the
+  limit to the feedback (the planner's ``margin``, e.g. 0.3): a plan that uses more than
+  95 % of ``u_max`` is flown, with a warning that the feedback will saturate.
+- **Depth watchdog.** A reading that is not finite or outside ``[MIN_DEPTH_M,
+  MAX_DEPTH_M]`` is refused (counted, never used). When no usable reading has come for
+  more than ``depth_timeout_s`` the depth stream is *stale*: in feedback mode the filter
+  predicts only and the command falls back to the clipped feedforward until a reading
+  comes again. In feedback mode the watchdog runs from the first tick, in feedforward mode
+  (depth is not used there, only reported) from the first reading. A reading is taken as
+  the depth at the next tick.
+- **The last step** of every tick clips to ``+-u_max`` and replaces anything not finite
+  by 0: whatever arrives, the command is finite and within the limit.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .model import DepthModel
+from .plan import held_command, plan_from_fields
+from .state_estimator import DepthKalmanFilter, FilterNoise
+from .tracking_controller import feedback_law, lqr_gain
+
+MODES = ('feedforward', 'feedback')
+MIN_DEPTH_M = -100.0
+"""Shallowest depth reading accepted [m] (above the surface: a gauge error, not a state)."""
+MAX_DEPTH_M = 11000.0
+"""Deepest depth reading accepted [m] (the deepest ocean)."""
+MAX_PREDICT_PERIODS = 100
+"""A gap between ticks longer than this many periods restarts the filter (clock jump)."""
+NO_MARGIN_SHARE = 0.95
+"""A plan above this share of ``u_max`` leaves the feedback no margin (warned)."""
+
+
+@dataclass(frozen=True)
+class ScheduledPlan:
+    """A checked plan (``plan.Plan``), its message fields and start time [ns]."""
+
+    plan: object
+    fields: dict
+    start_ns: int
+
+    @property
+    def trajectory(self):
+        """Return the plan's trajectory."""
+        return self.plan.trajectory
+
+
+@dataclass(frozen=True)
+class TickResult:
+    """
+    What one tick did.
+
+    ``u`` the command to hold [m/s^3]; ``u_ff`` its feedforward part; ``phase`` one of
+    'idle' (no plan), 'pending', 'active', 'done' for the plan in force; ``since_start_s``
+    and ``reference`` ``(3,)`` the time into and the reference state of the plan in force
+    (``None`` without a plan); ``feedback`` whether the feedback law made ``u``;
+    ``events`` ``(level, text)`` pairs to log and report, level 'info', 'warn' or 'error'.
+    """
+
+    u: float
+    u_ff: float
+    phase: str
+    since_start_s: float
+    reference: np.ndarray
+    feedback: bool
+    events: tuple
+
+
+class ControlLoop:
+    """The controller of one vehicle: call ``tick(now_ns)`` once per period."""
+
+    def __init__(self, model, period_ns, mode='feedforward', depth_timeout_s=1.0,
+                 filter_noise=FilterNoise()):
+        if mode not in MODES:
+            raise ValueError(f'mode must be one of {", ".join(MODES)}, got {mode!r}')
+        if not (isinstance(period_ns, int) and period_ns > 0):
+            raise ValueError(f'period must be a whole number of ns > 0, got {period_ns!r}')
+        self.model = model
+        self.u_max = model.u_max
+        self.period_ns = period_ns
+        self.period_s = period_ns * 1e-9
+        self.mode = mode
+        self.depth_timeout_s = check_depth_timeout(depth_timeout_s)
+        self._noise = filter_noise
+        self._gain = lqr_gain(model, self.period_s) if mode == 'feedback' else None
+        self.active = None
+        self.pending = None
+        self._filter = None
+        self._reading = None
+        self._last_depth_ns = None
+        self._watch_from_ns = None
+        self._last_tick_ns = None
+        self._last_u = 0.0
+        self.depth_stale = False
+        self.depth_age_s = None
+        self.refused_readings = 0
+        self.gated_readings = 0
+        self.switches = 0
+        self.last = None
+
+    @property
+    def feedback(self):
+        """Return whether this loop adds feedback to the feedforward."""
+        return self.mode == 'feedback'
+
+    def offer_plan(self, fields, start_ns):
+        """
+        Check a plan and schedule it; return 'in force', 'pending' or 'unchanged'.
+
+        Raises ``ValueError`` (the plan in force and any pending one kept) when the plan is
+        malformed, exceeds the limits or its start is not a time.
+        """
+        if not (isinstance(start_ns, int) and start_ns >= 0):
+            raise ValueError(f'plan start {start_ns!r} is not a time')
+        try:
+            with np.errstate(over='ignore', invalid='ignore', divide='ignore'):
+                plan = plan_from_fields(fields, DepthModel(self.model.damping_per_s,
+                                                           self.u_max))
+        except (KeyError, TypeError, ArithmeticError) as error:
+            raise ValueError(f'plan is malformed ({type(error).__name__}: {error})') from error
+        scheduled = ScheduledPlan(plan, dict(fields), start_ns)
+        for known in (self.active, self.pending):
+            if known is not None and known.start_ns == start_ns and known.fields == fields:
+                return 'unchanged'
+        if self.active is None or start_ns <= self.active.start_ns:
+            self.active, self.pending = scheduled, None
+            return 'in force'
+        self.pending = scheduled
+        return 'pending'
+
+    def plan_warning(self, scheduled):
+        """Return a warning about a plan for this mode, or ``None``."""
+        if self.feedback and scheduled.plan.u_limit > NO_MARGIN_SHARE * self.u_max:
+            return (f'plan uses {scheduled.plan.u_limit / self.u_max:.0%} of u_max: no margin '
+                    'left for the feedback (plan with the planner margin, e.g. 0.3)')
+        return None
+
+    def on_depth(self, depth_m, now_ns):
+        """Take a gauge reading received at ``now_ns``; return why it is refused, or ``None``."""
+        if not (isinstance(depth_m, float) and np.isfinite(depth_m)
+                and MIN_DEPTH_M <= depth_m <= MAX_DEPTH_M):
+            self.refused_readings += 1
+            return (f'depth reading {depth_m!r} refused: not a finite depth in '
+                    f'[{MIN_DEPTH_M:g}, {MAX_DEPTH_M:g}] m')
+        self._reading, self._last_depth_ns = depth_m, now_ns
+        return None
+
+    def tick(self, now_ns):
+        """Return the ``TickResult`` of the tick at ``now_ns`` (the command is always safe)."""
+        events = []
+        if self._last_tick_ns is not None and now_ns <= self._last_tick_ns:
+            events.append(('warn', f'clock went back to t={now_ns * 1e-9:.3f} s: '
+                                   'estimator restarted'))
+            self._filter, self._last_depth_ns, self._watch_from_ns = None, None, None
+        if self.pending is not None and self.pending.start_ns <= now_ns:
+            self.active, self.pending = self.pending, None
+            self.switches += 1
+            events.append(('info', f'switched to the pending plan at t={now_ns * 1e-9:.3f} s'))
+        phase, since_s, reference, u_ff = 'idle', None, None, 0.0
+        if self.active is not None:
+            trajectory = self.active.trajectory
+            since_s = (now_ns - self.active.start_ns) * 1e-9
+            phase = ('pending' if since_s + self.period_s <= 0.0 else
+                     'done' if since_s >= trajectory.duration_s else 'active')
+            reference = np.asarray(trajectory.states(since_s), dtype=float)
+            u_ff = self._feedforward(now_ns, since_s, phase == 'active')
+        events.extend(self._watch(now_ns))
+        u, used_feedback = u_ff, False
+        if self.feedback and reference is not None and (phase != 'pending'
+                                                        or self._filter is not None):
+            estimate = self._estimate(now_ns, reference, events)
+            if not self.depth_stale and np.all(np.isfinite(estimate)):
+                u = float(feedback_law(u_ff, reference, estimate[:3], estimate[3], self._gain,
+                                       self.u_max))
+                used_feedback = True
+        u = clamp(u, self.u_max)
+        self._last_tick_ns, self._last_u = now_ns, u
+        self.last = TickResult(u, clamp(u_ff, self.u_max), phase, since_s, reference,
+                               used_feedback, tuple(events))
+        return self.last
+
+    def _feedforward(self, now_ns, since_s, flying):
+        """
+        Return the mean ``u_ref`` over the coming period, spliced at a pending switch.
+
+        ``flying``: whether the plan in force commands anything in the period (exactly 0
+        before its start and after its end, not a round-off of its integral).
+        """
+        trajectory = self.active.trajectory
+        switch_ns = None if self.pending is None else self.pending.start_ns - now_ns
+        if switch_ns is None or not 0 < switch_ns < self.period_ns:
+            return held_command(trajectory, since_s, self.period_s) if flying else 0.0
+        before_s, after_s = switch_ns * 1e-9, (self.period_ns - switch_ns) * 1e-9
+        old = held_command(trajectory, since_s, before_s) * before_s if flying else 0.0
+        new = held_command(self.pending.trajectory, 0.0, after_s) * after_s
+        return (old + new) / self.period_s
+
+    def _watch(self, now_ns):
+        """Update the depth watchdog; return its events (stale, back)."""
+        if self._watch_from_ns is None:
+            self._watch_from_ns = now_ns
+        if self._last_depth_ns is None and not self.feedback:
+            self.depth_age_s = None
+            return []
+        since_ns = self._watch_from_ns if self._last_depth_ns is None else self._last_depth_ns
+        self.depth_age_s = max(0, now_ns - since_ns) * 1e-9
+        stale = self.depth_age_s > self.depth_timeout_s
+        if stale == self.depth_stale:
+            return []
+        self.depth_stale = stale
+        if stale:
+            level = 'error' if self.feedback else 'warn'
+            consequence = (': feedback off, flying the feedforward' if self.feedback else '')
+            return [(level, f'depth stream stale: no reading for {self.depth_age_s:.3f} s '
+                            f'(timeout {self.depth_timeout_s:g} s){consequence}')]
+        return [('info', 'depth stream back' + (': feedback on' if self.feedback else ''))]
+
+    def _estimate(self, now_ns, reference, events):
+        """Advance the filter to ``now_ns`` with the last command and any new reading."""
+        reading, self._reading = self._reading, None
+        gap_ns = None if self._last_tick_ns is None else now_ns - self._last_tick_ns
+        if (self._filter is None or gap_ns is None
+                or not 0 < gap_ns <= MAX_PREDICT_PERIODS * self.period_ns):
+            if self._filter is not None:
+                events.append(('warn', f'{gap_ns * 1e-9:g} s between ticks: estimator '
+                                       'restarted at the reference'))
+            self._filter = self._new_filter(reference)
+            return self._filter.estimate
+        self._filter.predict(self._last_u, gap_ns * 1e-9)
+        if reading is not None and not self._filter.update(reading):
+            self.gated_readings += 1
+        estimate = self._filter.estimate
+        if not np.all(np.isfinite(estimate)):
+            events.append(('error', 'estimate not finite: estimator restarted at the reference'))
+            self._filter = self._new_filter(reference)
+            estimate = self._filter.estimate
+        return estimate
+
+    def _new_filter(self, reference):
+        """Return a filter started at ``reference`` (the finite reference state)."""
+        start = np.where(np.isfinite(reference), reference, 0.0)
+        return DepthKalmanFilter(self.model, self.period_s, start, self._noise)
+
+    def status(self):
+        """Return the loop's figures for ``/diagnostics`` (plans, depth, estimate)."""
+        values = {'mode': self.mode, 'depth_timeout_s': self.depth_timeout_s,
+                  'depth_status': ('not watched' if self.depth_age_s is None else
+                                   'stale' if self.depth_stale else 'fresh'),
+                  'depth_age_s': self.depth_age_s if self.depth_age_s is not None else '',
+                  'refused_readings': self.refused_readings,
+                  'gated_readings': self.gated_readings, 'plan_switches': self.switches}
+        for prefix, scheduled in (('plan', self.active), ('pending', self.pending)):
+            if scheduled is not None:
+                values[f'{prefix}_start_s'] = scheduled.start_ns * 1e-9
+                values[f'{prefix}_t_f_s'] = scheduled.trajectory.duration_s
+                values[f'{prefix}_method'] = scheduled.plan.method
+        if self._filter is not None:
+            estimate = self._filter.estimate
+            values.update({'estimate_depth_m': float(estimate[0]),
+                           'estimate_velocity_mps': float(estimate[1]),
+                           'estimate_bias_mps3': float(estimate[3])})
+        if self.last is not None:
+            values.update({'last_u_ff': self.last.u_ff, 'feedback_on': self.last.feedback})
+        return values
+
+
+def check_depth_timeout(value):
+    """Return ``value`` [s] if it is a usable depth timeout; raise ``ValueError`` otherwise."""
+    if not (isinstance(value, float) and np.isfinite(value) and value > 0.0):
+        raise ValueError(f'depth_timeout_s must be a finite number of seconds > 0, got {value!r}')
+    return value
+
+
+def clamp(u, u_max):
+    """Return ``u`` within ``+-u_max``; 0 if it is not a finite number."""
+    try:
+        u = float(u)
+    except (TypeError, ValueError):
+        return 0.0
+    if not np.isfinite(u):
+        return 0.0
+    return min(max(u, -u_max), u_max)

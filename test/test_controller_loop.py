@@ -1,0 +1,202 @@
+"""
+Plain tests of ``control_loop`` (no rclpy): switching, restart, feedback, watchdog, invariant.
+
+The property test drives the loop with random and hostile plans, clock times, depth
+readings and limits, and checks the one thing that must always hold: the command is
+finite and within ``+-u_max``.
+"""
+
+from hypothesis import given, HealthCheck, settings, strategies as st
+import numpy as np
+import pytest
+from subdive_ros.control_loop import clamp, ControlLoop
+from subdive_ros.disturbances import WaterConditions, WaterPlant
+from subdive_ros.fitted_laws import load_laws
+from subdive_ros.model import DepthModel
+from subdive_ros.plan import held_command, plan_from_fields
+from subdive_ros.planner import plan_maneuver, replan
+from subdive_ros.search import ManeuverRequest
+
+MODEL = DepthModel()
+U_MAX = MODEL.u_max
+PERIOD_NS = 100_000_000
+PERIOD_S = 0.1
+START_NS = 1_000_000_000
+FIRST = plan_maneuver(ManeuverRequest(300.0, u_limit=0.8 * U_MAX), 'search')
+SWITCH = replan(FIRST.trajectory, 0.4 * FIRST.trajectory.duration_s + 0.0123, 150.0)
+"""A continuous replan whose switch falls inside a control period."""
+MARGIN_PLAN = plan_maneuver(ManeuverRequest(10.0, 0.06, u_limit=0.7 * U_MAX), 'search')
+FITTED = plan_maneuver(ManeuverRequest(100.0), 'fitted', load_laws())
+MIN_TIME = plan_maneuver(ManeuverRequest(40.0), 'min-time')
+ROUGH_WATER = WaterConditions(gauge_noise_std_m=0.05, constant_disturbance_mps3=0.1 * U_MAX,
+                              plant_damping_per_s=1.2 * MODEL.damping_per_s)
+
+
+def _flown(plan):
+    """Return the trajectory a controller flies: the plan rebuilt from its fields."""
+    return plan_from_fields(plan.to_fields(), MODEL).trajectory
+
+
+def _switch_ns():
+    """Return the replan's start time [ns] on the loop's clock."""
+    return START_NS + round(SWITCH.switch_after_start_s * 1e9)
+
+
+def test_replan_is_pending_until_its_start_then_flown_without_a_step():
+    loop = ControlLoop(MODEL, PERIOD_NS)
+    assert loop.offer_plan(FIRST.to_fields(), START_NS) == 'in force'
+    assert loop.offer_plan(SWITCH.plan.to_fields(), _switch_ns()) == 'pending'
+    old, new = _flown(FIRST), _flown(SWITCH.plan)
+    switch_ns = _switch_ns()
+    ticks = np.arange(switch_ns // PERIOD_NS - 50, switch_ns // PERIOD_NS + 50) * PERIOD_NS
+    commands = [loop.tick(int(t)).u for t in ticks]
+    inside = int(np.flatnonzero(ticks < switch_ns)[-1])
+    before_s, after_s = (switch_ns - ticks[inside]) * 1e-9, (ticks[inside + 1] - switch_ns) * 1e-9
+    spliced = (held_command(old, (ticks[inside] - START_NS) * 1e-9, before_s) * before_s
+               + held_command(new, 0.0, after_s) * after_s) / PERIOD_S
+    assert 0.0 < before_s < PERIOD_S
+    assert commands[inside] == pytest.approx(spliced, rel=1e-12)
+    assert commands[inside - 1] == pytest.approx(
+        held_command(old, (ticks[inside - 1] - START_NS) * 1e-9, PERIOD_S), rel=1e-12)
+    assert commands[inside + 1] == pytest.approx(
+        held_command(new, (ticks[inside + 1] - switch_ns) * 1e-9, PERIOD_S), rel=1e-12)
+    fine = np.arange(ticks[0], ticks[-1], 1_000_000)
+    u_ref = np.where(fine < switch_ns, old.u((fine - START_NS) * 1e-9),
+                     new.u((fine - switch_ns) * 1e-9))
+    slope_step = np.max(np.abs(np.diff(u_ref))) * (PERIOD_NS / 1_000_000)
+    assert np.max(np.abs(np.diff(commands))) <= 1.01 * slope_step
+    assert loop.active.fields == SWITCH.plan.to_fields() and loop.pending is None
+    assert loop.switches == 1
+
+
+def test_newer_plan_replaces_a_pending_one_and_an_earlier_stamp_takes_force():
+    loop = ControlLoop(MODEL, PERIOD_NS)
+    loop.offer_plan(FIRST.to_fields(), START_NS)
+    assert loop.offer_plan(FITTED.to_fields(), START_NS + 10**12) == 'pending'
+    assert loop.offer_plan(SWITCH.plan.to_fields(), _switch_ns()) == 'pending'
+    assert loop.pending.start_ns == _switch_ns()
+    assert loop.offer_plan(SWITCH.plan.to_fields(), _switch_ns()) == 'unchanged'
+    assert loop.offer_plan(FITTED.to_fields(), START_NS) == 'in force'
+    assert loop.pending is None and loop.status()['plan_method'] == 'fitted'
+
+
+def test_a_restarted_loop_resumes_at_the_plan_time():
+    t_ns = START_NS + 123_400_000_000
+    for mode in ('feedforward', 'feedback'):
+        loop = ControlLoop(MODEL, PERIOD_NS, mode)
+        loop.offer_plan(FITTED.to_fields(), START_NS)
+        loop.on_depth(float(FITTED.trajectory.states(123.4)[0]), t_ns)
+        assert loop.tick(t_ns).u == pytest.approx(
+            held_command(_flown(FITTED), 123.4, PERIOD_S), rel=1e-9)
+
+
+def _fly(mode, water, hold_s, readings_until_s=np.inf, start_ns=START_NS):
+    """Fly ``MARGIN_PLAN`` on a ``WaterPlant``; return the loop, final depth, commands, events."""
+    loop = ControlLoop(MODEL, PERIOD_NS, mode, depth_timeout_s=1.0)
+    loop.offer_plan(MARGIN_PLAN.to_fields(), start_ns)
+    plant = WaterPlant(water, MODEL, PERIOD_S, (10.0, 0.0, 0.0), 1)
+    end_s = start_ns * 1e-9 + MARGIN_PLAN.trajectory.duration_s + hold_s
+    results = []
+    for k in range(round(end_s / PERIOD_S) + 1):
+        if k * PERIOD_S < readings_until_s:
+            loop.on_depth(plant.measure_depth_m(), k * PERIOD_NS)
+        results.append(loop.tick(k * PERIOD_NS))
+        plant.step(results[-1].u)
+    return loop, plant.state[0], results
+
+
+def test_feedback_surfaces_in_rough_water_and_feedforward_drifts():
+    _, closed, closed_ticks = _fly('feedback', ROUGH_WATER, 60.0)
+    _, opened, open_ticks = _fly('feedforward', ROUGH_WATER, 60.0)
+    assert abs(closed) < 0.1 and abs(opened) > 1.0
+    assert max(abs(r.u) for r in closed_ticks + open_ticks) <= U_MAX
+
+
+def test_depth_watchdog_falls_back_to_the_feedforward_and_recovers():
+    loop, _, results = _fly('feedback', ROUGH_WATER, -100.0, readings_until_s=100.0)
+    events = [(k, level, text) for k, r in enumerate(results) for level, text in r.events]
+    stale = [(k, text) for k, level, text in events if level == 'error' and 'stale' in text]
+    assert len(stale) == 1 and 100.0 < stale[0][0] * PERIOD_S <= 101.0 + 1e-9
+    assert all(r.u == r.u_ff and not r.feedback for r in results[stale[0][0]:])
+    assert loop.status()['depth_status'] == 'stale'
+    loop.on_depth(5.0, len(results) * PERIOD_NS)
+    back = loop.tick(len(results) * PERIOD_NS)
+    assert back.feedback and any('back' in text for _, text in back.events)
+
+
+@pytest.mark.parametrize('reading', [float('nan'), float('inf'), -float('inf'), 1e12, -1e12])
+def test_hostile_depth_readings_are_refused(reading):
+    loop = ControlLoop(MODEL, PERIOD_NS, 'feedback')
+    loop.offer_plan(MARGIN_PLAN.to_fields(), START_NS)
+    for k in range(10, 40):
+        assert loop.on_depth(reading, k * PERIOD_NS) is not None
+        result = loop.tick(k * PERIOD_NS)
+        assert np.isfinite(result.u) and abs(result.u) <= U_MAX
+    assert loop.refused_readings == 30 and loop.depth_stale
+
+
+def test_clamp_is_the_last_defence():
+    assert clamp(float('nan'), U_MAX) == 0.0 and clamp(None, U_MAX) == 0.0
+    assert clamp(1.0, U_MAX) == U_MAX and clamp(-1.0, U_MAX) == -U_MAX
+
+
+_PLANS = [plan.to_fields() for plan in (FIRST, SWITCH.plan, MARGIN_PLAN, FITTED, MIN_TIME)]
+_HOSTILE = st.sampled_from([float('nan'), float('inf'), -float('inf'), 1e12, -1e12, 0.0,
+                            -0.0, 1e-300, 5e-324, 1e308])
+_NUMBER = st.one_of(st.floats(allow_nan=True, allow_infinity=True), _HOSTILE,
+                    st.floats(-200.0, 11000.0))
+
+
+@st.composite
+def _plan_fields(draw):
+    """Draw a real plan's fields, possibly tampered with."""
+    fields = dict(draw(st.sampled_from(_PLANS)))
+    for _ in range(draw(st.integers(0, 2))):
+        key = draw(st.sampled_from(sorted(fields) + ['junk']))
+        change = draw(st.sampled_from(['scale', 'set', 'drop']))
+        if change == 'drop':
+            fields.pop(key, None)
+        elif change == 'set':
+            fields[key] = draw(_NUMBER)
+        elif key in fields:
+            fields[key] *= draw(st.floats(0.5, 1.5))
+    return fields
+
+
+_EVENT = st.one_of(
+    st.tuples(st.just('plan'), _plan_fields(),
+              st.integers(-10**9, 2 * 10**12) | st.sampled_from([0, 2**63])),
+    st.tuples(st.just('depth'), _NUMBER),
+    st.tuples(st.just('u_max'), st.floats(1e-9, 1e-3)),
+    st.tuples(st.just('tick'), st.sampled_from([PERIOD_NS] * 8 + [0, -PERIOD_NS, 37, 10**12])),
+    st.tuples(st.just('ticks'), st.integers(1, 400)))
+
+
+@settings(max_examples=50, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(mode=st.sampled_from(['feedforward', 'feedback']),
+       period_ns=st.sampled_from([PERIOD_NS, 10_000_000, 1_000_000_000]),
+       depth_timeout_s=st.floats(1e-3, 100.0),
+       start_s=st.floats(0.0, 500.0),
+       events=st.lists(_EVENT, max_size=30))
+def test_property_the_command_is_always_finite_and_within_u_max(mode, period_ns,
+                                                                depth_timeout_s, start_s,
+                                                                events):
+    loop = ControlLoop(MODEL, period_ns, mode, depth_timeout_s)
+    now_ns, true_depth = round(start_s * 1e9), 100.0
+    for event in events:
+        if event[0] == 'plan':
+            try:
+                loop.offer_plan(event[1], event[2])
+            except ValueError:
+                pass
+        elif event[0] == 'depth':
+            loop.on_depth(event[1], now_ns)
+        elif event[0] == 'u_max':
+            loop.u_max = event[1]
+        else:
+            steps = [event[1]] if event[0] == 'tick' else [period_ns] * event[1]
+            for step in steps:
+                now_ns = max(0, now_ns + step)
+                loop.on_depth(true_depth, now_ns)
+                u = loop.tick(now_ns).u
+                assert isinstance(u, float) and np.isfinite(u) and abs(u) <= loop.u_max

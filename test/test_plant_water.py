@@ -1,0 +1,131 @@
+"""
+In-process tests of the plant in real water, and of faults flown with a real controller.
+
+The plant's water (gauge noise, disturbances, mismatch in ``a``) against the exact model;
+the controller destroyed mid-maneuver (the plant's safe command, then a new controller
+resuming the latched plan); and a mission in rough water, feedback against feedforward.
+"""
+
+from diagnostic_msgs.msg import DiagnosticArray
+import numpy as np
+import pytest
+from rclpy.time import Time
+import ros_helpers as rh
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+from subdive_ros import interfaces as ifc
+from subdive_ros.controller_node import ControllerNode
+from subdive_ros.fitted_laws import load_laws
+from subdive_ros.model import DepthModel
+from subdive_ros.plan import held_command, plan_from_fields
+from subdive_ros.planner import plan_maneuver
+from subdive_ros.plant_node import PlantNode
+from subdive_ros.search import ManeuverRequest
+from test_plant_node import _plant_rig, _unpack, U
+from trajectory_msgs.msg import JointTrajectory
+
+pytestmark = pytest.mark.ros
+U_MAX = DepthModel().u_max
+STEP_NS = 100_000_000
+ROUGH = {'gauge_noise_std_m': 0.05, 'constant_disturbance_mps3': 0.1 * U_MAX,
+         'plant_damping_per_s': 1.2 * DepthModel().damping_per_s, 'seed': 7}
+"""The issue's water: 5 cm gauge noise, 10 % of u_max of disturbance, a 20 % error in a."""
+
+
+def test_plant_in_water_integrates_command_plus_disturbance_with_its_own_a():
+    with rh.ros_session() as session:
+        _, probe, _, states, _ = _plant_rig(session, initial_depth_m=50.0, **ROUGH)
+        depths = rh.subscribe(probe, Float64, ifc.DEPTH_TOPIC, ifc.STREAM_QOS)
+        assert states.wait_for(lambda m: sum(ifc.msg_to_state(x)[1] == U for x in m) >= 40)
+        assert depths.wait_for(lambda m: len(m) >= 40)
+        stamps, x, u = _unpack(states.snapshot())
+        truth = DepthModel(damping_per_s=ROUGH['plant_damping_per_s'])
+        consecutive = np.flatnonzero(np.diff(stamps) == STEP_NS)
+        assert len(consecutive) >= 30
+        for k in consecutive:
+            np.testing.assert_allclose(
+                x[k + 1], truth.step_held(x[k], u[k + 1] + ROUGH['constant_disturbance_mps3'],
+                                          0.1), rtol=1e-12, atol=1e-15)
+        gauge = np.array([m.data for m in depths.snapshot()])
+        assert 0.02 < np.std(np.diff(gauge)) / np.sqrt(2.0) < 0.1  # noisy: ~0.05 m
+        assert np.std(np.diff(x[:, 0])) < 1e-3  # the state is the truth, not the gauge
+
+
+def _mission_rig(session, plant_params, controller_params):
+    """Start a controller and a plant (unpaced); return the probe's collectors."""
+    probe = session.probe()
+    out = {'states': rh.subscribe(probe, JointTrajectory, ifc.STATE_TOPIC, ifc.STREAM_QOS),
+           'commands': rh.subscribe(probe, Float64, ifc.U_REF_TOPIC, ifc.COMMAND_QOS),
+           'diagnostics': rh.subscribe(probe, DiagnosticArray, ifc.DIAGNOSTICS_TOPIC,
+                                       ifc.DIAGNOSTICS_QOS),
+           'plans': rh.MatchedPublisher(probe, JointState, ifc.PLAN_TOPIC, ifc.LATCHED_QOS)}
+    out['controller'] = session.add(ControllerNode, parameter_overrides=rh.overrides(
+        use_sim_time=True, **controller_params))
+    plant_params.setdefault('real_time_factor', 0.0)
+    session.add(PlantNode, parameter_overrides=rh.overrides(plan_wait_s=0.0, **plant_params))
+    assert out['plans'].wait_matched(2) and out['commands'].wait_for(lambda m: len(m) > 5)
+    return out
+
+
+def _publish_plan(rig, plan, lead_s=5.0):
+    """Publish ``plan`` to start ``lead_s`` after the plant's latest state; return start [ns]."""
+    now_ns = ifc.stamp_to_ns(rig['states'].snapshot()[-1].header.stamp)
+    start_ns = now_ns + round(lead_s * 1e9)
+    rig['plans'].publish(ifc.plan_to_msg(plan.to_fields(), Time(nanoseconds=start_ns)))
+    return start_ns
+
+
+def _state_after(rig, t_ns):
+    """Wait for and return the first true state stamped at or after ``t_ns``."""
+    assert rig['states'].wait_for(lambda m: ifc.stamp_to_ns(m[-1].header.stamp) >= t_ns,
+                                  timeout=60.0), 'the mission did not get there in 60 s'
+    stamps, x, _ = _unpack(rig['states'].snapshot())
+    return x[np.flatnonzero(stamps >= t_ns)[0]]
+
+
+def test_controller_killed_mid_maneuver_safe_command_then_a_new_controller_resumes():
+    plan = plan_maneuver(ManeuverRequest(100.0), 'fitted', load_laws())
+    flown = plan_from_fields(plan.to_fields(), DepthModel()).trajectory
+    with rh.ros_session() as session:
+        rig = _mission_rig(session, {'command_timeout_s': 1.0, 'command_wait_s': 0.3,
+                                     'real_time_factor': 200.0}, {})
+        start_ns = _publish_plan(rig, plan)
+        _state_after(rig, start_ns + 20 * 10**9)
+        session.executor.remove_node(rig['controller'])
+        session.nodes.remove(rig['controller'])
+        rig['controller'].destroy_node()
+        assert rh.wait_status(rig['diagnostics'], 'plant',
+                              lambda v: 'timeout' in v['command'] and v['u_applied'] == '0.0')
+        assert rig['states'].wait_for(  # the safe u = 0 is applied, tick after tick
+            lambda m: len(m) > 5 and all(ifc.msg_to_state(x)[1] == 0.0 for x in m[-5:]))
+        seen = len(rig['diagnostics'].snapshot())
+        session.add(ControllerNode, parameter_overrides=rh.overrides(use_sim_time=True))
+        assert rig['diagnostics'].wait_for(lambda messages: any(
+            status.name == 'plant' and ifc.diagnostic_values(status)['command']
+            == 'following u_ref' for array in messages[seen:] for status in array.status))
+        seen = len(rig['states'].snapshot())
+        assert rig['states'].wait_for(lambda m: len(m) > seen + 20)
+        stamps, _, efforts = _unpack(rig['states'].snapshot()[seen:])
+        held = [held_command(flown, (t_ns - STEP_NS - start_ns) * 1e-9, 0.1) for t_ns in stamps]
+        assert np.sum(np.isclose(efforts, held, rtol=1e-9, atol=0.0)) >= 15
+
+
+def _fly_rough(mode, plan, hold_s):
+    """Fly ``plan`` in ``ROUGH`` water with the controller in ``mode``; return depth, max |u|."""
+    with rh.ros_session() as session:
+        rig = _mission_rig(session, dict(ROUGH, initial_depth_m=10.0), {'mode': mode})
+        start_ns = _publish_plan(rig, plan)
+        final = _state_after(rig, start_ns + round((plan.trajectory.duration_s + hold_s) * 1e9))
+        commands = np.array([m.data for m in rig['commands'].snapshot()])
+        assert np.all(np.isfinite(commands))
+        return final[0], np.max(np.abs(commands))
+
+
+def test_rough_water_mission_feedback_surfaces_and_feedforward_drifts():
+    plan = plan_maneuver(ManeuverRequest(10.0, target_depth_m=0.06, u_limit=0.7 * U_MAX),
+                         'search')
+    closed_depth, closed_u = _fly_rough('feedback', plan, 40.0)
+    open_depth, open_u = _fly_rough('feedforward', plan, 40.0)
+    print(f'final depth, feedback {closed_depth:.4f} m, feedforward {open_depth:.4f} m')
+    assert abs(closed_depth) < 0.1 and closed_u <= U_MAX and open_u <= U_MAX
+    assert abs(open_depth) > 10 * abs(closed_depth) and abs(open_depth) > 1.0
