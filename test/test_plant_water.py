@@ -104,10 +104,19 @@ def test_controller_killed_mid_maneuver_safe_command_then_a_new_controller_resum
             status.name == 'plant' and ifc.diagnostic_values(status)['command']
             == 'following u_ref' for array in messages[seen:] for status in array.status))
         seen = len(rig['states'].snapshot())
-        assert rig['states'].wait_for(lambda m: len(m) > seen + 20)
-        stamps, _, efforts = _unpack(rig['states'].snapshot()[seen:])
-        held = [held_command(flown, (t_ns - STEP_NS - start_ns) * 1e-9, 0.1) for t_ns in stamps]
-        assert np.sum(np.isclose(efforts, held, rtol=1e-9, atol=0.0)) >= 15
+
+        def following_the_plan(messages):
+            """Count states whose applied u is the plan's held command at their tick."""
+            if len(messages) <= seen:
+                return 0
+            stamps, _, efforts = _unpack(messages[seen:])
+            held = [held_command(flown, (t_ns - STEP_NS - start_ns) * 1e-9, 0.1)
+                    for t_ns in stamps]
+            return int(np.sum(np.isclose(efforts, held, rtol=1e-9, atol=0.0)))
+
+        # The new controller gets the latched plan once discovery completes (slow under
+        # load): until then it commands 0, after that the plant applies the plan's commands.
+        assert rig['states'].wait_for(lambda m: following_the_plan(m) >= 15)
 
 
 def _fly_rough(mode, plan, hold_s):
