@@ -15,6 +15,10 @@ then SIGTERM, then SIGKILL), reads the bag back and returns a ``MissionSummary``
 Every process is stopped in every outcome (``try``/``finally``). The runner subscribes
 to every recorded topic with ``raw=True``: what it received over DDS after the recorder
 was ready must be, byte for byte, the tail of what the bag holds (``lost_messages``).
+
+The process helpers are public for tests and benchmarks that run the nodes themselves
+(fault injection, soak): ``start_node`` / ``start_nodes`` and ``stop_node`` /
+``stop_nodes``, with ``write_params_file`` for their parameters.
 """
 
 from dataclasses import asdict, dataclass, field
@@ -174,7 +178,7 @@ def run_mission(depth_m=100.0, bag_dir=None, plot_path=None,
     try:
         with _RunnerNode(domain_id) as runner:
             for name in NODES:
-                processes[name] = _start_node(name, params_file, domain_id, log_path)
+                processes[name] = start_node(name, params_file, domain_id, log_path)
             runner.processes = processes
             outcome = runner.fly(depth_m, timeout_s, settle_s, wall_start)
             _stop_all(processes, runner)
@@ -229,19 +233,56 @@ def write_params_file(path, overrides):
     return path
 
 
-def _start_node(name, params_file, domain_id, log_path):
-    """Start one node process with the mission's parameter file; return the ``Popen``."""
+def start_node(name, params_file, domain_id, log_path, log_name=None):
+    """
+    Start one node process with the mission's parameter file; return the ``Popen``.
+
+    ``name`` is one of ``NODES``; its output (stdout and stderr) goes to
+    ``log_path / log_name`` (default ``<name>.log``; give a restarted node a name of its
+    own to keep the first log), kept on the ``Popen`` as ``log_path``.
+    """
     command = [sys.executable, '-c',
                f'import sys; from subdive_ros.{name}_node import main; sys.exit(main())',
                '--ros-args', '--params-file', str(params_file), '-p', 'use_sim_time:=true']
-    log = open(log_path / f'{name}.log', 'w', encoding='utf-8')
+    log_file = Path(log_path) / (log_name or f'{name}.log')
+    log = open(log_file, 'w', encoding='utf-8')
     try:
         process = subprocess.Popen(command, env=_node_environment(domain_id), stdout=log,
                                    stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
     finally:
         log.close()
-    process.log_path = log_path / f'{name}.log'
+    process.log_path = log_file
     return process
+
+
+def start_nodes(params_file, domain_id, log_path, names=NODES):
+    """
+    Start the node processes ``names`` (default all four); return ``{name: Popen}``.
+
+    DDS on loopback in domain ``domain_id``, parameters from ``params_file`` (see
+    ``write_params_file``), one log per node in ``log_path``. If one fails to start, the
+    ones already started are stopped before the error propagates. The caller stops them
+    with ``stop_nodes`` (in a ``finally``).
+    """
+    processes = {}
+    try:
+        for name in names:
+            processes[name] = start_node(name, params_file, domain_id, log_path)
+    except BaseException:
+        stop_nodes(processes)
+        raise
+    return processes
+
+
+def stop_nodes(processes, order=STOP_ORDER):
+    """
+    Stop every process of ``{name: Popen}`` (``order`` first, then any other); return codes.
+
+    Each is sent SIGINT, then SIGTERM, then SIGKILL (``stop_node``); already-exited ones are
+    only reaped. Returns ``{name: exit status}``.
+    """
+    names = [n for n in order if n in processes] + [n for n in processes if n not in order]
+    return {name: stop_node(processes[name]) for name in names}
 
 
 def _stop_all(processes, runner=None):
@@ -257,11 +298,11 @@ def _stop_all(processes, runner=None):
             continue
         if name == 'recorder' and runner is not None:
             runner.wait_recorder_drained()
-        _stop(process)
+        stop_node(process)
 
 
-def _stop(process):
-    """Stop one process, escalating; return its exit status."""
+def stop_node(process):
+    """Stop one process (SIGINT, then SIGTERM, then SIGKILL); return its exit status."""
     for signum, timeout_s in zip((signal.SIGINT, signal.SIGTERM), STOP_TIMEOUTS_S):
         if process.poll() is not None:
             return process.returncode

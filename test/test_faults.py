@@ -1,0 +1,346 @@
+"""
+Fault injection over DDS: node processes killed, restarted and signalled mid-maneuver.
+
+Each test starts the node processes (``subdive_ros.mission.start_nodes``) on simulated time
+driven by the plant, listens with a probe node of its own (``mission_helpers.Probe``,
+private context), injects one fault by process id and asserts on what came over DDS.
+Every process a test starts is stopped in every outcome and asserted gone at the end
+(``mission_helpers.Pipeline``). No fixed sleeps: every wait is on an event, bounded.
+DDS stays on loopback, in a domain of each test's own.
+"""
+
+import signal
+import threading
+
+from mission_helpers import Pipeline, WAIT_S
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from subdive_ros.mission import read_bag
+from subdive_ros.model import DepthModel
+from subdive_ros.plan import held_command, plan_from_fields
+
+pytestmark = pytest.mark.ros
+DEPTH_M = 30.0
+"""A short maneuver (t_f about 378 s simulated): fast at a high real-time factor."""
+STEP_NS = 100_000_000
+STEP_S = 0.1
+INTO_MANEUVER_NS = 20_000_000_000
+"""Faults are injected once simulated time is this far into the maneuver."""
+PACED = 20.0
+"""Real-time factor of the tests whose fault must land mid-maneuver despite a restart."""
+SAFE = 'command timeout: holding the safe u = 0'
+EXACT = 1e-12
+
+
+def flown(fields):
+    """Return the trajectory a controller flies from a plan's fields."""
+    return plan_from_fields(fields, DepthModel()).trajectory
+
+
+def pipeline(tmp_path, name, real_time_factor, nodes=('plant', 'controller', 'planner'),
+             **extra):
+    """Return the ``Pipeline`` of a test: the plant at rest at ``DEPTH_M``."""
+    overrides = {'plant': {'real_time_factor': float(real_time_factor),
+                           'initial_depth_m': DEPTH_M}}
+    for node, values in extra.items():
+        overrides.setdefault(node, {}).update(values)
+    return Pipeline(tmp_path, name, overrides, nodes)
+
+
+def end_ns(fields, start_ns):
+    """Return the simulated time [ns] at which a plan ends."""
+    return start_ns + round(fields['t_f'] * 1e9)
+
+
+def assert_within_limit(run, u_max):
+    """Assert that every ``u_ref`` received is finite and within ``+-u_max``."""
+    u = np.array([value for _, value in run.probe.u_refs])
+    assert u.size and np.all(np.isfinite(u)) and np.max(np.abs(u)) <= u_max
+
+
+def expected_command(trajectory, stamp_ns, start_ns):
+    """Return the command a controller holds from tick ``stamp_ns`` of a plan."""
+    since_s = (stamp_ns - start_ns) * 1e-9
+    if since_s + STEP_S <= 0.0 or since_s >= trajectory.duration_s:
+        return 0.0
+    return held_command(trajectory, since_s, STEP_S)
+
+
+def set_parameter(run, node_name, name, value):
+    """Set one parameter of a node process at run time (its set_parameters service)."""
+    client = AsyncParameterClient(run.probe.node, node_name)
+    assert client.wait_for_services(timeout_sec=WAIT_S), f'no parameter services of {node_name}'
+    done = threading.Event()
+    future = client.set_parameters([Parameter(name, value=value)])
+    future.add_done_callback(lambda _: done.set())
+    assert done.wait(WAIT_S), f'{node_name}: setting {name} timed out'
+    result = future.result().results[0]
+    assert result.successful, f'{node_name}: {name} refused: {result.reason}'
+
+
+def has_parameter(run, node_name, name):
+    """Return whether node ``node_name`` declares parameter ``name`` (asked over ROS)."""
+    client = AsyncParameterClient(run.probe.node, node_name)
+    assert client.wait_for_services(timeout_sec=WAIT_S), f'no parameter services of {node_name}'
+    done = threading.Event()
+    future = client.list_parameters([name], 1)
+    future.add_done_callback(lambda _: done.set())
+    assert done.wait(WAIT_S), f'{node_name}: listing parameters timed out'
+    return name in future.result().result.names
+
+
+@pytest.fixture(scope='module')
+def planner_restart(tmp_path_factory):
+    """
+    Kill the planner (SIGKILL) mid-maneuver, restart it, follow the maneuver to its end.
+
+    Returns what the probe received and the restarted planner's first health report.
+    """
+    with pipeline(tmp_path_factory.mktemp('planner_restart'), 'faults_planner', PACED) as run:
+        run.wait_ready()
+        fields, start_ns = run.fly(DEPTH_M)
+        finish_ns = end_ns(fields, start_ns)
+        run.wait_sim('the maneuver under way', start_ns + INTO_MANEUVER_NS)
+        killed = run.kill('planner')
+        killed_at = run.probe.mark()
+        run.restart('planner')
+        run.wait('a report of the restarted planner', lambda: run.probe.status(
+            'planner', after=killed_at) is not None)
+        restarted = run.probe.status('planner', after=killed_at)
+        restarted_ns = run.probe.sim_now_ns()
+        run.wait_sim('the end of the maneuver', finish_ns + 1_000_000_000)
+        with run.probe.condition:
+            received = {'plans': list(run.probe.plans), 'u_refs': list(run.probe.u_refs),
+                        'references': list(run.probe.references),
+                        'final_depth_m': run.probe.states[-1][3]}
+    return dict(received, fields=fields, start_ns=start_ns, finish_ns=finish_ns,
+                killed=killed, killed_at=killed_at, restarted=restarted,
+                restarted_ns=restarted_ns)
+
+
+def test_planner_killed_mid_maneuver_the_controller_goes_on_with_its_plan(planner_restart):
+    run = planner_restart
+    fields, start_ns, finish_ns = run['fields'], run['start_ns'], run['finish_ns']
+    trajectory = flown(fields)
+    assert run['killed'].returncode == -signal.SIGKILL
+    assert run['restarted_ns'] < finish_ns, 'the planner restarted after the maneuver'
+    assert len(run['plans']) == 1, 'a plan was published after the planner restarted'
+    flying = [(stamp, effort) for _, stamp, effort, _ in run['references']
+              if start_ns <= stamp < finish_ns]
+    assert len(flying) > 0.9 * fields['t_f'] / STEP_S
+    errors = [abs(effort - expected_command(trajectory, stamp, start_ns))
+              for stamp, effort in flying]
+    assert max(errors) <= EXACT
+    # u_ref while the planner was down and after: each is the held command of a tick.
+    grid = np.sort([expected_command(trajectory, stamp, start_ns) for stamp, _ in flying])
+    during = [u for seq, u in run['u_refs'] if seq > run['killed_at'] and u != 0.0]
+    assert len(during) > 10
+    nearest = np.clip(np.searchsorted(grid, during), 1, grid.size - 1)
+    gaps = np.minimum(np.abs(grid[nearest] - during), np.abs(grid[nearest - 1] - during))
+    assert np.max(gaps) <= EXACT
+    u = np.array([value for _, value in run['u_refs']])
+    assert np.all(np.isfinite(u)) and np.max(np.abs(u)) <= fields['u_limit']
+    assert abs(run['final_depth_m']) < 1e-3
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    'KNOWN FAULT (planner_node): the latched plan lives only in the transient-local '
+    'writer of the planner and dies with the process, so the restarted planner never '
+    'learns the plan in force (no plan_start_s in its /diagnostics); seen: it then accepts '
+    'an initial_depth mid-maneuver and publishes a plan that the controller switches to'))
+def test_restarted_planner_knows_the_plan_in_force(planner_restart):
+    values = planner_restart['restarted'][5]
+    assert float(values.get('plan_start_s', 'nan')) == pytest.approx(
+        planner_restart['start_ns'] * 1e-9)
+
+
+@pytest.fixture(scope='module')
+def controller_restart(tmp_path_factory):
+    """
+    Kill the controller (SIGKILL) mid-maneuver, wait for the plant's safe command, restart it.
+
+    Returns the plan, the plant's report during the outage and what the restarted
+    controller published (``u_refs`` and ``references`` after its start).
+    """
+    with pipeline(tmp_path_factory.mktemp('controller_restart'), 'faults_controller',
+                  PACED) as run:
+        run.wait_ready()
+        fields, start_ns = run.fly(DEPTH_M)
+        run.wait_sim('the maneuver under way', start_ns + INTO_MANEUVER_NS)
+        run.kill('controller')
+        killed_at = run.probe.mark()
+        run.wait('the plant to report its safe command', lambda: run.probe.status(
+            'plant', lambda v: v.get('command') == SAFE, after=killed_at) is not None)
+        first_safe_report = run.probe.status('plant', lambda v: v.get('command') == SAFE,
+                                             after=killed_at)
+        run.wait('the plant to report u = 0 applied', lambda: run.probe.status(
+            'plant', lambda v: v.get('command') == SAFE and float(v['u_applied']) == 0.0,
+            after=killed_at) is not None)
+        safe_report = run.probe.status(
+            'plant', lambda v: v.get('command') == SAFE and float(v['u_applied']) == 0.0,
+            after=killed_at)
+        restarted_at = run.probe.mark()
+        run.restart('controller')
+        run.wait('20 references of the restarted controller', lambda: sum(
+            seq > restarted_at for seq, *_ in run.probe.references) >= 20)
+        with run.probe.condition:
+            u_refs = [item for item in run.probe.u_refs if item[0] > restarted_at]
+            references = [item for item in run.probe.references if item[0] > restarted_at]
+    return {'fields': fields, 'start_ns': start_ns, 'safe_report': safe_report,
+            'first_safe_report': first_safe_report, 'u_refs': u_refs, 'references': references}
+
+
+def test_controller_killed_and_restarted_resumes_at_the_plan_time(controller_restart):
+    run = controller_restart
+    fields, start_ns = run['fields'], run['start_ns']
+    trajectory = flown(fields)
+    _, _, _, level, message, values = run['safe_report']
+    assert message == SAFE and level == 1 and float(values['u_applied']) == 0.0
+    _, stamp, effort, since_s = run['references'][0]
+    assert start_ns < stamp < end_ns(fields, start_ns), 'the restart did not land mid-maneuver'
+    assert stamp % STEP_NS == 0
+    assert since_s == pytest.approx((stamp - start_ns) * 1e-9, abs=1e-9)
+    expected = held_command(trajectory, (stamp - start_ns) * 1e-9, STEP_S)
+    assert expected != 0.0
+    assert abs(effort - expected) <= EXACT, 'the first reference is not at the plan time'
+    for _, stamp, effort, _ in run['references']:
+        assert abs(effort - expected_command(trajectory, stamp, start_ns)) <= EXACT
+    u = np.array([value for _, value in run['u_refs']])
+    assert np.all(np.isfinite(u)) and np.max(np.abs(u)) <= fields['u_limit']
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    'KNOWN FAULT (plant_node): the /diagnostics report sent at the command timeout is '
+    'published before the safe u = 0 is stored, so it says u_applied = the last command; '
+    'the periodic reports after it say 0'))
+def test_plant_timeout_report_says_u_applied_0(controller_restart):
+    assert float(controller_restart['first_safe_report'][5]['u_applied']) == 0.0
+
+
+@pytest.mark.xfail(strict=False, reason=(
+    'KNOWN RACE (controller_node), intermittent: a restarted controller may tick on its '
+    'first /clock before the latched plan is delivered and then publishes one idle '
+    'u_ref = 0 (no reference) before the command of the plan'))
+def test_restarted_controller_first_u_ref_is_the_plan_command(controller_restart):
+    run = controller_restart
+    first_reference_seq, stamp = run['references'][0][:2]
+    idle = [u for seq, u in run['u_refs'] if seq < first_reference_seq]
+    expected = held_command(flown(run['fields']), (stamp - run['start_ns']) * 1e-9, STEP_S)
+    assert run['u_refs'][0][1] == pytest.approx(expected, abs=EXACT, rel=0.0), (
+        f'{len(idle)} u_ref before the first reference: {idle}')
+
+
+def test_plant_applies_the_safe_command_without_u_ref_and_follows_it_again(tmp_path):
+    with pipeline(tmp_path, 'faults_command_timeout', PACED) as run:
+        run.wait_ready()
+        fields, start_ns = run.fly(DEPTH_M)
+        run.wait_sim('the maneuver under way', start_ns + INTO_MANEUVER_NS)
+        run.kill('controller')
+        killed_at = run.probe.mark()
+        run.wait('the plant to report its safe command', lambda: run.probe.status(
+            'plant', lambda v: v.get('command') == SAFE, after=killed_at) is not None)
+        _, timeout_ns, _, level, message, _ = run.probe.status(
+            'plant', lambda v: v.get('command') == SAFE, after=killed_at)
+        assert level == 1 and message == SAFE
+        with run.probe.condition:
+            last_reference_ns = max(r[1] for r in run.probe.references if r[0] <= killed_at)
+            efforts = [r[2] for r in run.probe.states if r[0] <= killed_at]
+        assert max(abs(e) for e in efforts[-20:]) > 0.0, 'no command was applied before'
+        assert 1.0 < (timeout_ns - last_reference_ns) * 1e-9 <= 1.0 + 2 * STEP_S + 1e-9
+        run.wait_sim('two more simulated seconds', timeout_ns + 2_000_000_000)
+        with run.probe.condition:
+            safe = [r[2] for r in run.probe.states if r[1] > timeout_ns]
+        assert safe and all(effort == 0.0 for effort in safe), 'state effort is not 0'
+        restarted_at = run.probe.mark()
+        run.restart('controller')
+        run.wait('the plant to follow u_ref again', lambda: run.probe.status(
+            'plant', lambda v: v.get('command') == 'following u_ref',
+            after=restarted_at) is not None)
+        run.wait('ten references of the restarted controller', lambda: sum(
+            r[0] > restarted_at for r in run.probe.references) >= 10)
+        with run.probe.condition:
+            commands = [(r[1], r[2]) for r in run.probe.references if r[0] > restarted_at][3:8]
+        last_ns = commands[-1][0] + STEP_NS
+        run.wait_sim('the states after those commands', last_ns)
+        with run.probe.condition:
+            applied = {r[1]: r[2] for r in run.probe.states}
+        for stamp, effort in commands:
+            assert effort != 0.0
+            assert applied[stamp + STEP_NS] == effort, 'the plant does not apply u_ref again'
+        assert_within_limit(run, fields['u_limit'])
+
+
+@pytest.mark.parametrize('signum', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
+def test_signal_mid_maneuver_exits_cleanly_and_the_bag_is_readable(tmp_path, signum):
+    bag = tmp_path / 'bag'
+    with pipeline(tmp_path, f'faults_{signum.name}', 0.0,
+                  ('plant', 'controller', 'planner', 'recorder'),
+                  recorder={'bag_path': str(bag), 'status_period_s': 0.2}) as run:
+        run.wait_ready()
+        fields, start_ns = run.fly(DEPTH_M)
+        run.wait_sim('the maneuver under way', start_ns + INTO_MANEUVER_NS)
+        assert run.probe.sim_now_ns() < end_ns(fields, start_ns)
+        for name in ('recorder', 'planner', 'controller', 'plant'):
+            process = run.kill(name, signum)
+            output = process.log_path.read_text(encoding='utf-8', errors='replace')
+            assert process.returncode == 0, f'{name} exited {process.returncode}:\n{output}'
+            assert 'Traceback' not in output, f'{name}:\n{output}'
+    assert (bag / 'metadata.yaml').is_file(), 'the bag was not closed'
+    topics = read_bag(bag)
+    for topic in ('/depth', '/state', '/u_ref', '/reference', '/plan', '/diagnostics'):
+        assert len(topics.get(topic, [])) > 0, f'{topic} missing from the bag'
+
+
+def test_controller_reports_a_stale_depth_when_the_depth_stream_stops(tmp_path):
+    with pipeline(tmp_path, 'faults_depth_stream', PACED) as run:
+        run.wait_ready()
+        if not has_parameter(run, 'controller', 'depth_timeout_s'):
+            pytest.skip('the controller has no depth watchdog (no depth_timeout_s parameter)')
+        run.wait('a fresh depth stream', lambda: run.probe.status(
+            'controller', lambda v: v.get('depth_status') == 'fresh') is not None)
+        stopped_at = run.probe.mark()
+        set_parameter(run, 'plant', 'publish_period_s', 3600.0)  # the clock goes on
+        run.wait('the controller to report a stale depth', lambda: run.probe.status(
+            'controller', lambda v: v.get('depth_status') == 'stale',
+            after=stopped_at) is not None)
+        _, stamp, _, level, message, values = run.probe.status(
+            'controller', lambda v: v.get('depth_status') == 'stale', after=stopped_at)
+        with run.probe.condition:
+            last_depth_ns = run.probe.states[-1][1]  # published with the last depth
+        timeout_s = float(values['depth_timeout_s'])
+        assert level >= 1 and 'depth stale' in message
+        assert timeout_s < float(values['depth_age_s']) <= timeout_s + STEP_S + 1e-9
+        assert (stamp - last_depth_ns) * 1e-9 <= timeout_s + 2 * STEP_S + 1e-9
+        back_at = run.probe.mark()
+        set_parameter(run, 'plant', 'publish_period_s', STEP_S)
+        run.wait('the controller to report the depth back', lambda: run.probe.status(
+            'controller', lambda v: v.get('depth_status') == 'fresh',
+            after=back_at) is not None)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    'KNOWN FAULT (controller_node / control_loop): the depth watchdog runs only in the '
+    'timer of the controller on simulated time; the plant is the clock, so once it is '
+    'killed no tick comes and /diagnostics (a steady-time timer) keeps reporting depth_status '
+    '"fresh" forever'))
+def test_controller_reports_a_stale_depth_when_the_plant_is_killed(tmp_path):
+    with pipeline(tmp_path, 'faults_plant_killed', PACED) as run:
+        run.wait_ready()
+        if not has_parameter(run, 'controller', 'depth_timeout_s'):
+            pytest.skip('the controller has no depth watchdog (no depth_timeout_s parameter)')
+        run.wait('a fresh depth stream', lambda: run.probe.status(
+            'controller', lambda v: v.get('depth_status') == 'fresh') is not None)
+        run.kill('plant')
+        killed_at = run.probe.mark()
+        timeout_s = 1.0
+        # Simulated time stops with the plant: allow the timeout in wall time, generously.
+        try:
+            run.wait('the controller to report a stale depth', lambda: run.probe.status(
+                'controller', lambda v: v.get('depth_status') == 'stale',
+                after=killed_at) is not None, timeout=max(10.0, 5 * timeout_s))
+        except AssertionError as failure:
+            reports = [item[5].get('depth_status') for item in run.probe.statuses
+                       if item[0] > killed_at and item[2] == 'controller']
+            pytest.fail(f'{failure}\ncontroller depth_status after the kill: {reports}')
