@@ -17,6 +17,7 @@ $(STAMP): requirements.txt setup.py package.xml
 
 demo: $(STAMP)
 	mkdir -p out
+	rm -rf out/mission_bag
 	$(BIN)/subdive mission --depth 100 --bag out/mission_bag --plot out/mission.png
 
 test: $(STAMP)
