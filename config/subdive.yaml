@@ -18,6 +18,8 @@ planner:
     margin: 0.0                   # share of u_max plans leave to feedback (0.3 in feedback mode)
     request_period_s: 0.05        # at most one request planned per period [s, steady clock]
     max_state_age_s: 5.0          # a target_depth needs a vehicle state at most this old [s]
+    startup_grace_s: 1.0          # wall s, read-only: at start, no plan and no report until the
+                                  # plan in force is learnt (plan, plan_in_force) or this passed
 
 controller:
   ros__parameters:
@@ -28,6 +30,8 @@ controller:
                                   # feedback needs plans with the planner's margin (e.g. 0.3)
     depth_timeout_s: 1.0          # simulated s without a depth reading before it is stale
                                   # (reported; feedback mode then flies the feedforward)
+    depth_timeout_wall_s: 2.0     # wall s (steady clock) without a depth reading before it is
+                                  # stale too: reports a dead plant, whose clock has stopped
     filter_gauge_noise_std_m: 0.05  # gauge noise the feedback filter assumes [m], read-only
 
 plant:
@@ -50,7 +54,7 @@ plant:
 
 recorder:
   ros__parameters:
-    topics: ['depth', 'state', 'u_ref', 'reference', 'plan', '/diagnostics']
+    topics: ['depth', 'state', 'u_ref', 'reference', 'plan', 'plan_in_force', '/diagnostics']
     # bag_path is left to -p bag_path:=DIR (an entry here would win over -p);
     # without it the bag is subdive_<YYYYmmdd_HHMMSS> in the working directory.
     storage: mcap

@@ -29,7 +29,12 @@ commands m/s^3, depths m (positive down).
   predicts only and the command falls back to the clipped feedforward until a reading
   comes again. In feedback mode the watchdog runs from the first tick, in feedforward mode
   (depth is not used there, only reported) from the first reading. A reading is taken as
-  the depth at the next tick.
+  the depth at the next tick. The age is judged twice: on the node's clock at every tick
+  (older than ``depth_timeout_s`` simulated) and on the steady wall clock by
+  ``watch_wall`` (older than ``depth_timeout_wall_s``), called from a wall-clock timer:
+  simulated time stops with the plant that drives it, so without the wall rule a dead
+  plant would leave the stream "fresh" forever. Either rule makes it stale; it is back
+  when a reading comes again.
 - **The last step** of every tick clips to ``+-u_max`` and replaces anything not finite
   by 0: whatever arrives, the command is finite and within the limit.
 """
@@ -93,7 +98,7 @@ class ControlLoop:
     """The controller of one vehicle: call ``tick(now_ns)`` once per period."""
 
     def __init__(self, model, period_ns, mode='feedforward', depth_timeout_s=1.0,
-                 filter_noise=FilterNoise()):
+                 filter_noise=FilterNoise(), depth_timeout_wall_s=2.0):
         if mode not in MODES:
             raise ValueError(f'mode must be one of {", ".join(MODES)}, got {mode!r}')
         if not (isinstance(period_ns, int) and period_ns > 0):
@@ -104,6 +109,8 @@ class ControlLoop:
         self.period_s = period_ns * 1e-9
         self.mode = mode
         self.depth_timeout_s = check_depth_timeout(depth_timeout_s)
+        self.depth_timeout_wall_s = check_depth_timeout(depth_timeout_wall_s,
+                                                        'depth_timeout_wall_s')
         self._noise = filter_noise
         self._gain = lqr_gain(model, self.period_s) if mode == 'feedback' else None
         self.active = None
@@ -112,10 +119,14 @@ class ControlLoop:
         self._reading = None
         self._last_depth_ns = None
         self._watch_from_ns = None
+        self._last_depth_wall_s = None
+        self._watch_from_wall_s = None
+        self._sim_stale = self._wall_stale = False
         self._last_tick_ns = None
         self._last_u = 0.0
         self.depth_stale = False
         self.depth_age_s = None
+        self.depth_wall_age_s = None
         self.refused_readings = 0
         self.gated_readings = 0
         self.switches = 0
@@ -145,6 +156,8 @@ class ControlLoop:
         for known in (self.active, self.pending):
             if known is not None and known.start_ns == start_ns and known.fields == fields:
                 return 'unchanged'
+        if self.active is not None:
+            _check_continuity(self.active, scheduled)
         if self.active is None or start_ns <= self.active.start_ns:
             self.active, self.pending = scheduled, None
             return 'in force'
@@ -158,19 +171,34 @@ class ControlLoop:
                     'left for the feedback (plan with the planner margin, e.g. 0.3)')
         return None
 
-    def on_depth(self, depth_m, now_ns):
-        """Take a gauge reading received at ``now_ns``; return why it is refused, or ``None``."""
+    def on_depth(self, depth_m, now_ns, wall_s=None):
+        """
+        Take a gauge reading received at ``now_ns``; return why it is refused, or ``None``.
+
+        ``wall_s``: the steady clock [s] at receipt, for ``watch_wall`` (``None``: not
+        judged on the wall clock).
+        """
         if not (isinstance(depth_m, float) and np.isfinite(depth_m)
                 and MIN_DEPTH_M <= depth_m <= MAX_DEPTH_M):
             self.refused_readings += 1
             return (f'depth reading {depth_m!r} refused: not a finite depth in '
                     f'[{MIN_DEPTH_M:g}, {MAX_DEPTH_M:g}] m')
         self._reading, self._last_depth_ns = depth_m, now_ns
+        if wall_s is not None:
+            self._last_depth_wall_s, self.depth_wall_age_s = wall_s, 0.0
+            self._wall_stale = False  # reported as back by the next judgement
         return None
 
-    def tick(self, now_ns):
-        """Return the ``TickResult`` of the tick at ``now_ns`` (the command is always safe)."""
+    def tick(self, now_ns, wall_s=None):
+        """
+        Return the ``TickResult`` of the tick at ``now_ns`` (the command is always safe).
+
+        ``wall_s``: the steady clock [s] now; the first one starts the wall-clock
+        watchdog in feedback mode (``None``: not judged on the wall clock).
+        """
         events = []
+        if wall_s is not None and self._watch_from_wall_s is None:
+            self._watch_from_wall_s = wall_s
         if self._last_tick_ns is not None and now_ns <= self._last_tick_ns:
             events.append(('warn', f'clock went back to t={now_ns * 1e-9:.3f} s: '
                                    'estimator restarted'))
@@ -227,16 +255,44 @@ class ControlLoop:
             return []
         since_ns = self._watch_from_ns if self._last_depth_ns is None else self._last_depth_ns
         self.depth_age_s = max(0, now_ns - since_ns) * 1e-9
-        stale = self.depth_age_s > self.depth_timeout_s
+        self._sim_stale = self.depth_age_s > self.depth_timeout_s
+        return self._judge()
+
+    def watch_wall(self, wall_s):
+        """
+        Judge the age of the last reading on the steady clock ``wall_s`` [s]; return events.
+
+        Call it from a wall-clock timer: it makes the stream stale when simulated time has
+        stopped (no tick comes) but readings have not come for ``depth_timeout_wall_s``.
+        """
+        since_s = self._last_depth_wall_s
+        if since_s is None and self.feedback:
+            since_s = self._watch_from_wall_s
+        if since_s is None:
+            return []
+        self.depth_wall_age_s = max(0.0, wall_s - since_s)
+        self._wall_stale = self.depth_wall_age_s > self.depth_timeout_wall_s
+        return self._judge()
+
+    def _judge(self):
+        """Make the stream stale if either age rule says so; return the change's events."""
+        stale = self._sim_stale or self._wall_stale
         if stale == self.depth_stale:
             return []
         self.depth_stale = stale
         if stale:
             level = 'error' if self.feedback else 'warn'
             consequence = (': feedback off, flying the feedforward' if self.feedback else '')
-            return [(level, f'depth stream stale: no reading for {self.depth_age_s:.3f} s '
-                            f'(timeout {self.depth_timeout_s:g} s){consequence}')]
+            return [(level, f'depth stream stale: no reading for {self.depth_ages()} '
+                            f'(timeouts {self.depth_timeout_s:g} s simulated, '
+                            f'{self.depth_timeout_wall_s:g} s wall){consequence}')]
         return [('info', 'depth stream back' + (': feedback on' if self.feedback else ''))]
+
+    def depth_ages(self):
+        """Return the ages of the last reading as text, simulated and wall."""
+        sim, wall = ('?' if age is None else f'{age:.3f}'
+                     for age in (self.depth_age_s, self.depth_wall_age_s))
+        return f'{sim} s simulated, {wall} s wall'
 
     def _estimate(self, now_ns, reference, events):
         """Advance the filter to ``now_ns`` with the last command and any new reading."""
@@ -266,10 +322,14 @@ class ControlLoop:
 
     def status(self):
         """Return the loop's figures for ``/diagnostics`` (plans, depth, estimate)."""
+        watched = self.depth_age_s is not None or self.depth_wall_age_s is not None
         values = {'mode': self.mode, 'depth_timeout_s': self.depth_timeout_s,
-                  'depth_status': ('not watched' if self.depth_age_s is None else
+                  'depth_timeout_wall_s': self.depth_timeout_wall_s,
+                  'depth_status': ('not watched' if not watched else
                                    'stale' if self.depth_stale else 'fresh'),
                   'depth_age_s': self.depth_age_s if self.depth_age_s is not None else '',
+                  'depth_wall_age_s': ('' if self.depth_wall_age_s is None
+                                       else self.depth_wall_age_s),
                   'refused_readings': self.refused_readings,
                   'gated_readings': self.gated_readings, 'plan_switches': self.switches}
         for prefix, scheduled in (('plan', self.active), ('pending', self.pending)):
@@ -287,10 +347,10 @@ class ControlLoop:
         return values
 
 
-def check_depth_timeout(value):
+def check_depth_timeout(value, name='depth_timeout_s'):
     """Return ``value`` [s] if it is a usable depth timeout; raise ``ValueError`` otherwise."""
     if not (isinstance(value, float) and np.isfinite(value) and value > 0.0):
-        raise ValueError(f'depth_timeout_s must be a finite number of seconds > 0, got {value!r}')
+        raise ValueError(f'{name} must be a finite number of seconds > 0, got {value!r}')
     return value
 
 
@@ -303,3 +363,27 @@ def clamp(u, u_max):
     if not np.isfinite(u):
         return 0.0
     return min(max(u, -u_max), u_max)
+
+
+CONTINUITY_TOLERANCE = np.array([1e-6, 1e-8, 1e-10])
+"""How far a new plan's start may be from the reference it takes over: m, m/s, m/s^2."""
+
+
+def _check_continuity(active, scheduled):
+    """
+    Refuse a plan that would make the reference jump while the plan in force runs.
+
+    A replan starts from the reference state of the plan in force at its start time; a plan
+    that does not (a planner that lost track of the maneuver, a hand-typed message) would
+    throw the vehicle onto another trajectory. Once the plan in force has ended, any start
+    is a new maneuver.
+    """
+    since_start_s = (scheduled.start_ns - active.start_ns) * 1e-9
+    if since_start_s >= active.trajectory.duration_s:
+        return
+    expected = active.trajectory.states(since_start_s)
+    start = scheduled.trajectory.states(0.0)
+    if np.any(np.abs(start - expected) > CONTINUITY_TOLERANCE):
+        raise ValueError(f'plan starts at depth {start[0]:.6g} m, velocity {start[1]:.3g} m/s, '
+                         f'but the plan in force is at {expected[0]:.6g} m, '
+                         f'{expected[1]:.3g} m/s then: it would make the reference jump')

@@ -16,13 +16,25 @@ the period) or ``feedback`` (Kalman filter on ``depth`` plus LQR state feedback;
 must leave a margin of ``u_max``, the planner's ``margin``, e.g. 0.3). With no usable
 ``depth`` for ``depth_timeout_s`` (simulated) seconds the controller reports it (WARN in
 feedforward mode, ERROR in feedback mode, with the age) and, in feedback mode, flies the
-feedforward alone until readings return. A restarted controller picks up the latched plan
-and flies it from ``t - plan start``.
+feedforward alone until readings return; the age is also judged on the steady clock (1 Hz):
+older than ``depth_timeout_wall_s`` wall seconds is stale too, so a dead plant (the clock)
+is reported. A restarted controller picks up the latched plan and flies it from
+``t - plan start``.
+
+Until the latched plan is delivered (a restart: discovery takes a while) the controller
+publishes the idle command 0, which is also the plant's safe command. A plan that would
+make the reference jump while the plan in force runs (one that does not start from its
+reference state at the new start, e.g. from a planner that lost track) is refused. The
+plan in force is re-latched on ``plan_in_force`` (same format as ``plan``) whenever it
+changes, a switch included: a restarted planner learns it there.
 """
+
+import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.time import Time
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory
@@ -55,26 +67,33 @@ class ControllerNode(Node):
         depth_timeout_s = declare(self, 'depth_timeout_s', 1.0,
                                   'Simulated s without a depth reading before it is stale',
                                   1e-3, 3600.0)
+        wall_timeout_s = declare(self, 'depth_timeout_wall_s', 2.0,
+                                 'Wall s (steady clock) without a depth reading before it is '
+                                 'stale, also when simulated time has stopped', 1e-3, 3600.0)
         noise_m = declare(self, 'filter_gauge_noise_std_m', 0.05,
                           'Gauge noise the feedback filter assumes [m]', 1e-4, 10.0,
                           read_only=True)
         period_ns = round(1e9 / rate_hz)
         self._loop = ControlLoop(DepthModel(damping, u_max), period_ns, mode, depth_timeout_s,
-                                 FilterNoise(gauge_noise_std_m=noise_m))
-        ChangeChecks(self, {'depth_timeout_s': _refusal(check_depth_timeout)},
-                     self._apply_changes)
+                                 FilterNoise(gauge_noise_std_m=noise_m), wall_timeout_s)
+        ChangeChecks(self, {name: _refusal(lambda value, name=name: check_depth_timeout(
+            value, name)) for name in ('depth_timeout_s', 'depth_timeout_wall_s')},
+            self._apply_changes)
         self._u_pub = self.create_publisher(Float64, ifc.U_REF_TOPIC, ifc.COMMAND_QOS)
         self._reference_pub = self.create_publisher(JointTrajectory, ifc.REFERENCE_TOPIC,
                                                     ifc.STREAM_QOS)
+        self._in_force_pub = self.create_publisher(JointState, ifc.PLAN_IN_FORCE_TOPIC,
+                                                   ifc.LATCHED_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, ifc.DIAGNOSTICS_TOPIC,
                                                ifc.DIAGNOSTICS_QOS)
         self.create_subscription(JointState, ifc.PLAN_TOPIC, self._on_plan, ifc.LATCHED_QOS)
         self.create_subscription(Float64, ifc.DEPTH_TOPIC, self._on_depth, ifc.STREAM_QOS)
         self._state, self._refused, self._last_refusal, self._last_u = 'idle', 0, '', 0.0
         self._last_event = ('info', '')
+        self._latched = None
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(period_ns * 1e-9, self._on_tick)
-        self.create_timer(1.0, self._publish_diagnostics,
-                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.create_timer(1.0, self._on_steady_timer, clock=steady)
 
     def _on_plan(self, msg):
         """Take a checked plan into force (or pending), or refuse it and keep the plan in force."""
@@ -95,18 +114,29 @@ class ControllerNode(Node):
         warning = self._loop.plan_warning(scheduled)
         if warning:
             self.get_logger().warning(warning)
+        self._latch_plan_in_force()
         self._publish_diagnostics()
+
+    def _latch_plan_in_force(self):
+        """Publish the plan in force on ``plan_in_force`` if it changed since last time."""
+        active = self._loop.active
+        if active is not None and active is not self._latched:
+            self._latched = active
+            self._in_force_pub.publish(ifc.plan_to_msg(active.fields,
+                                                       Time(nanoseconds=active.start_ns)))
 
     def _on_depth(self, msg):
         """Pass a gauge reading to the loop; log (throttled) one it refuses."""
-        reason = self._loop.on_depth(msg.data, self.get_clock().now().nanoseconds)
+        reason = self._loop.on_depth(msg.data, self.get_clock().now().nanoseconds,
+                                     time.monotonic())
         if reason is not None:
             self.get_logger().error(reason, throttle_duration_sec=THROTTLE_S)
 
     def _on_tick(self):
         """Publish the command held over the coming period and the reference now."""
         now = self.get_clock().now()
-        result = self._loop.tick(now.nanoseconds)
+        result = self._loop.tick(now.nanoseconds, time.monotonic())
+        self._latch_plan_in_force()
         if result.phase != self._state:
             self._state = result.phase
             self.get_logger().info(f'maneuver {result.phase} at t={now.nanoseconds * 1e-9:.3f} s')
@@ -115,7 +145,18 @@ class ControllerNode(Node):
             self._reference_pub.publish(ifc.state_to_msg(now, result.reference, result.u,
                                                          result.since_start_s))
         self._last_u = result.u
-        for level, text in result.events:
+        if not self._report(result.events) and self._loop.depth_stale:
+            self.get_logger().warning(f'depth stream stale for {self._loop.depth_ages()}',
+                                      throttle_duration_sec=THROTTLE_S)
+
+    def _on_steady_timer(self):
+        """Judge the depth age on the wall clock (sim time may have stopped); report."""
+        if not self._report(self._loop.watch_wall(time.monotonic())):
+            self._publish_diagnostics()
+
+    def _report(self, events):
+        """Log the loop's events and publish diagnostics if there are any; return whether."""
+        for level, text in events:
             self._last_event = (level, text)
             if level == 'error':  # one call site per severity (rclpy requires it)
                 self.get_logger().error(text)
@@ -123,11 +164,9 @@ class ControllerNode(Node):
                 self.get_logger().warning(text)
             else:
                 self.get_logger().info(text)
-        if result.events:
+        if events:
             self._publish_diagnostics()
-        elif self._loop.depth_stale:
-            self.get_logger().warning(f'depth stream stale for {self._loop.depth_age_s:.3f} s',
-                                      throttle_duration_sec=THROTTLE_S)
+        return bool(events)
 
     def _publish_diagnostics(self):
         """Report the state, the plans in force and pending, the depth stream, refusals."""
@@ -136,7 +175,7 @@ class ControllerNode(Node):
         message = self._state
         if loop.depth_stale:
             level = max(level, ifc.LEVEL_ERROR if loop.feedback else ifc.LEVEL_WARN)
-            message += f'; depth stale for {loop.depth_age_s:.3f} s'
+            message += f'; depth stale for {loop.depth_ages()}'
         if loop.active is not None and loop.active.trajectory.max_abs_u > loop.u_max:
             level = ifc.LEVEL_ERROR
         values = {'state': self._state, 'refused_plans': self._refused,
@@ -156,9 +195,10 @@ class ControllerNode(Node):
                                                       level, message, values))
 
     def _apply_changes(self, values):
-        """Take a new ``u_max`` or ``depth_timeout_s`` into use at once."""
-        if 'depth_timeout_s' in values:
-            self._loop.depth_timeout_s = values['depth_timeout_s']
+        """Take a new ``u_max``, ``depth_timeout_s`` or ``depth_timeout_wall_s`` into use."""
+        for name in ('depth_timeout_s', 'depth_timeout_wall_s'):
+            if name in values:
+                setattr(self._loop, name, values[name])
         if 'u_max' in values:
             self._loop.u_max = values['u_max']
             active = self._loop.active

@@ -23,7 +23,6 @@ the disturbance both held over each period. Randomness comes from a seeded
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.signal import lfilter
 
 from .model import DepthModel
 
@@ -74,6 +73,7 @@ def disturbance_sequence(conditions, n_steps, period_s, rng):
     std = conditions.slow_disturbance_std_mps3
     if std == 0.0 or n_steps == 0:
         return constant
+    from scipy.signal import lfilter  # here: scipy.signal costs the plant node 0.6 s to import
     rho = np.exp(-period_s / conditions.slow_disturbance_time_constant_s)
     shocks = rng.standard_normal(n_steps)
     shocks[1:] *= np.sqrt(1.0 - rho ** 2)

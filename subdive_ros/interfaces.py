@@ -9,6 +9,9 @@ are global by ROS convention.
   ``header.stamp`` is the plan's start time, ``name[i]`` / ``position[i]`` the fields of
   ``Plan.to_fields()`` (README, "The plan message"). A controller rebuilds the
   trajectory from them and evaluates ``u_ref`` exactly, never from samples.
+- ``plan_in_force`` (same type and format as ``plan``, ``LATCHED_QOS``) is published by
+  the controller whenever the plan it flies changes (a switch included): the latched copy
+  outlives the planner's process, so a restarted planner learns the plan in force there.
 - ``reference`` and ``state`` are ``trajectory_msgs/JointTrajectory`` with one joint,
   ``depth``, and one point: positions = [depth m], velocities = [m/s],
   accelerations = [m/s^2], effort = [u m/s^3]; ``header.stamp`` is the time of the state,
@@ -29,6 +32,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 INITIAL_DEPTH_TOPIC = 'initial_depth'
 TARGET_DEPTH_TOPIC = 'target_depth'
 PLAN_TOPIC = 'plan'
+PLAN_IN_FORCE_TOPIC = 'plan_in_force'
 U_REF_TOPIC = 'u_ref'
 REFERENCE_TOPIC = 'reference'
 DEPTH_TOPIC = 'depth'
@@ -40,7 +44,7 @@ DEPTH_JOINT = 'depth'
 LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL,
                          history=HistoryPolicy.KEEP_LAST)
-"""The plan: the last one is kept for controllers that start (or restart) later."""
+"""Plans (``plan``, ``plan_in_force``): the last one is kept for nodes that (re)start later."""
 
 COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE,

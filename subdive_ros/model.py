@@ -9,7 +9,6 @@ Arrays of states over time are ``(3, n_times)``; time arrays are ``(n_times,)``.
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
 DEFAULT_DAMPING_PER_S = 0.005
@@ -70,8 +69,10 @@ class DepthModel:
         Integrate a continuous input ``u_of_t(t)`` with an adaptive high-order method.
 
         Returns the states ``(3, len(times_s))`` at ``times_s``. This is the independent
-        check of the planners: it knows nothing of how ``u_of_t`` was built.
+        check of the planners: it knows nothing of how ``u_of_t`` was built. (scipy's
+        integrators are imported here: they cost every node process 0.3 s at start-up.)
         """
+        from scipy.integrate import solve_ivp
         times_s = np.asarray(times_s, dtype=float)
         solution = solve_ivp(lambda t, x: self.derivative(x, u_of_t(t)),
                              (times_s[0], times_s[-1]), np.asarray(initial_state, dtype=float),

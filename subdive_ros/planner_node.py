@@ -3,8 +3,9 @@ The planner node: ``initial_depth`` / ``target_depth`` requests in, a latched ``
 
 - ``initial_depth`` (std_msgs/Float64, m, positive down): a maneuver from rest there to
   the surface (``plan_maneuver`` with ``method``). Refused while a maneuver is in force
-  (from its publication until its start + duration, also one learnt from the latched
-  topic after a restart): the vehicle is not at rest there; ``target_depth`` changes course.
+  (from its publication until its start + duration, also one learnt after a restart from
+  the latched ``plan`` or the controller's latched ``plan_in_force``, which outlives this
+  process): the vehicle is not at rest there; ``target_depth`` changes course.
 - ``target_depth`` (m, 0 = the surface): with no maneuver in force, a plan from the last
   ``state`` received (refused if there is none, or it is older than ``max_state_age_s``);
   during a maneuver, a replan (``planner.replan``, always the exponential family) from
@@ -16,6 +17,10 @@ Storms: callbacks only check the number and keep the latest valid request
 (``request_queue``); a steady-clock timer plans at most one every ``request_period_s``.
 Refusals (bad numbers, a maneuver in force, no admissible maneuver) change nothing, are
 counted, logged (throttled) and reported on ``/diagnostics``; nothing is published for them.
+
+Start-up: requests are kept, not planned, and nothing is reported until a plan in force
+has been learnt or ``startup_grace_s`` (steady clock) has passed, whichever is first: the
+first report and the first plan of a restarted planner know the maneuver under way.
 """
 
 import collections
@@ -37,7 +42,7 @@ from .model import DEFAULT_DAMPING_PER_S, DEFAULT_U_MAX, DepthModel
 from .node_runtime import ChangeChecks, declare, run_node
 from .plan import METHODS, plan_from_fields
 from .planner import plan_maneuver, replan
-from .request_queue import INITIAL_DEPTH, RequestQueue, TARGET_DEPTH
+from .request_queue import INITIAL_DEPTH, RequestQueue, StartupGrace, TARGET_DEPTH
 from .search import ManeuverRequest
 
 LOG_THROTTLE_S = 1.0
@@ -68,6 +73,10 @@ class PlannerNode(Node):
              1e-3, 10.0),
             ('max_state_age_s', 5.0, 'Oldest vehicle state a target_depth plans from [s]',
              1e-3, 3600.0))}
+        self._grace = StartupGrace(declare(
+            self, 'startup_grace_s', 1.0, 'Wall s a starting planner waits to learn the plan '
+            'in force before it plans or reports (0: none)', 0.0, 60.0, read_only=True),
+            time.monotonic())
         self._laws = load_laws(self._laws_file) if self._laws_file else _default_laws()
         if self._check_method(self._method) is not None:
             raise ValueError(f'method: {self._check_method(self._method)}')
@@ -88,8 +97,9 @@ class PlannerNode(Node):
                 kind, msg.data), ifc.COMMAND_QOS)
         self.create_subscription(JointTrajectory, ifc.STATE_TOPIC, self._on_state,
                                  ifc.STREAM_QOS)
-        self.create_subscription(JointState, ifc.PLAN_TOPIC, self._on_plan_seen,
-                                 ifc.LATCHED_QOS)
+        for topic in (ifc.PLAN_TOPIC, ifc.PLAN_IN_FORCE_TOPIC):
+            self.create_subscription(JointState, topic, lambda msg, topic=topic:
+                                     self._on_plan_seen(msg, topic), ifc.LATCHED_QOS)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._request_timer = self.create_timer(self._p['request_period_s'], self._process,
                                                 clock=self._steady)
@@ -116,6 +126,10 @@ class PlannerNode(Node):
 
     def _process(self):
         """Plan the pending request, if any (at most one per period)."""
+        if self._grace.update(time.monotonic()):
+            self._publish_diagnostics()
+        if not self._grace.over:
+            return
         request = self._queue.take()
         if request is None:
             if self._dirty:
@@ -170,17 +184,18 @@ class PlannerNode(Node):
                              self._method, self._laws)
         return now_ns + delay_ns, plan, 0.0
 
-    def _on_plan_seen(self, msg):
-        """Learn a plan in force published by someone else (this planner before a restart)."""
+    def _on_plan_seen(self, msg, topic):
+        """Learn a plan in force published by someone else (on ``plan`` or ``plan_in_force``)."""
         try:
             fields, start_ns = ifc.msg_to_plan_fields(msg)
             plan = plan_from_fields(fields, self._model)
         except (ValueError, KeyError, IndexError, OverflowError):
             return  # the controller refuses it too: it is not in force
-        if (start_ns, plan.trajectory.duration_s) in self._own:
-            return
-        if self._active is None or start_ns >= self._active['start_ns']:
-            self._note_plan(plan, fields, start_ns, 'learnt from the plan topic', 0.0)
+        if ((start_ns, plan.trajectory.duration_s) not in self._own
+                and (self._active is None or start_ns >= self._active['start_ns'])):
+            self._note_plan(plan, fields, start_ns, f'learnt from the {topic} topic', 0.0)
+        if self._grace.update(time.monotonic(), plan_seen=True):
+            self._publish_diagnostics()
 
     def _note_plan(self, plan, fields, start_ns, note, jump):
         """Remember the plan in force for replans, refusals and diagnostics."""
@@ -202,7 +217,9 @@ class PlannerNode(Node):
                                     throttle_duration_sec=LOG_THROTTLE_S)
 
     def _publish_diagnostics(self):
-        """Report the plan in force, the requests and the last refusal."""
+        """Report the plan in force, the requests and the last refusal (after the grace)."""
+        if not self._grace.over:
+            return
         self._dirty = False
         queue, active = self._queue, self._active
         values = {}

@@ -83,6 +83,7 @@ class PlantNode(Node):
         self._t_ns, self._ticks, self._u_held = 0, 0, 0.0
         self._sync = Lockstep()
         self._reset_lock = threading.Lock()
+        self._held_lock = threading.Lock()  # the command held and its status, read together
         self._reset_to, self._plan_end_ns, self._timed_out = None, 0, False
         self._rejected, self._last_rejection = 0, ''
         self._depth_pub = self.create_publisher(Float64, ifc.DEPTH_TOPIC, ifc.STREAM_QOS)
@@ -157,7 +158,8 @@ class PlantNode(Node):
         with self._reset_lock:
             reset_to, self._reset_to = self._reset_to, None
         if reset_to is not None:
-            self._water.state, self._u_held = np.array([reset_to, 0.0, 0.0]), 0.0
+            with self._held_lock:
+                self._water.state, self._u_held = np.array([reset_to, 0.0, 0.0]), 0.0
             self.get_logger().info(f'at rest at {reset_to:g} m')
         self._sync.begin_tick(self._t_ns)
         if self._ticks % max(1, round(self._p['publish_period_s'] * 1e9 / self._step_ns)) == 0:
@@ -169,16 +171,22 @@ class PlantNode(Node):
                                                            nanosec=self._t_ns % 1_000_000_000)))
 
     def _advance(self, u):
-        """Integrate one step exactly with ``u`` held (or the safe ``u = 0`` after a timeout)."""
+        """
+        Integrate one step exactly with ``u`` held (or the safe ``u = 0`` after a timeout).
+
+        The command held is set before a change of status is reported, so that the report
+        states the command applied (0 at a timeout).
+        """
         last_ns = self._sync.command_ns
         timed_out = last_ns is not None and (self._t_ns - last_ns
                                              > self._p['command_timeout_s'] * 1e9)
-        if timed_out != self._timed_out:
-            self._timed_out = timed_out
+        with self._held_lock:
+            changed = timed_out != self._timed_out
+            self._u_held, self._timed_out = (0.0 if timed_out else u), timed_out
+        if changed:
             self.get_logger().warning('no u_ref for command_timeout_s: holding the safe u = 0'
                                       if timed_out else 'u_ref is back: following it')
             self._publish_diagnostics()
-        self._u_held = 0.0 if timed_out else u
         self._water.step(self._u_held)
         self._t_ns += self._step_ns
         self._ticks += 1
@@ -224,13 +232,15 @@ class PlantNode(Node):
 
     def _publish_diagnostics(self):
         """Report the simulated state, the command status and refused inputs."""
+        with self._held_lock:
+            u_held, timed_out = self._u_held, self._timed_out
         status = ('no command yet (u = 0)' if self._sync.command_ns is None else
-                  'command timeout: holding the safe u = 0' if self._timed_out else
+                  'command timeout: holding the safe u = 0' if timed_out else
                   'following u_ref')
-        level = ifc.LEVEL_WARN if self._timed_out or self._last_rejection else ifc.LEVEL_OK
+        level = ifc.LEVEL_WARN if timed_out or self._last_rejection else ifc.LEVEL_OK
         values = {'sim_time_s': self._t_ns * 1e-9, 'depth_m': float(self._x[0]),
                   'velocity_mps': float(self._x[1]), 'acceleration_mps2': float(self._x[2]),
-                  'u_applied': self._u_held, 'command': status,
+                  'u_applied': u_held, 'command': status,
                   'disturbance_mps3': float(self._water.disturbance_mps3),
                   'lockstep': 'on' if self._sync.answering else 'free-run',
                   'missed_answers': self._sync.missed,

@@ -40,12 +40,12 @@ from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
 from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 from rosbags.typesys import get_typestore, Stores
 
-from .interfaces import (DEPTH_TOPIC, DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, PLAN_TOPIC,
-                         REFERENCE_TOPIC, STATE_TOPIC, U_REF_TOPIC)
+from .interfaces import (DEPTH_TOPIC, DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, PLAN_IN_FORCE_TOPIC,
+                         PLAN_TOPIC, REFERENCE_TOPIC, STATE_TOPIC, U_REF_TOPIC)
 from .node_runtime import declare, run_node
 
 DEFAULT_TOPICS = [DEPTH_TOPIC, STATE_TOPIC, U_REF_TOPIC, REFERENCE_TOPIC, PLAN_TOPIC,
-                  DIAGNOSTICS_TOPIC]
+                  PLAN_IN_FORCE_TOPIC, DIAGNOSTICS_TOPIC]
 STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
 STATUS_NAME = 'recorder'
 

@@ -123,3 +123,33 @@ class RequestQueue:
         self.last_refusal = f'{request.describe()} refused: {reason}'
         self.last_was_refused = True
         return self.last_refusal
+
+
+class StartupGrace:
+    """
+    A starting planner's wait to learn the plan in force, on a steady clock [s].
+
+    A planner restarted mid-maneuver learns the plan in force from the latched
+    ``plan_in_force`` once discovery completes; until then, or ``grace_s``, it keeps
+    requests waiting rather than plan as if the vehicle were idle.
+
+    Over when a plan is seen or ``grace_s`` after ``now_s``, whichever comes first; a grace
+    of 0 is over at once. ``update`` returns ``True`` exactly once: when the wait ends.
+    """
+
+    def __init__(self, grace_s, now_s):
+        if not (isinstance(grace_s, float) and math.isfinite(grace_s) and grace_s >= 0.0):
+            raise ValueError(f'startup_grace_s must be a finite number of seconds >= 0, '
+                             f'got {grace_s!r}')
+        self.grace_s = grace_s
+        self._until_s = now_s + grace_s
+        self.over = grace_s == 0.0
+        self.ended_by = 'no grace' if self.over else None
+
+    def update(self, now_s, plan_seen=False):
+        """Advance the wait to ``now_s``; return whether it ended now (a plan or the time)."""
+        if self.over or not (plan_seen or now_s >= self._until_s):
+            return False
+        self.over = True
+        self.ended_by = 'a plan' if plan_seen else f'{self.grace_s:g} s without a plan'
+        return True

@@ -76,8 +76,20 @@ def test_newer_plan_replaces_a_pending_one_and_an_earlier_stamp_takes_force():
     assert loop.offer_plan(SWITCH.plan.to_fields(), _switch_ns()) == 'pending'
     assert loop.pending.start_ns == _switch_ns()
     assert loop.offer_plan(SWITCH.plan.to_fields(), _switch_ns()) == 'unchanged'
-    assert loop.offer_plan(FITTED.to_fields(), START_NS) == 'in force'
-    assert loop.pending is None and loop.status()['plan_method'] == 'fitted'
+    same_start = plan_maneuver(ManeuverRequest(300.0), 'search')  # from FIRST's start state
+    assert loop.offer_plan(same_start.to_fields(), START_NS) == 'in force'
+    assert loop.pending is None and loop.active.plan.u_limit == U_MAX
+
+
+def test_a_plan_that_would_make_the_reference_jump_is_refused_until_the_end():
+    loop = ControlLoop(MODEL, PERIOD_NS)
+    loop.offer_plan(FIRST.to_fields(), START_NS)
+    for start_ns in (START_NS, START_NS + 100 * 10**9):
+        with pytest.raises(ValueError, match='jump'):
+            loop.offer_plan(FITTED.to_fields(), start_ns)  # at rest at 100 m: not the reference
+    assert loop.active.plan.u_limit == 0.8 * U_MAX and loop.pending is None
+    after_the_end = START_NS + round(FIRST.trajectory.duration_s * 1e9) + PERIOD_NS
+    assert loop.offer_plan(FITTED.to_fields(), after_the_end) == 'pending'
 
 
 def test_a_restarted_loop_resumes_at_the_plan_time():
@@ -200,3 +212,28 @@ def test_property_the_command_is_always_finite_and_within_u_max(mode, period_ns,
                 loop.on_depth(true_depth, now_ns)
                 u = loop.tick(now_ns).u
                 assert isinstance(u, float) and np.isfinite(u) and abs(u) <= loop.u_max
+
+
+@pytest.mark.parametrize('mode', ['feedforward', 'feedback'])
+def test_the_wall_clock_watchdog_sees_a_stopped_clock_and_the_readings_return(mode):
+    loop = ControlLoop(MODEL, PERIOD_NS, mode, depth_timeout_s=1.0, depth_timeout_wall_s=2.0)
+    loop.offer_plan(FITTED.to_fields(), START_NS)
+    loop.on_depth(100.0, 10 * PERIOD_NS, wall_s=50.0)
+    assert loop.tick(10 * PERIOD_NS, wall_s=50.0).events == ()
+    assert loop.watch_wall(51.9) == [] and not loop.depth_stale  # the clock stopped here
+    [(level, text)] = loop.watch_wall(52.5)
+    assert level == ('error' if mode == 'feedback' else 'warn') and 'stale' in text
+    assert '2.500 s wall' in text and loop.depth_stale
+    assert loop.status()['depth_status'] == 'stale'
+    assert loop.status()['depth_wall_age_s'] == pytest.approx(2.5)
+    assert loop.watch_wall(60.0) == []  # reported once
+    loop.on_depth(100.0, 11 * PERIOD_NS, wall_s=60.5)
+    back = loop.tick(11 * PERIOD_NS, wall_s=60.5)
+    assert [level for level, _ in back.events] == ['info'] and not loop.depth_stale
+
+
+def test_the_simulated_age_alone_still_makes_the_stream_stale():
+    loop = ControlLoop(MODEL, PERIOD_NS, 'feedback', depth_timeout_s=1.0)
+    loop.on_depth(100.0, 0, wall_s=0.0)
+    events = [e for k in range(1, 13) for e in loop.tick(k * PERIOD_NS, wall_s=k * 1e-3).events]
+    assert [level for level, _ in events] == ['error'] and loop.depth_stale

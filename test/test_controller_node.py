@@ -273,3 +273,84 @@ def test_mode_and_depth_timeout_are_checked():
     with pytest.raises(ValueError, match='mode'):
         with rh.ros_session() as session:
             session.add(ControllerNode, parameter_overrides=rh.overrides(mode='closed'))
+
+
+def test_a_starting_controller_commands_0_until_the_latched_plan_then_flies_it():
+    with rh.ros_session() as session:
+        rig = Rig(session)
+        in_force = rh.subscribe(rig.probe, JointState, ifc.PLAN_IN_FORCE_TOPIC, ifc.LATCHED_QOS)
+        assert rig.tick(100.0) == 0.0  # no plan yet: the idle command (the plant's safe one)
+        rig.send_plan(rig.plan.to_fields())
+        assert rig.tick(100.1) == pytest.approx(rig.expected(100.1), rel=1e-12)
+        assert in_force.wait_for(lambda messages: len(messages) == 1)
+        fields, start_ns = ifc.msg_to_plan_fields(in_force.snapshot()[0])
+        sent = rig.plan.to_fields()
+        assert list(fields) == list(sent) and start_ns == round(START_S * 1e9)
+        np.testing.assert_array_equal(list(fields.values()), [float(v) for v in sent.values()])
+
+
+def test_the_plan_in_force_is_re_latched_at_a_switch():
+    with rh.ros_session() as session:
+        rig = Rig(session)
+        rig.send_plan(rig.plan.to_fields())
+        seen = len(rig.diagnostics.snapshot())
+        later = replan(rig.flown, 200.0 - START_S, 50.0, max_delay_s=0.0).plan
+        rig.plans.publish(ifc.plan_to_msg(later.to_fields(), Time(nanoseconds=200 * 10**9)))
+        assert rig.diagnostics.wait_for(lambda messages: any(
+            'pending_start_s' in ifc.diagnostic_values(status)
+            for array in messages[seen:] for status in array.status))
+        in_force = rh.subscribe(rig.probe, JointState, ifc.PLAN_IN_FORCE_TOPIC, ifc.LATCHED_QOS)
+        assert in_force.wait_for(lambda messages: len(messages) == 1)  # latched: the first
+        assert ifc.msg_to_plan_fields(in_force.snapshot()[0])[1] == round(START_S * 1e9)
+        rig.tick(199.9)
+        rig.tick(200.0)  # the switch
+        assert in_force.wait_for(lambda messages: len(messages) == 2)
+        fields, start_ns = ifc.msg_to_plan_fields(in_force.snapshot()[1])
+        assert start_ns == 200 * 10**9
+        assert fields['target_depth'] == 50.0 and fields['start_depth'] == pytest.approx(
+            float(rig.flown.states(200.0 - START_S)[0]), abs=1e-9)
+
+
+def test_a_plan_that_would_make_the_reference_jump_is_refused():
+    with rh.ros_session() as session:
+        rig = Rig(session)
+        rig.send_plan(rig.plan.to_fields())
+        jump = plan_maneuver(ManeuverRequest(50.0), 'fitted', load_laws())  # at rest at 50 m
+        rig.plans.publish(ifc.plan_to_msg(jump.to_fields(), Time(nanoseconds=200 * 10**9)))
+        assert rh.wait_status(rig.diagnostics, 'controller',
+                              lambda v: 'jump' in v.get('last_refusal', ''))
+        assert rig.tick(200.1) == pytest.approx(rig.expected(200.1), rel=1e-12)
+
+
+@pytest.mark.parametrize('mode', ['feedforward', 'feedback'])
+def test_depth_watchdog_judges_the_age_on_the_wall_clock_when_the_clock_stops(mode):
+    with rh.ros_session() as session:
+        rig = Rig(session, mode=mode, depth_timeout_wall_s=0.5)
+        rig.send_plan(rig.plan.to_fields())
+        rig.depth.publish(Float64(data=100.0))
+        rig.tick(10.0)
+        # No clock and no depth any more: only the wall clock can tell.
+        assert rh.wait_status(rig.diagnostics, 'controller',
+                              lambda v: v['depth_status'] == 'stale'
+                              and float(v['depth_wall_age_s']) > 0.5)
+        stale = next(s for s in rh.statuses(rig.diagnostics, 'controller')
+                     if ifc.diagnostic_values(s)['depth_status'] == 'stale')
+        assert stale.level == (ifc.LEVEL_ERROR if mode == 'feedback' else ifc.LEVEL_WARN)
+        assert 'depth stale' in stale.message and 's wall' in stale.message
+        assert 'stale' in ifc.diagnostic_values(stale)['last_event']
+        rig.depth.publish(Float64(data=100.0))
+        rig.tick(10.1)
+        assert rh.wait_status(rig.diagnostics, 'controller',
+                              lambda v: v['depth_status'] == 'fresh'
+                              and 'back' in v['last_event'])
+
+
+def test_depth_timeout_wall_s_is_checked():
+    with rh.ros_session() as session:
+        rig = Rig(session)
+        for value in (0.0, 'soon'):
+            result = rig.controller.set_parameters([Parameter('depth_timeout_wall_s',
+                                                              value=value)])[0]
+            assert not result.successful and result.reason
+        assert rig.controller.set_parameters([Parameter('depth_timeout_wall_s',
+                                                        value=5.0)])[0].successful

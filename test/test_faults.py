@@ -106,9 +106,9 @@ def planner_restart(tmp_path_factory):
         killed = run.kill('planner')
         killed_at = run.probe.mark()
         run.restart('planner')
-        run.wait('a report of the restarted planner', lambda: run.probe.status(
-            'planner', after=killed_at) is not None)
-        restarted = run.probe.status('planner', after=killed_at)
+        run.wait('the restarted planner to report the plan in force', lambda: run.probe.status(
+            'planner', lambda v: 'plan_start_s' in v, after=killed_at) is not None)
+        restarted = run.probe.status('planner', lambda v: 'plan_start_s' in v, after=killed_at)
         restarted_ns = run.probe.sim_now_ns()
         run.wait_sim('the end of the maneuver', finish_ns + 1_000_000_000)
         with run.probe.condition:
@@ -145,11 +145,6 @@ def test_planner_killed_mid_maneuver_the_controller_goes_on_with_its_plan(planne
     assert abs(run['final_depth_m']) < 1e-3
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    'KNOWN FAULT (planner_node): the latched plan lives only in the transient-local '
-    'writer of the planner and dies with the process, so the restarted planner never '
-    'learns the plan in force (no plan_start_s in its /diagnostics); seen: it then accepts '
-    'an initial_depth mid-maneuver and publishes a plan that the controller switches to'))
 def test_restarted_planner_knows_the_plan_in_force(planner_restart):
     values = planner_restart['restarted'][5]
     assert float(values.get('plan_start_s', 'nan')) == pytest.approx(
@@ -211,25 +206,21 @@ def test_controller_killed_and_restarted_resumes_at_the_plan_time(controller_res
     assert np.all(np.isfinite(u)) and np.max(np.abs(u)) <= fields['u_limit']
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    'KNOWN FAULT (plant_node): the /diagnostics report sent at the command timeout is '
-    'published before the safe u = 0 is stored, so it says u_applied = the last command; '
-    'the periodic reports after it say 0'))
 def test_plant_timeout_report_says_u_applied_0(controller_restart):
     assert float(controller_restart['first_safe_report'][5]['u_applied']) == 0.0
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    'KNOWN RACE (controller_node), intermittent: a restarted controller may tick on its '
-    'first /clock before the latched plan is delivered and then publishes one idle '
-    'u_ref = 0 (no reference) before the command of the plan'))
-def test_restarted_controller_first_u_ref_is_the_plan_command(controller_restart):
+def test_restarted_controller_commands_0_until_the_plan_then_the_plan_command(
+        controller_restart):
+    """Until the latched plan is delivered it commands the idle 0 (the safe command too)."""
     run = controller_restart
     first_reference_seq, stamp = run['references'][0][:2]
-    idle = [u for seq, u in run['u_refs'] if seq < first_reference_seq]
+    # A tick publishes its u_ref, then its reference: the last u_ref before the first
+    # reference is the first command of the plan, those before it the idle ones.
+    *idle, first = [u for seq, u in run['u_refs'] if seq < first_reference_seq]
+    assert all(u == 0.0 for u in idle), idle
     expected = held_command(flown(run['fields']), (stamp - run['start_ns']) * 1e-9, STEP_S)
-    assert run['u_refs'][0][1] == pytest.approx(expected, abs=EXACT, rel=0.0), (
-        f'{len(idle)} u_ref before the first reference: {idle}')
+    assert first == pytest.approx(expected, abs=EXACT, rel=0.0)
 
 
 def test_plant_applies_the_safe_command_without_u_ref_and_follows_it_again(tmp_path):
@@ -320,11 +311,6 @@ def test_controller_reports_a_stale_depth_when_the_depth_stream_stops(tmp_path):
             after=back_at) is not None)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    'KNOWN FAULT (controller_node / control_loop): the depth watchdog runs only in the '
-    'timer of the controller on simulated time; the plant is the clock, so once it is '
-    'killed no tick comes and /diagnostics (a steady-time timer) keeps reporting depth_status '
-    '"fresh" forever'))
 def test_controller_reports_a_stale_depth_when_the_plant_is_killed(tmp_path):
     with pipeline(tmp_path, 'faults_plant_killed', PACED) as run:
         run.wait_ready()

@@ -65,7 +65,8 @@ def test_u_ref_never_exceeds_u_max_in_any_received_sample(mission):
 
 def test_bag_holds_every_message_received_after_the_recorder_was_ready(mission):
     summary, bag = mission
-    assert set(bag) == {'/depth', '/state', '/u_ref', '/reference', '/plan', '/diagnostics'}
+    assert set(bag) == {'/depth', '/state', '/u_ref', '/reference', '/plan', '/plan_in_force',
+                        '/diagnostics'}
     assert summary.lost_messages == {'/depth': 0, '/state': 0, '/u_ref': 0, '/reference': 0,
                                      '/plan': 0}
     assert summary.bag_counts['/plan'] == 1

@@ -274,3 +274,28 @@ def test_parameter_changes_are_checked_and_bad_ones_refused():
         rig.request(ifc.INITIAL_DEPTH_TOPIC, 800.0)
         fields, _, plan = rig.plan()
         assert plan.method == 'search' and fields['u_limit'] == pytest.approx(0.8 * U_MAX)
+
+
+def test_a_restarted_planner_learns_the_plan_in_force_from_the_controller():
+    with rh.ros_session() as session:
+        probe = session.probe('controller_stand_in')
+        in_force = probe.create_publisher(JointState, ifc.PLAN_IN_FORCE_TOPIC, ifc.LATCHED_QOS)
+        old = plan_maneuver(ManeuverRequest(100.0), 'search')
+        old_start = probe.get_clock().now()
+        in_force.publish(ifc.plan_to_msg(old.to_fields(), old_start))
+        rig = Rig(session, startup_grace_s=30.0)  # only the plan can end the grace in time
+        rig.request(ifc.INITIAL_DEPTH_TOPIC, 300.0)  # kept, planned after the grace: refused
+        assert rig.refused('in force')
+        first = rh.statuses(rig.diagnostics, 'planner')[0]
+        assert ifc.diagnostic_values(first)['plan_start_s'] == repr(old_start.nanoseconds * 1e-9)
+        assert ifc.diagnostic_values(first)['plan_note'] == 'learnt from the plan_in_force topic'
+        assert rig.plans.snapshot() == []
+
+
+def test_a_starting_planner_without_a_plan_in_force_plans_after_its_grace():
+    with rh.ros_session() as session:
+        rig = Rig(session, startup_grace_s=0.5)
+        rig.request(ifc.INITIAL_DEPTH_TOPIC, 100.0)
+        assert rig.plan()[0]['start_depth'] == 100.0
+        first = ifc.diagnostic_values(rh.statuses(rig.diagnostics, 'planner')[0])
+        assert 'requests_received' in first

@@ -180,3 +180,15 @@ def test_lockstep_never_takes_a_late_command_for_the_current_tick():
     sync.on_command(4.0)  # late again, and nothing for tick 300: held, counted, free-run
     sync.on_reference(200, 4.0)
     assert sync.await_answer(0.05) == 4.0 and sync.missed == 1 and not sync.answering
+
+
+def test_the_timeout_report_says_the_safe_command_is_applied():
+    with rh.ros_session() as session:
+        _, _, responder, states, diagnostics = _plant_rig(
+            session, command_timeout_s=0.5, command_wait_s=0.05)
+        assert states.wait_for(lambda m: any(ifc.msg_to_state(x)[1] == U for x in m))
+        responder.command = None
+        assert rh.wait_status(diagnostics, 'plant', lambda v: 'timeout' in v['command'])
+        first = next(s for s in rh.statuses(diagnostics, 'plant')
+                     if 'timeout' in ifc.diagnostic_values(s)['command'])
+        assert float(ifc.diagnostic_values(first)['u_applied']) == 0.0

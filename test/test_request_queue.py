@@ -5,7 +5,7 @@ import threading
 
 import pytest
 from subdive_ros.request_queue import (depth_refusal, DepthRequest, INITIAL_DEPTH,
-                                       RequestQueue, TARGET_DEPTH)
+                                       RequestQueue, StartupGrace, TARGET_DEPTH)
 
 
 @pytest.mark.parametrize('kind, depth, reason', [
@@ -73,3 +73,16 @@ def test_a_storm_from_several_threads_keeps_one_slot_and_exact_counts():
                                            + counts['requests_superseded']
                                            + counts['requests_pending'])
     assert counts['requests_pending'] in (0, 1) and counts['requests_planned'] == len(taken)
+
+
+def test_startup_grace_ends_at_a_plan_or_at_its_time_once():
+    grace = StartupGrace(1.0, now_s=10.0)
+    assert not grace.over and not grace.update(10.5)
+    assert grace.update(11.0) and grace.over and 'without a plan' in grace.ended_by
+    assert not grace.update(12.0, plan_seen=True)  # ends once
+    early = StartupGrace(1.0, now_s=10.0)
+    assert early.update(10.1, plan_seen=True) and early.ended_by == 'a plan'
+    assert StartupGrace(0.0, now_s=0.0).over
+    for bad in (-1.0, float('nan'), 1):
+        with pytest.raises(ValueError, match='startup_grace_s'):
+            StartupGrace(bad, now_s=0.0)
