@@ -324,21 +324,22 @@ def _log_tail(process, lines=15):
     return '\n'.join(text.splitlines()[-lines:])
 
 
-class _RunnerNode:
-    """The runner's own rclpy node in a private context, spun in a thread."""
+class SpunNode:
+    """
+    One rclpy node in a private context of its own, spun in a daemon thread.
 
-    def __init__(self, domain_id):
+    A context manager: ``__enter__`` starts the context (DDS discovery kept on this
+    machine, ``domain_id``), makes the node ``node_name`` and the endpoints that a
+    subclass makes in ``_create_endpoints``, and spins; ``__exit__`` undoes it all. The
+    mission runner and the tests' probes are such nodes.
+    """
+
+    def __init__(self, node_name, domain_id):
+        self.node_name = node_name
         self.domain_id = domain_id
-        self.processes = {}
-        self._condition = threading.Condition()
-        self.raw = {topic: [] for topic in RECORDED_TOPICS}
-        self.statuses = {}
-        self.plan = None
-        self.last_state_ns = None
-        self.recorder_counts = []
-        self._matched = 0
 
     def __enter__(self):
+        """Start the context, the node and its spinning thread."""
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.signals import SignalHandlerOptions
@@ -354,12 +355,12 @@ class _RunnerNode:
             else:
                 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = saved
         try:
-            self.node = rclpy.create_node('mission_runner', context=self.context)
+            self.node = rclpy.create_node(self.node_name, context=self.context)
             self._create_endpoints()
             self.executor = SingleThreadedExecutor(context=self.context)
             self.executor.add_node(self.node)
             self._thread = threading.Thread(target=self._spin, daemon=True,
-                                            name='mission_runner')
+                                            name=self.node_name)
             self._thread.start()
         except BaseException:
             rclpy.try_shutdown(context=self.context)
@@ -367,6 +368,7 @@ class _RunnerNode:
         return self
 
     def __exit__(self, *exc_info):
+        """Stop spinning, destroy the node, shut the context down."""
         import rclpy
         self.executor.shutdown(timeout_sec=5.0)
         self.node.destroy_node()
@@ -379,6 +381,25 @@ class _RunnerNode:
             self.executor.spin()
         except ExternalShutdownException:
             pass
+
+    def _create_endpoints(self):
+        """Make the node's publishers and subscriptions (a subclass's job)."""
+        raise NotImplementedError
+
+
+class _RunnerNode(SpunNode):
+    """The runner's own rclpy node: what the mission needs to see, over DDS."""
+
+    def __init__(self, domain_id):
+        super().__init__('mission_runner', domain_id)
+        self.processes = {}
+        self._condition = threading.Condition()
+        self.raw = {topic: [] for topic in RECORDED_TOPICS}
+        self.statuses = {}
+        self.plan = None
+        self.last_state_ns = None
+        self.recorder_counts = []
+        self._matched = 0
 
     def _create_endpoints(self):
         from rclpy.event_handler import PublisherEventCallbacks

@@ -15,6 +15,8 @@ import os
 import threading
 import zlib
 
+from subdive_ros.mission import SpunNode
+
 FIRST_DOMAIN_ID = 110
 DOMAIN_COUNT = 100
 """Domains ``110 .. 209``: valid for Fast DDS (ids above 232 overflow its port range)."""
@@ -58,7 +60,7 @@ def assert_gone(pids):
     assert not alive, f'still running: {", ".join(alive)}'
 
 
-class Probe:
+class Probe(SpunNode):
     """
     The test's own node in a private context, spun in a thread: what came over DDS.
 
@@ -70,7 +72,7 @@ class Probe:
     """
 
     def __init__(self, domain_id, topics=DEFAULT_TOPICS):
-        self.domain_id = domain_id
+        super().__init__('fault_probe', domain_id)
         self.topics = topics
         self.condition = threading.Condition()
         self.seq = 0
@@ -78,43 +80,7 @@ class Probe:
         self.depths, self.statuses = [], []
         self._matched = {}
 
-    def __enter__(self):
-        """Start the context, the node and its spinning thread."""
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.signals import SignalHandlerOptions
-        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=self.domain_id,
-                   signal_handler_options=SignalHandlerOptions.NO)
-        try:
-            self.node = rclpy.create_node('fault_probe', context=self.context)
-            self._subscribe()
-            self.executor = SingleThreadedExecutor(context=self.context)
-            self.executor.add_node(self.node)
-            self._thread = threading.Thread(target=self._spin, daemon=True, name='probe')
-            self._thread.start()
-        except BaseException:
-            rclpy.try_shutdown(context=self.context)
-            raise
-        return self
-
-    def __exit__(self, *exc_info):
-        """Stop spinning, destroy the node, shut the context down."""
-        import rclpy
-        self.executor.shutdown(timeout_sec=5.0)
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-        self._thread.join(timeout=5.0)
-
-    def _spin(self):
-        from rclpy.executors import ExternalShutdownException
-        try:
-            self.executor.spin()
-        except ExternalShutdownException:
-            pass
-
-    def _subscribe(self):
+    def _create_endpoints(self):
         from rclpy.qos import HistoryPolicy, QoSProfile
         from subdive_ros import interfaces as ifc
         from subdive_ros.recorder_node import message_class
