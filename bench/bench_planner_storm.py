@@ -28,21 +28,13 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  #
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 from subdive_ros import interfaces as ifc  # noqa: E402
+from subdive_ros.mission import rss_kib  # noqa: E402
 
 RATES_PER_S = (100, 1000, 3000, 10000, 30000, 30000, 30000)
 """Increasing rates, then the highest again: RSS must not keep rising from repeat to repeat."""
 STAGE_S = 3.0
 WAIT_S = 30.0
 DEPTHS_M = (float('nan'), -1.0, 0.0, 1e6, 100.0, 200.0, 300.0, float('inf'))
-
-
-def rss_kib(pid):
-    """Return a process's resident set size [KiB] from ``/proc/<pid>/status``."""
-    with open(f'/proc/{pid}/status', encoding='ascii') as status:
-        for line in status:
-            if line.startswith('VmRSS:'):
-                return int(line.split()[1])
-    raise RuntimeError(f'no VmRSS for process {pid}')
 
 
 class Observer:

@@ -31,20 +31,12 @@ from rclpy.qos import HistoryPolicy, QoSProfile  # noqa: E402
 from rclpy.signals import SignalHandlerOptions  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 from subdive_ros import interfaces as ifc  # noqa: E402
-from subdive_ros.mission import NODES, start_nodes, stop_nodes, write_params_file  # noqa: E402
+from subdive_ros.mission import (NODES, rss_kib, start_nodes, stop_nodes,  # noqa: E402
+                                 write_params_file)
 
 SURFACE_TOLERANCE_M = 1e-3
 SETTLE_NS = 1_000_000_000
 WAIT_S = 120.0
-
-
-def rss_kib(pid):
-    """Return a process's resident set size [KiB] from ``/proc/<pid>/status``."""
-    with open(f'/proc/{pid}/status', encoding='ascii') as status:
-        for line in status:
-            if line.startswith('VmRSS:'):
-                return int(line.split()[1])
-    raise RuntimeError(f'no VmRSS for pid {pid}')
 
 
 def alive(pid):

@@ -49,6 +49,12 @@ def _plan_report(plan):
     return report
 
 
+def _note_plot(path, report, lines):
+    """Say in the report, and in its lines, where the plot was written."""
+    report['plot'] = path
+    lines.append(f'plot written to {path}')
+
+
 def _print_report(report, json_output, lines):
     if json_output:
         print(json.dumps(report))
@@ -183,8 +189,7 @@ def cmd_simulate(args):
         from .plotting import plot_maneuver
         plot_maneuver(feedforward, args.plot, f'Maneuver from {args.depth:g} m',
                       comparison=baseline_result)
-        report['plot'] = args.plot
-        lines.append(f'plot written to {args.plot}')
+        _note_plot(args.plot, report, lines)
     _print_report(report, args.json, lines)
     return 0
 
@@ -219,8 +224,7 @@ def cmd_montecarlo(args):
     if args.plot:
         from .plotting import plot_monte_carlo
         plot_monte_carlo(result, args.plot)
-        report['plot'] = args.plot
-        lines.append(f'plot written to {args.plot}')
+        _note_plot(args.plot, report, lines)
     _print_report(report, args.json, lines)
     return 0
 
@@ -241,8 +245,7 @@ def _robustness(args):
     lines = [format_robustness_table(result)]
     if args.plot:
         plot_robustness(result, args.plot)
-        report['plot'] = args.plot
-        lines.append(f'plot written to {args.plot}')
+        _note_plot(args.plot, report, lines)
     _print_report(report, args.json, lines)
     return 0
 
@@ -263,8 +266,7 @@ def cmd_replan(args):
              f'max |u|      {report["max_abs_u"]:.6g} m/s^3']
     if args.plot:
         plot_replan(demo, args.plot)
-        report['plot'] = args.plot
-        lines.append(f'plot written to {args.plot}')
+        _note_plot(args.plot, report, lines)
     _print_report(report, args.json, lines)
     return 0
 
@@ -295,8 +297,7 @@ def cmd_compare(args):
               f'gap {r["gap_s"]:.2f} s, ratio {r["ratio"]:.5f}' for r in sweep]
     if args.plot:
         plot_u_profiles(args.depths[0], args.plot, rate_limit_per_s=args.rate_limit)
-        report['plot'] = args.plot
-        lines.append(f'plot written to {args.plot}')
+        _note_plot(args.plot, report, lines)
     _print_report(report, args.json, lines)
     return 0
 

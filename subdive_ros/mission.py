@@ -315,6 +315,15 @@ def stop_node(process):
     return process.wait()
 
 
+def rss_kib(pid):
+    """Return a process's resident set size [KiB] from ``/proc/<pid>/status``."""
+    with open(f'/proc/{pid}/status', encoding='ascii') as status:
+        for line in status:
+            if line.startswith('VmRSS:'):
+                return int(line.split()[1])
+    raise RuntimeError(f'no VmRSS for process {pid}')
+
+
 def _log_tail(process, lines=15):
     """Return the last lines of a node's output."""
     try:
