@@ -13,8 +13,10 @@ matched on ``initial_depth``, the planner and controller on simulated time, the 
 then SIGTERM, then SIGKILL), reads the bag back and returns a ``MissionSummary``.
 
 Every process is stopped in every outcome (``try``/``finally``). The runner subscribes
-to every recorded topic with ``raw=True``: what it received over DDS after the recorder
-was ready must be, byte for byte, the tail of what the bag holds (``lost_messages``).
+to every recorded topic with ``raw=True``: what it received over DDS from the plan on
+(the maneuver; before it, a publisher may not yet have matched the recorder's
+subscriptions even though the recorder sees the publisher) must be, byte for byte, the
+tail of what the bag holds (``lost_messages``).
 
 The process helpers are public for tests and benchmarks that run the nodes themselves
 (fault injection, soak): ``start_node`` / ``start_nodes`` and ``stop_node`` /
@@ -82,9 +84,9 @@ class MissionSummary:
     good; ``final_*`` is the last state sample, at or after ``plan start + t_f + settle``;
     ``max_abs_u`` is over every recorded ``u_ref``. ``bag_counts``: messages per topic in
     the bag; ``received_counts``: what the runner received over DDS;
-    ``lost_messages``: messages the runner received after the recorder was ready that
-    the bag lacks (0 everywhere: nothing lost). ``achieved_real_time_factor``: simulated
-    over wall seconds during the maneuver.
+    ``lost_messages``: messages the runner received from the plan on that the bag lacks
+    (0 everywhere: nothing lost). ``achieved_real_time_factor``: simulated over wall
+    seconds during the maneuver.
     """
 
     depth_m: float
@@ -495,10 +497,10 @@ class _RunnerNode(SpunNode):
                    lambda: clocked('planner') and clocked('controller'), startup)
         self._wait('recorder ready', lambda: self.statuses.get(
             'recorder', (0, {}))[1].get('ready') == 'true', startup)
-        with self._condition:
-            self.ready_index = {topic: len(msgs) for topic, msgs in self.raw.items()}
         self.initial_depth_pub.publish(Float64(data=float(depth_m)))
         self._wait('the plan', lambda: self.plan is not None, startup)
+        with self._condition:  # the lost-message check covers the maneuver from here on
+            self.ready_index = {topic: len(msgs) for topic, msgs in self.raw.items()}
         startup_wall = time.monotonic() - wall_start
         fields, start_ns = self.plan
         if not math.isclose(fields.get('start_depth', math.nan), depth_m, rel_tol=1e-12):
