@@ -126,8 +126,8 @@ class MissionSummary:
         counts = ', '.join(f'{t} {n}' for t, n in self.bag_counts.items())
         lost = sum(self.lost_messages.values())
         return '\n'.join([
-            f'mission from {self.depth_m:g} m: method {self.method}, t_f = {self.t_f_s:.3f} s,'
-            f' k = {self.k_per_s:.6g} 1/s',
+            f'mission from {self.depth_m:g} m: method {self.method}, t_f = {self.t_f_s:.3f} s'
+            + ('' if math.isnan(self.k_per_s) else f', k = {self.k_per_s:.6g} 1/s'),
             f'surfaced (|depth| < 0.1 m) after {self.surfacing_time_s:.2f} s',
             f'final depth {self.final_depth_m:+.3e} m, velocity {self.final_velocity_mps:+.3e}'
             f' m/s, acceleration {self.final_acceleration_mps2:+.3e} m/s^2',
@@ -506,7 +506,7 @@ class _RunnerNode(SpunNode):
         if not math.isclose(fields.get('start_depth', math.nan), depth_m, rel_tol=1e-12):
             raise MissionError(f'the plan starts at {fields.get("start_depth")} m, '
                                f'not {depth_m} m')
-        end_ns = start_ns + round((fields['t_f'] + settle_s) * 1e9)
+        end_ns = start_ns + round((_duration_s(fields) + settle_s) * 1e9)
         self._wait('the state at plan start', lambda: (self.last_state_ns or 0) >= start_ns,
                    deadline)
         maneuver_wall = time.monotonic()
@@ -559,6 +559,12 @@ def _suffix_loss(received, recorded):
     return len(received) - common
 
 
+def _duration_s(fields):
+    """Return the plan's duration [s] (``interfaces`` imports rclpy: only when flying)."""
+    from .interfaces import plan_duration_s
+    return plan_duration_s(fields)
+
+
 def _summarize(outcome, bag_path, depth_m, real_time_factor, wall_time_s):
     """Build the ``MissionSummary`` from the runner's view and the bag read back."""
     import numpy as np
@@ -581,7 +587,7 @@ def _summarize(outcome, bag_path, depth_m, real_time_factor, wall_time_s):
     received_u = [deserialize_message(raw, runner.types['u_ref']).data
                   for raw in runner.raw['u_ref']]
     return MissionSummary(
-        depth_m=float(depth_m), method=METHODS[int(fields['method'])], t_f_s=fields['t_f'],
+        depth_m=float(depth_m), method=METHODS[int(fields['method'])], t_f_s=_duration_s(fields),
         k_per_s=fields.get('k', math.nan), plan_start_s=start_ns * 1e-9,
         surfacing_time_s=reach_time_s(times[window] - start_ns * 1e-9, states[0, window]),
         final_depth_m=float(states[0, last]), final_velocity_mps=float(states[1, last]),

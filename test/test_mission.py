@@ -103,3 +103,13 @@ def test_every_node_process_is_stopped_when_the_mission_fails(tmp_path):
 def test_refuses_a_bad_depth_before_starting_anything(depth):
     with pytest.raises(ValueError, match='depth'):
         run_mission(depth)
+
+
+def test_a_min_time_mission_surfaces_within_a_millimetre():
+    summary = run_mission(30.0, real_time_factor=0.0, method='min-time',
+                          domain_id=domain_id_for('test_mission_min_time'), timeout_s=600.0)
+    assert summary.method == 'min-time' and math.isnan(summary.k_per_s)
+    assert abs(summary.final_depth_m) < 1e-3
+    assert summary.max_abs_u <= summary.u_max
+    assert 'k =' not in summary.report()
+    assert_gone(summary.node_pids)
