@@ -79,7 +79,7 @@ class ControllerNode(Node):
         ChangeChecks(self, {name: _refusal(lambda value, name=name: check_depth_timeout(
             value, name)) for name in ('depth_timeout_s', 'depth_timeout_wall_s')},
             self._apply_changes)
-        self._u_pub = self.create_publisher(Float64, ifc.U_REF_TOPIC, ifc.COMMAND_QOS)
+        self._u_pub = self.create_publisher(Float64, ifc.U_REF_TOPIC, ifc.STREAM_QOS)
         self._reference_pub = self.create_publisher(JointTrajectory, ifc.REFERENCE_TOPIC,
                                                     ifc.STREAM_QOS)
         self._in_force_pub = self.create_publisher(JointState, ifc.PLAN_IN_FORCE_TOPIC,

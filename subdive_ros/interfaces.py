@@ -51,10 +51,17 @@ COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                          history=HistoryPolicy.KEEP_LAST)
 """Requests and commands: every message matters, none is worth replaying to a late joiner."""
 
-STREAM_QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE,
+STREAM_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE,
                         history=HistoryPolicy.KEEP_LAST)
-"""Depth, state, reference: reliable with room to spare, so a recorder loses nothing."""
+"""
+Depth, state, reference, and the publisher of ``u_ref``: reliable with room to spare.
+
+A reliable writer with keep-last history drops a sample from its history when the history
+is full, acknowledged by every reader or not: at ~35x real time a stream carries ~350
+messages a second, so a depth of 50 lost messages to a recorder descheduled for 0.15 s
+(seen on 2 cores); 1000 covers about 3 s.
+"""
 
 CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE,
