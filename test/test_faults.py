@@ -151,6 +151,17 @@ def test_restarted_planner_knows_the_plan_in_force(planner_restart):
         planner_restart['start_ns'] * 1e-9)
 
 
+def kill_the_controller_mid_maneuver(run, start_ns):
+    """Kill the controller into the maneuver; return the mark and the plant's safe report."""
+    run.wait_sim('the maneuver under way', start_ns + INTO_MANEUVER_NS)
+    run.kill('controller')
+    killed_at = run.probe.mark()
+    run.wait('the plant to report its safe command', lambda: run.probe.status(
+        'plant', lambda v: v.get('command') == SAFE, after=killed_at) is not None)
+    return killed_at, run.probe.status('plant', lambda v: v.get('command') == SAFE,
+                                       after=killed_at)
+
+
 @pytest.fixture(scope='module')
 def controller_restart(tmp_path_factory):
     """
@@ -163,13 +174,7 @@ def controller_restart(tmp_path_factory):
                   PACED) as run:
         run.wait_ready()
         fields, start_ns = run.fly(DEPTH_M)
-        run.wait_sim('the maneuver under way', start_ns + INTO_MANEUVER_NS)
-        run.kill('controller')
-        killed_at = run.probe.mark()
-        run.wait('the plant to report its safe command', lambda: run.probe.status(
-            'plant', lambda v: v.get('command') == SAFE, after=killed_at) is not None)
-        first_safe_report = run.probe.status('plant', lambda v: v.get('command') == SAFE,
-                                             after=killed_at)
+        killed_at, first_safe_report = kill_the_controller_mid_maneuver(run, start_ns)
         run.wait('the plant to report u = 0 applied', lambda: run.probe.status(
             'plant', lambda v: v.get('command') == SAFE and float(v['u_applied']) == 0.0,
             after=killed_at) is not None)
@@ -227,13 +232,8 @@ def test_plant_applies_the_safe_command_without_u_ref_and_follows_it_again(tmp_p
     with pipeline(tmp_path, 'faults_command_timeout', PACED) as run:
         run.wait_ready()
         fields, start_ns = run.fly(DEPTH_M)
-        run.wait_sim('the maneuver under way', start_ns + INTO_MANEUVER_NS)
-        run.kill('controller')
-        killed_at = run.probe.mark()
-        run.wait('the plant to report its safe command', lambda: run.probe.status(
-            'plant', lambda v: v.get('command') == SAFE, after=killed_at) is not None)
-        _, timeout_ns, _, level, message, _ = run.probe.status(
-            'plant', lambda v: v.get('command') == SAFE, after=killed_at)
+        killed_at, report = kill_the_controller_mid_maneuver(run, start_ns)
+        _, timeout_ns, _, level, message, _ = report
         assert level == 1 and message == SAFE
         with run.probe.condition:
             last_reference_ns = max(r[1] for r in run.probe.references if r[0] <= killed_at)
