@@ -112,9 +112,9 @@ def state_to_msg(stamp, state, u, since_start_s=None):
     point.accelerations = [float(state[2])]
     point.effort = [float(u)]
     if since_start_s is not None:
-        seconds = math.floor(since_start_s)
-        point.time_from_start = Duration(sec=int(seconds),
-                                         nanosec=int((since_start_s - seconds) * 1e9))
+        since_ns = round(since_start_s * 1e9)  # rounded: truncation loses a nanosecond
+        point.time_from_start = Duration(sec=since_ns // 1_000_000_000,
+                                         nanosec=since_ns % 1_000_000_000)
     msg.points = [point]
     return msg
 
