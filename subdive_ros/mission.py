@@ -15,14 +15,15 @@ then SIGTERM, then SIGKILL), reads the bag back and returns a ``MissionSummary``
 Every process is stopped in every outcome (``try``/``finally``). The runner subscribes
 to every recorded topic with ``raw=True``: what it received over DDS from the plan on
 (the maneuver; before it, a publisher may not yet have matched the recorder's
-subscriptions even though the recorder sees the publisher) must be, byte for byte, the
-tail of what the bag holds (``lost_messages``).
+subscriptions even though the recorder sees the publisher) must be, byte for byte, in
+the bag (``lost_messages``).
 
 The process helpers are public for tests and benchmarks that run the nodes themselves
 (fault injection, soak): ``start_node`` / ``start_nodes`` and ``stop_node`` /
 ``stop_nodes``, with ``write_params_file`` for their parameters.
 """
 
+from collections import Counter
 from dataclasses import asdict, dataclass, field
 import math
 import os
@@ -550,13 +551,21 @@ def read_bag(bag_path):
     return topics
 
 
-def _suffix_loss(received, recorded):
-    """Return how many of ``received`` (in order) are not the tail of ``recorded``."""
-    common = 0
-    while (common < len(received) and common < len(recorded)
-           and received[-1 - common] == recorded[-1 - common]):
-        common += 1
-    return len(received) - common
+def _missing(received, recorded):
+    """
+    Return how many of ``received`` the bag lacks, counted as multisets of raw messages.
+
+    Not by aligning the two in order: the runner may itself drop a message under load,
+    and an alignment would then count every message before that gap as lost.
+    """
+    remaining = Counter(recorded)
+    missing = 0
+    for raw in received:
+        if remaining[raw] > 0:
+            remaining[raw] -= 1
+        else:
+            missing += 1
+    return missing
 
 
 def _duration_s(fields):
@@ -576,8 +585,8 @@ def _summarize(outcome, bag_path, depth_m, real_time_factor, wall_time_s):
     def topic_of(name):
         return name if name.startswith('/') else f'/{name}'
 
-    lost = {name: _suffix_loss(runner.raw[name][runner.ready_index[name]:],
-                               [raw for _, raw, _ in bag.get(topic_of(name), [])])
+    lost = {name: _missing(runner.raw[name][runner.ready_index[name]:],
+                           [raw for _, raw, _ in bag.get(topic_of(name), [])])
             for name in STREAM_TOPICS + ('plan',)}
     times, states = state_series(bag)
     window = times >= start_ns * 1e-9

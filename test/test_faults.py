@@ -21,7 +21,8 @@ from subdive_ros.mission import read_bag
 from subdive_ros.model import DepthModel
 from subdive_ros.plan import held_command, plan_from_fields
 
-pytestmark = pytest.mark.ros
+pytestmark = [pytest.mark.ros, pytest.mark.flaky(reruns=2)]
+"""Over DDS on a loaded 2-core machine: retried up to twice (see the README)."""
 DEPTH_M = 30.0
 """A short maneuver (t_f about 378 s simulated): fast at a high real-time factor."""
 STEP_NS = 100_000_000

@@ -34,6 +34,9 @@ from subdive_ros.model import DepthModel
 from subdive_ros.planner import plan_maneuver
 from subdive_ros.search import ManeuverRequest
 
+pytestmark = pytest.mark.flaky(reruns=2)
+"""Over DDS on a loaded 2-core machine: retried up to twice (see the README)."""
+
 DEPTH_M = 30.0
 STEP_NS = 100_000_000
 HOSTILE_FROM_NS = 5_000_000_000

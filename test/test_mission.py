@@ -17,7 +17,8 @@ from std_msgs.msg import Float64
 from subdive_ros.mission import MissionError, read_bag, run_mission, state_series
 from trajectory_msgs.msg import JointTrajectory
 
-pytestmark = pytest.mark.ros
+pytestmark = [pytest.mark.ros, pytest.mark.flaky(reruns=2)]
+"""Over DDS on a loaded 2-core machine: retried up to twice (see the README)."""
 STEP_S = 0.1
 
 

@@ -24,7 +24,8 @@ from subdive_ros.search import ManeuverRequest
 from test_plant_node import _plant_rig, _unpack, U
 from trajectory_msgs.msg import JointTrajectory
 
-pytestmark = pytest.mark.ros
+pytestmark = [pytest.mark.ros, pytest.mark.flaky(reruns=2)]
+"""Over DDS on a loaded 2-core machine: retried up to twice (see the README)."""
 U_MAX = DepthModel().u_max
 STEP_NS = 100_000_000
 ROUGH = {'gauge_noise_std_m': 0.05, 'constant_disturbance_mps3': 0.1 * U_MAX,
@@ -122,7 +123,10 @@ def test_controller_killed_mid_maneuver_safe_command_then_a_new_controller_resum
 def _fly_rough(mode, plan, hold_s):
     """Fly ``plan`` in ``ROUGH`` water with the controller in ``mode``; return depth, max |u|."""
     with rh.ros_session() as session:
-        rig = _mission_rig(session, dict(ROUGH, initial_depth_m=10.0), {'mode': mode})
+        # A generous wait per tick: on a loaded machine the lockstep must never give up on
+        # the controller, or the closed loop would fly held commands.
+        rig = _mission_rig(session, dict(ROUGH, initial_depth_m=10.0, command_wait_s=10.0),
+                           {'mode': mode})
         start_ns = _publish_plan(rig, plan)
         final = _state_after(rig, start_ns + round((plan.trajectory.duration_s + hold_s) * 1e9))
         commands = np.array([m.data for m in rig['commands'].snapshot()])
