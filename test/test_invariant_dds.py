@@ -182,11 +182,11 @@ def plan_messages(draw):
     for _ in range(draw(st.integers(0, 3))):
         where = draw(st.integers(0, len(names)))
         change = draw(st.sampled_from(['value', 'scale', 'rename', 'drop', 'add']))
-        if change == 'add' or not names:
+        if change == 'add' or not names or not values:
             names.insert(where, draw(st.sampled_from(_NAMES)))
             values.insert(where, draw(_VALUE))
             continue
-        where = min(where, len(names) - 1)
+        where = min(where, len(names) - 1, len(values) - 1)  # a drop may unpair them
         if change == 'value':
             values[where] = draw(_VALUE)
         elif change == 'scale':
