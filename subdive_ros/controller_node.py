@@ -33,7 +33,6 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
 from rclpy.time import Time
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
@@ -42,14 +41,14 @@ from trajectory_msgs.msg import JointTrajectory
 from . import interfaces as ifc
 from .control_loop import check_depth_timeout, ControlLoop, MODES
 from .model import DEFAULT_DAMPING_PER_S, DEFAULT_U_MAX, DepthModel
-from .node_runtime import ChangeChecks, declare, run_node
+from .node_runtime import ChangeChecks, declare, LeanNode, run_node
 from .state_estimator import FilterNoise
 
 THROTTLE_S = 5.0
 """Repeated warnings (a stale depth stream, refused readings) are logged this often [s]."""
 
 
-class ControllerNode(Node):
+class ControllerNode(LeanNode):
     """Fly the plan in force, one held command per tick, open or closed loop."""
 
     def __init__(self, *, context=None, parameter_overrides=None, namespace=None):

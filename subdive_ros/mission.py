@@ -1,16 +1,21 @@
 """
 The launch-free mission runner: four node processes, one surfacing maneuver, a summary.
 
-``run_mission`` starts ``plant``, ``controller``, ``planner`` and ``recorder`` as separate
+``run_mission`` starts ``recorder``, ``planner``, ``controller`` and ``plant`` as separate
 processes (``python -c 'from subdive_ros.<name>_node import main; ...' --ros-args
 --params-file config/subdive.yaml -p use_sim_time:=true``), DDS kept on loopback
 (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) in a domain of its own. Its own node (a
-private context) waits on events, never on fixed sleeps: the planner and the plant
-matched on ``initial_depth``, the planner and controller on simulated time, the recorder
-``ready`` on ``/diagnostics``. It then publishes the initial depth, takes the plan, follows
+private context) waits on events, never on fixed sleeps. The plant, the time source,
+starts last, once the others are in the graph: a clock running from the start would have
+the lockstep (or the plant's free run) take the two cores while the others import and
+discover (it made start-up take 4-5 s). Then it waits for the planner and the plant
+matched on ``initial_depth``, the plant's lockstep ``on`` (the controller answers its
+ticks), the planner's ``clock: running`` and the recorder ``ready`` on ``/diagnostics``
+(each node reports these at once), publishes the initial depth, takes the plan, follows
 ``state`` until simulated time passes ``plan start + t_f + settle_s``, stops the nodes
-(plant first, so the streams end; the recorder last, once its counts stop moving; SIGINT,
-then SIGTERM, then SIGKILL), reads the bag back and returns a ``MissionSummary``.
+(plant first, so the streams end; then controller and planner together; the recorder
+last, once its counts stop moving; SIGINT, then SIGTERM, then SIGKILL), reads the bag back
+and returns a ``MissionSummary``.
 
 Every process is stopped in every outcome (``try``/``finally``). The runner subscribes
 to every recorded topic with ``raw=True``: what it received over DDS from the plan on
@@ -42,8 +47,13 @@ from .fitted_laws import default_laws_path
 from .plan import METHODS
 
 CONFIG_FILE_NAME = 'subdive.yaml'
-NODES = ('plant', 'controller', 'planner', 'recorder')
-STOP_ORDER = ('plant', 'controller', 'planner', 'recorder')
+DISCOVERY_PROFILE = 'fastdds_discovery.xml'
+PROFILE_VARIABLES = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
+"""Where Fast DDS 2 (Jazzy) and 3 look for the default XML profile."""
+NODES = ('recorder', 'planner', 'controller', 'plant')
+"""The four nodes, in the runner's start order (the time source last)."""
+STOP_ORDER = (('plant',), ('controller', 'planner'), ('recorder',))
+"""Who is stopped when: the streams' source first, the recorder last; a group together."""
 STREAM_TOPICS = ('depth', 'state', 'u_ref', 'reference')
 RECORDED_TOPICS = ('depth', 'state', 'u_ref', 'reference', 'plan', '/diagnostics')
 DEFAULT_REAL_TIME_FACTOR = 200.0
@@ -51,6 +61,8 @@ DEFAULT_TIMEOUT_S = 300.0
 STARTUP_TIMEOUT_S = 90.0
 STOP_TIMEOUTS_S = (15.0, 5.0)
 QUEUE_DEPTH = 100000
+GRAPH_POLL_S = 0.05
+"""How often a wait on the ROS graph (which notifies nobody) looks again [s, wall]."""
 
 
 class MissionError(RuntimeError):
@@ -176,17 +188,19 @@ def run_mission(depth_m=100.0, bag_dir=None, plot_path=None,
         'plant': {'real_time_factor': float(real_time_factor),
                   'initial_depth_m': float(depth_m)},
         'planner': {'method': method},
-        'recorder': {'bag_path': str(bag_path), 'status_period_s': 0.2}})
+        'recorder': {'bag_path': str(bag_path), 'status_period_s': 0.1}})
     processes = {}
     try:
         with _RunnerNode(domain_id) as runner:
-            for name in NODES:
-                processes[name] = start_node(name, params_file, domain_id, log_path)
             runner.processes = processes
+            startup = wall_start + min(STARTUP_TIMEOUT_S, timeout_s)
+            for name in NODES:
+                if name == 'plant':
+                    runner.wait_nodes_up(startup)
+                processes[name] = start_node(name, params_file, domain_id, log_path)
             outcome = runner.fly(depth_m, timeout_s, settle_s, wall_start)
-            _stop_all(processes, runner)
-        summary = _summarize(outcome, bag_path, depth_m, real_time_factor,
-                             time.monotonic() - wall_start)
+            stop_nodes(processes, runner.wait_recorder_drained)
+        summary = _summarize(outcome, bag_path, depth_m, real_time_factor, wall_start)
         summary.node_pids = {name: process.pid for name, process in processes.items()}
         if bag_dir is not None:
             summary.bag_path = str(bag_path)
@@ -198,7 +212,7 @@ def run_mission(depth_m=100.0, bag_dir=None, plot_path=None,
         error.node_pids = {name: process.pid for name, process in processes.items()}
         raise
     finally:
-        _stop_all(processes)
+        stop_nodes(processes)
         shutil.rmtree(scratch, ignore_errors=True)
 
 
@@ -210,11 +224,24 @@ def _check_depth(depth_m):
                          f'not {depth_m!r}')
 
 
+def dds_environment():
+    """
+    Return the environment DDS needs here: discovery on loopback, the runner's profile.
+
+    The Fast DDS profile (``config/fastdds_discovery.xml``: faster re-announcements, for
+    a start-up that does not wait 3 s on a missed discovery) unless one is set already.
+    """
+    env = {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
+    if not any(os.environ.get(name) for name in PROFILE_VARIABLES):
+        env.update(dict.fromkeys(PROFILE_VARIABLES, str(config_file(DISCOVERY_PROFILE))))
+    return env
+
+
 def _node_environment(domain_id):
-    """Return the environment of a node process: DDS on loopback, the mission's domain."""
+    """Return the environment of a node process: ``dds_environment``, the mission's domain."""
     env = dict(os.environ)
-    env.update({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'ROS_DOMAIN_ID': str(domain_id),
-                'PYTHONUNBUFFERED': '1'})
+    env.update(dds_environment())
+    env.update({'ROS_DOMAIN_ID': str(domain_id), 'PYTHONUNBUFFERED': '1'})
     return env
 
 
@@ -277,45 +304,51 @@ def start_nodes(params_file, domain_id, log_path, names=NODES):
     return processes
 
 
-def stop_nodes(processes, order=STOP_ORDER):
+def stop_nodes(processes, before_recorder=None):
     """
-    Stop every process of ``{name: Popen}`` (``order`` first, then any other); return codes.
+    Stop every process of ``{name: Popen}`` in ``STOP_ORDER`` (then any other); return codes.
 
-    Each is sent SIGINT, then SIGTERM, then SIGKILL (``stop_node``); already-exited ones are
-    only reaped. Returns ``{name: exit status}``.
+    A group of ``STOP_ORDER`` is stopped together (``stop_together``); already-exited
+    processes are only reaped. ``before_recorder`` is called once every other node is
+    stopped: the runner waits there until the recorder's counts stop moving (everything
+    published is written). Returns ``{name: exit status}``.
     """
-    names = [n for n in order if n in processes] + [n for n in processes if n not in order]
-    return {name: stop_node(processes[name]) for name in names}
-
-
-def _stop_all(processes, runner=None):
-    """
-    Stop the processes in ``STOP_ORDER``: SIGINT, then SIGTERM, then SIGKILL.
-
-    With ``runner``, the recorder is stopped only once its counts have stopped moving
-    (everything published is written) and every other node has exited.
-    """
-    for name in STOP_ORDER:
-        process = processes.get(name)
-        if process is None:
-            continue
-        if name == 'recorder' and runner is not None:
-            runner.wait_recorder_drained()
-        stop_node(process)
+    known = {name for group in STOP_ORDER for name in group}
+    codes = {}
+    for group in STOP_ORDER + (tuple(n for n in processes if n not in known),):
+        names = [name for name in group if name in processes]
+        if 'recorder' in names and before_recorder is not None:
+            before_recorder()
+        codes.update(zip(names, stop_together([processes[name] for name in names])))
+    return codes
 
 
 def stop_node(process):
     """Stop one process (SIGINT, then SIGTERM, then SIGKILL); return its exit status."""
+    return stop_together([process])[0]
+
+
+def stop_together(processes):
+    """
+    Stop processes at once: SIGINT to all, then SIGTERM, then SIGKILL; return exit statuses.
+
+    Each signal goes to those still running and is given ``STOP_TIMEOUTS_S`` in all (not
+    each): stopping three nodes takes as long as the slowest, not the sum.
+    """
     for signum, timeout_s in zip((signal.SIGINT, signal.SIGTERM), STOP_TIMEOUTS_S):
-        if process.poll() is not None:
-            return process.returncode
-        process.send_signal(signum)
-        try:
-            return process.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            pass
-    process.kill()
-    return process.wait()
+        running = [process for process in processes if process.poll() is None]
+        for process in running:
+            process.send_signal(signum)
+        deadline = time.monotonic() + timeout_s
+        for process in running:
+            try:
+                process.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+    for process in processes:
+        if process.poll() is None:
+            process.kill()
+    return [process.wait() for process in processes]
 
 
 def rss_kib(pid):
@@ -340,8 +373,8 @@ class SpunNode:
     """
     One rclpy node in a private context of its own, spun in a daemon thread.
 
-    A context manager: ``__enter__`` starts the context (DDS discovery kept on this
-    machine, ``domain_id``), makes the node ``node_name`` and the endpoints that a
+    A context manager: ``__enter__`` starts the context (``dds_environment``: discovery on
+    this machine; ``domain_id``), makes the node ``node_name`` and the endpoints that a
     subclass makes in ``_create_endpoints``, and spins; ``__exit__`` undoes it all. The
     mission runner and the tests' probes are such nodes.
     """
@@ -355,19 +388,27 @@ class SpunNode:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.signals import SignalHandlerOptions
-        saved = os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE')
-        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+
+        from .node_runtime import LeanNode
+        updates = dds_environment()
+        saved = {name: os.environ.get(name) for name in updates}
+        os.environ.update(updates)
         try:
             self.context = rclpy.Context()
             rclpy.init(context=self.context, domain_id=self.domain_id,
                        signal_handler_options=SignalHandlerOptions.NO)
+            try:  # the DDS participant, which reads the profile, comes with the first node
+                self.node = LeanNode(self.node_name, context=self.context)
+            except BaseException:
+                rclpy.try_shutdown(context=self.context)
+                raise
         finally:
-            if saved is None:
-                os.environ.pop('ROS_AUTOMATIC_DISCOVERY_RANGE')
-            else:
-                os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = saved
+            for name, value in saved.items():
+                if value is None:
+                    os.environ.pop(name)
+                else:
+                    os.environ[name] = value
         try:
-            self.node = rclpy.create_node(self.node_name, context=self.context)
             self._create_endpoints()
             self.executor = SingleThreadedExecutor(context=self.context)
             self.executor.add_node(self.node)
@@ -478,26 +519,36 @@ class _RunnerNode(SpunNode):
                 remaining = deadline - time.monotonic()
                 if remaining <= 0.0:
                     raise MissionError(f'timed out waiting for {what}')
-                self._condition.wait(min(remaining, 0.5))
+                self._condition.wait(min(remaining, GRAPH_POLL_S))
 
     def _subscribers_of(self, topic):
         return {info.node_name for info in self.node.get_subscriptions_info_by_topic(topic)}
 
+    def _reported(self, name, key):
+        """Return the value of ``key`` in node ``name``'s last ``/diagnostics`` status."""
+        return self.statuses.get(name, (0, {}))[1].get(key)
+
+    def wait_nodes_up(self, deadline):
+        """Wait until planner, controller and recorder have made their subscriptions."""
+        from . import interfaces as ifc
+        self._wait('planner, controller and recorder up', lambda: all(
+            name in self._subscribers_of(topic) for name, topic in (
+                ('planner', ifc.INITIAL_DEPTH_TOPIC), ('controller', ifc.PLAN_TOPIC),
+                ('recorder', ifc.DIAGNOSTICS_TOPIC))), deadline)
+
     def fly(self, depth_m, timeout_s, settle_s, wall_start):
         """Wait for the nodes, publish the initial depth, follow the maneuver to its end."""
         from std_msgs.msg import Float64
-        startup = min(wall_start + STARTUP_TIMEOUT_S, wall_start + timeout_s)
+        startup = wall_start + min(STARTUP_TIMEOUT_S, timeout_s)
         deadline = wall_start + timeout_s
-
-        def clocked(name):
-            return self.statuses.get(name, (0, {}))[0] > 0
-
         self._wait('planner and plant on initial_depth', lambda: self._matched >= 2 and {
             'planner', 'plant'} <= self._subscribers_of('initial_depth'), startup)
-        self._wait('planner and controller on simulated time',
-                   lambda: clocked('planner') and clocked('controller'), startup)
-        self._wait('recorder ready', lambda: self.statuses.get(
-            'recorder', (0, {}))[1].get('ready') == 'true', startup)
+        self._wait('the plant in lockstep with the controller',
+                   lambda: self._reported('plant', 'lockstep') == 'on', startup)
+        self._wait('the planner on simulated time',
+                   lambda: self._reported('planner', 'clock') == 'running', startup)
+        self._wait('recorder ready', lambda: self._reported('recorder', 'ready') == 'true',
+                   startup)
         self.initial_depth_pub.publish(Float64(data=float(depth_m)))
         self._wait('the plan', lambda: self.plan is not None, startup)
         with self._condition:  # the lost-message check covers the maneuver from here on
@@ -574,8 +625,12 @@ def _duration_s(fields):
     return plan_duration_s(fields)
 
 
-def _summarize(outcome, bag_path, depth_m, real_time_factor, wall_time_s):
-    """Build the ``MissionSummary`` from the runner's view and the bag read back."""
+def _summarize(outcome, bag_path, depth_m, real_time_factor, wall_start):
+    """
+    Build the ``MissionSummary`` from the runner's view and the bag read back.
+
+    Its wall time runs from ``wall_start`` to here, the bag read back included.
+    """
     import numpy as np
 
     from .simulation import reach_time_s
@@ -594,7 +649,7 @@ def _summarize(outcome, bag_path, depth_m, real_time_factor, wall_time_s):
     u_values = [m.data for _, _, m in bag.get('/u_ref', [])]
     from rclpy.serialization import deserialize_message
     received_u = [deserialize_message(raw, runner.types['u_ref']).data
-                  for raw in runner.raw['u_ref']]
+                  for raw in runner.raw.get('u_ref', [])]
     return MissionSummary(
         depth_m=float(depth_m), method=METHODS[int(fields['method'])], t_f_s=_duration_s(fields),
         k_per_s=fields.get('k', math.nan), plan_start_s=start_ns * 1e-9,
@@ -606,7 +661,7 @@ def _summarize(outcome, bag_path, depth_m, real_time_factor, wall_time_s):
         u_max=fields.get('u_limit', math.nan), real_time_factor=float(real_time_factor),
         achieved_real_time_factor=(outcome['end_ns'] - start_ns) * 1e-9 / max(
             outcome['maneuver_wall_s'], 1e-9),
-        wall_time_s=wall_time_s, startup_wall_s=outcome['startup_wall_s'],
+        wall_time_s=time.monotonic() - wall_start, startup_wall_s=outcome['startup_wall_s'],
         maneuver_wall_s=outcome['maneuver_wall_s'], bag_counts={t: len(m) for t, m in bag.items()},
         received_counts={topic_of(t): len(m) for t, m in runner.raw.items()},
         lost_messages={topic_of(t): n for t, n in lost.items()}, plan_fields=dict(fields),

@@ -1,9 +1,10 @@
 """
-What every node of the package shares: parameter declaration, change checks, ``main()``.
+What every node of the package shares: its base class, parameters, change checks, ``main()``.
 
-Kept free of any one node so that the nodes stay thin: each declares its parameters with
-``declare`` (a descriptor with description, units, range and read-only flag), refuses
-bad run-time changes with ``ChangeChecks`` and runs under ``run_node``.
+Kept free of any one node so that the nodes stay thin: each is a ``LeanNode``, declares
+its parameters with ``declare`` (a descriptor with description, units, range and
+read-only flag), refuses bad run-time changes with ``ChangeChecks`` and runs under
+``run_node``.
 """
 
 import sys
@@ -11,9 +12,34 @@ import sys
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
+
+
+class LeanNode(Node):
+    """
+    A ``Node`` whose publishers and subscriptions get no QoS-event handlers by default.
+
+    rclpy gives every endpoint two default handlers (incompatible QoS, incompatible type)
+    that only log, and its executor walks every handler of the node on every wake-up: at
+    the lockstep's rate that walk was a quarter of each tick (``bench/bench_mission.py``:
+    the 575 s maneuver took 16 s of wall time with them, 12-14 s without). An endpoint
+    given ``event_callbacks`` keeps its handlers: the inputs an operator publishes by hand
+    pass ``SubscriptionEventCallbacks()`` to keep the incompatible-QoS warning.
+    """
+
+    def create_publisher(self, *args, event_callbacks=None, **kwargs):
+        """Create a publisher; without ``event_callbacks``, one with no event handlers."""
+        return super().create_publisher(*args, event_callbacks=event_callbacks or (
+            PublisherEventCallbacks(use_default_callbacks=False)), **kwargs)
+
+    def create_subscription(self, *args, event_callbacks=None, **kwargs):
+        """Create a subscription; without ``event_callbacks``, one with no event handlers."""
+        return super().create_subscription(*args, event_callbacks=event_callbacks or (
+            SubscriptionEventCallbacks(use_default_callbacks=False)), **kwargs)
 
 
 def declare(node, name, default, description, low=None, high=None, read_only=False,

@@ -20,7 +20,9 @@ counted, logged (throttled) and reported on ``/diagnostics``; nothing is publish
 
 Start-up: requests are kept, not planned, and nothing is reported until a plan in force
 has been learnt or ``startup_grace_s`` (steady clock) has passed, whichever is first: the
-first report and the first plan of a restarted planner know the maneuver under way.
+first report and the first plan of a restarted planner know the maneuver under way. The
+first report with the clock running (``clock: running``; a request before that is refused)
+comes as soon as the clock runs, not at the next 1 Hz report: a runner waits on it.
 """
 
 import collections
@@ -30,7 +32,7 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.time import Time
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
@@ -39,7 +41,7 @@ from trajectory_msgs.msg import JointTrajectory
 from . import interfaces as ifc
 from .fitted_laws import load_laws
 from .model import DEFAULT_DAMPING_PER_S, DEFAULT_U_MAX, DepthModel
-from .node_runtime import ChangeChecks, declare, run_node
+from .node_runtime import ChangeChecks, declare, LeanNode, run_node
 from .plan import METHODS, plan_from_fields
 from .planner import plan_maneuver, replan
 from .request_queue import INITIAL_DEPTH, RequestQueue, StartupGrace, TARGET_DEPTH
@@ -49,7 +51,7 @@ LOG_THROTTLE_S = 1.0
 """At most one refusal line per this many seconds in the log (all are counted)."""
 
 
-class PlannerNode(Node):
+class PlannerNode(LeanNode):
     """Plan (or replan) a maneuver for each accepted depth request."""
 
     def __init__(self, *, context=None, parameter_overrides=None, namespace=None):
@@ -87,14 +89,14 @@ class PlannerNode(Node):
         self._own = collections.deque(maxlen=16)  # (start_ns, duration) of plans published
         self._state = None  # ((depth, velocity, acceleration), stamp_ns) last received
         self._bad_states = 0
-        self._dirty, self._next_log = False, 0.0
+        self._dirty, self._next_log, self._clock_running = False, 0.0, False
         self._plan_pub = self.create_publisher(JointState, ifc.PLAN_TOPIC, ifc.LATCHED_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, ifc.DIAGNOSTICS_TOPIC,
                                                ifc.DIAGNOSTICS_QOS)
         for kind, topic in ((INITIAL_DEPTH, ifc.INITIAL_DEPTH_TOPIC),
                             (TARGET_DEPTH, ifc.TARGET_DEPTH_TOPIC)):
             self.create_subscription(Float64, topic, lambda msg, kind=kind: self._on_request(
-                kind, msg.data), ifc.COMMAND_QOS)
+                kind, msg.data), ifc.COMMAND_QOS, event_callbacks=SubscriptionEventCallbacks())
         self.create_subscription(JointTrajectory, ifc.STATE_TOPIC, self._on_state,
                                  ifc.STREAM_QOS)
         for topic in (ifc.PLAN_TOPIC, ifc.PLAN_IN_FORCE_TOPIC):
@@ -130,6 +132,9 @@ class PlannerNode(Node):
             self._publish_diagnostics()
         if not self._grace.over:
             return
+        if not self._clock_running and self.get_clock().now().nanoseconds > 0:
+            self._clock_running = True  # ready to plan: say so now, not at the next report
+            self._publish_diagnostics()
         request = self._queue.take()
         if request is None:
             if self._dirty:
@@ -239,7 +244,8 @@ class PlannerNode(Node):
                        'rejected_states': self._bad_states, 'method': self._method,
                        'margin': self._p['margin'],
                        'u_limit': (1.0 - self._p['margin']) * self._model.u_max,
-                       'fitted_laws': 'loaded' if self._laws is not None else 'none'})
+                       'fitted_laws': 'loaded' if self._laws is not None else 'none',
+                       'clock': 'running' if self._clock_running else 'waiting for /clock'})
         if self._state is not None:
             values['state_age_s'] = (self.get_clock().now().nanoseconds
                                      - self._state[1]) * 1e-9

@@ -9,9 +9,11 @@ over the step that ended at ``t_k``), publish ``/clock = t_k``, wait (at most
 ``command_wait_s`` wall) for the controller's answer, integrate ``[t_k, t_k + step_s]``
 exactly (``Phi x + Gamma u``). No ``u_ref`` for ``command_timeout_s`` simulated seconds:
 the safe command ``u = 0`` applies (reported) until commands return. The result is the
-same at any real-time factor. The plant is the time source: its own node clock stays on
-system time (``use_sim_time`` is forced false). Without ``drive_clock`` a timer on the
-node's clock integrates each ``step_s`` with the last command, without handshake.
+same at any real-time factor. A change of lockstep (``on``: the controller answers;
+``free-run``) is reported on ``/diagnostics`` at once. The plant is the time source: its
+own node clock stays on system time (``use_sim_time`` is forced false). Without
+``drive_clock`` a timer on the node's clock integrates each ``step_s`` with the last
+command, without handshake.
 
 Simulation convenience: an ``initial_depth`` message puts the plant at rest at that
 depth (at the next tick) unless a plan is in force: from the plan's receipt until its
@@ -36,7 +38,7 @@ from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.parameter import Parameter
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -48,10 +50,10 @@ from . import interfaces as ifc
 from .disturbances import WaterConditions, WaterPlant
 from .lockstep import Lockstep
 from .model import DEFAULT_DAMPING_PER_S, DepthModel
-from .node_runtime import ChangeChecks, declare, run_node
+from .node_runtime import ChangeChecks, declare, LeanNode, run_node
 
 
-class PlantNode(Node):
+class PlantNode(LeanNode):
     """Simulate ``h''' + a h'' = u`` under the commands received, and drive ``/clock``."""
 
     def __init__(self, *, context=None, parameter_overrides=None, namespace=None):
@@ -85,6 +87,7 @@ class PlantNode(Node):
         self._reset_lock = threading.Lock()
         self._held_lock = threading.Lock()  # the command held and its status, read together
         self._reset_to, self._plan_end_ns, self._timed_out = None, 0, False
+        self._lockstep_reported = False
         self._rejected, self._last_rejection = 0, ''
         self._depth_pub = self.create_publisher(Float64, ifc.DEPTH_TOPIC, ifc.STREAM_QOS)
         self._state_pub = self.create_publisher(JointTrajectory, ifc.STATE_TOPIC, ifc.STREAM_QOS)
@@ -94,7 +97,7 @@ class PlantNode(Node):
         self.create_subscription(JointTrajectory, ifc.REFERENCE_TOPIC, self._on_reference,
                                  ifc.STREAM_QOS)
         self.create_subscription(Float64, ifc.INITIAL_DEPTH_TOPIC, self._on_initial_depth,
-                                 ifc.COMMAND_QOS)
+                                 ifc.COMMAND_QOS, event_callbacks=SubscriptionEventCallbacks())
         self.create_subscription(JointState, ifc.PLAN_TOPIC, self._on_plan, ifc.LATCHED_QOS)
         self.create_timer(1.0, self._publish_diagnostics,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -136,6 +139,9 @@ class PlantNode(Node):
                 self._sync.await_plan()
                 self._publish_tick(publish_clock=True)
                 self._advance(self._sync.await_answer(self._p['command_wait_s']))
+                if self._sync.answering != self._lockstep_reported:  # report it at once
+                    self._lockstep_reported = self._sync.answering
+                    self._publish_diagnostics()
                 rtf = self._p['real_time_factor']
                 next_wall += self._step_ns * 1e-9 / rtf if rtf > 0.0 else 0.0
                 delay = next_wall - time.monotonic()

@@ -33,7 +33,6 @@ import threading
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import InvalidTopicNameException
-from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
                                 QosReliability, QosTime)
@@ -42,7 +41,7 @@ from rosbags.typesys import get_typestore, Stores
 
 from .interfaces import (DEPTH_TOPIC, DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, PLAN_IN_FORCE_TOPIC,
                          PLAN_TOPIC, REFERENCE_TOPIC, STATE_TOPIC, U_REF_TOPIC)
-from .node_runtime import declare, run_node
+from .node_runtime import declare, LeanNode, run_node
 
 DEFAULT_TOPICS = [DEPTH_TOPIC, STATE_TOPIC, U_REF_TOPIC, REFERENCE_TOPIC, PLAN_TOPIC,
                   PLAN_IN_FORCE_TOPIC, DIAGNOSTICS_TOPIC]
@@ -133,7 +132,7 @@ class BagWriterThread:
         self._thread.join()
 
 
-class RecorderNode(Node):
+class RecorderNode(LeanNode):
     """Subscribe to the chosen topics as they appear and write every message to a bag."""
 
     def __init__(self, **kwargs):
