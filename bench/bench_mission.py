@@ -1,18 +1,24 @@
 """
 Benchmark the 100 m mission in the four-node ROS pipeline (issue 3 targets).
 
-Prints: final |depth|, max |u|, wall time at 10 Hz; the final states at real-time
-factors 20, 200 and unpaced (0: as fast as the plant/controller handshake allows, the
-highest factor there is) against each other and against the offline simulation of the
-same sampled controller; and, at the highest factor, bag counts against what was
-received over DDS. Exit status 1 if a target is missed.
+Prints: the wall time of ``subdive mission --depth 100`` as a user runs it (the whole
+command, Python start-up to summary, ``RUNS`` times, with its final |depth|, max |u| and
+lost messages); the final states at real-time factors 20, 200 and unpaced (0: as fast
+as the plant/controller handshake allows, the highest factor there is) against each other
+and against the offline simulation of the same sampled controller; and, at the highest
+factor, bag counts against what was received over DDS. Exit status 1 if a target is
+missed.
 """
 
+import json
 import math
 import os
 from pathlib import Path
+import statistics
+import subprocess
 import sys
 import tempfile
+import time
 
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
@@ -27,6 +33,7 @@ PERIOD_S = 0.1
 FACTORS = (20.0, 200.0, 0.0)
 TOLERANCE_M = 1e-3
 WALL_TARGET_S = 20.0
+RUNS = 3
 DOMAIN_ID = 200 + os.getpid() % 30
 
 
@@ -46,9 +53,35 @@ def offline_final_state(summary):
     return result.states[:, -1]
 
 
+def time_the_command():
+    """Run ``subdive mission --depth 100 --json`` ``RUNS`` times; return (ok, wall times)."""
+    ok, walls = True, []
+    command = [str(Path(sys.executable).with_name('subdive')), 'mission', '--depth',
+               f'{DEPTH_M:g}', '--json', '--domain-id', str(DOMAIN_ID)]
+    for run in range(RUNS):
+        start = time.monotonic()
+        done = subprocess.run(command, capture_output=True, text=True, timeout=600)
+        walls.append(time.monotonic() - start)
+        if done.returncode != 0:
+            print(f'subdive mission failed ({done.returncode}): {done.stderr}')
+            return False, walls
+        summary = json.loads(done.stdout)
+        lost = sum(summary['lost_messages'].values())
+        print(f'subdive mission --depth {DEPTH_M:g}, run {run + 1}: {walls[-1]:.2f} s wall '
+              f'(start-up {summary["startup_wall_s"]:.2f}, maneuver '
+              f'{summary["maneuver_wall_s"]:.2f}), final |depth| '
+              f'{abs(summary["final_depth_m"]):.3e} m, max |u| {summary["max_abs_u"]:.6e}, '
+              f'lost {lost}')
+        ok &= (abs(summary['final_depth_m']) < TOLERANCE_M
+               and summary['max_abs_u'] <= summary['u_max'] and lost == 0)
+    print(f'wall time of the command: median {statistics.median(walls):.2f} s, max '
+          f'{max(walls):.2f} s (target < {WALL_TARGET_S:g} s)\n')
+    return ok and max(walls) < WALL_TARGET_S, walls
+
+
 def main():
     """Run the missions, print the figures, return the exit status."""
-    ok = True
+    ok, _ = time_the_command()
     finals = {}
     with tempfile.TemporaryDirectory() as scratch:
         for factor in FACTORS:
@@ -77,9 +110,6 @@ def main():
     print(f'highest factor (achieved {summary.achieved_real_time_factor:.1f}): bag counts '
           f'{summary.bag_counts}, received {summary.received_counts}, lost {lost}')
     ok &= not any(lost.values())
-    fast = min(s for s in [summary.wall_time_s])
-    print(f'wall time of the mission at the highest factor: {fast:.1f} s '
-          f'(target < {WALL_TARGET_S:g} s)')
     return 0 if ok else 1
 
 

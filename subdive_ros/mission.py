@@ -12,13 +12,15 @@ discover (it made start-up take 4-5 s). Then it waits for the planner and the pl
 matched on ``initial_depth``, the plant's lockstep ``on`` (the controller answers its
 ticks), the planner's ``clock: running`` and the recorder ``ready`` on ``/diagnostics``
 (each node reports these at once), publishes the initial depth, takes the plan, follows
-``state`` until simulated time passes ``plan start + t_f + settle_s``, stops the nodes
+simulated time (the stamps of those reports) until it passes ``plan start + t_f +
+settle_s``, stops the nodes
 (plant first, so the streams end; then controller and planner together; the recorder
 last, once its counts stop moving; SIGINT, then SIGTERM, then SIGKILL), reads the bag back
 and returns a ``MissionSummary``.
 
 Every process is stopped in every outcome (``try``/``finally``). The runner subscribes
-to every recorded topic with ``raw=True``: what it received over DDS from the plan on
+to every recorded topic with ``raw=True`` (the streams without a callback: read out of
+their DDS queues as it waits): what it received over DDS from the plan on
 (the maneuver; before it, a publisher may not yet have matched the recorder's
 subscriptions even though the recorder sees the publisher) must be, byte for byte, in
 the bag (``lost_messages``).
@@ -199,7 +201,7 @@ def run_mission(depth_m=100.0, bag_dir=None, plot_path=None,
                     runner.wait_nodes_up(startup)
                 processes[name] = start_node(name, params_file, domain_id, log_path)
             outcome = runner.fly(depth_m, timeout_s, settle_s, wall_start)
-            stop_nodes(processes, runner.wait_recorder_drained)
+            stop_nodes(processes, runner.finish)
         summary = _summarize(outcome, bag_path, depth_m, real_time_factor, wall_start)
         summary.node_pids = {name: process.pid for name, process in processes.items()}
         if bag_dir is not None:
@@ -441,7 +443,16 @@ class SpunNode:
 
 
 class _RunnerNode(SpunNode):
-    """The runner's own rclpy node: what the mission needs to see, over DDS."""
+    """
+    The runner's own rclpy node: what the mission needs to see, over DDS.
+
+    The plan and ``/diagnostics`` come to callbacks (their reports say when the nodes are
+    ready and, stamped by the recorder's and the plant's clocks, what the simulated time
+    is). The streams, several messages a tick, are witnessed by the subscriptions of a
+    second node that is never spun: ``take_witnessed`` reads their DDS queues out while
+    the runner waits (at least every ``GRAPH_POLL_S``) and at the end, rather than one
+    Python callback per message, which took a fifth of the pipeline's CPU.
+    """
 
     def __init__(self, domain_id):
         super().__init__('mission_runner', domain_id)
@@ -450,7 +461,6 @@ class _RunnerNode(SpunNode):
         self.raw = {topic: [] for topic in RECORDED_TOPICS}
         self.statuses = {}
         self.plan = None
-        self.last_state_ns = None
         self.recorder_counts = []
         self._matched = 0
 
@@ -460,6 +470,7 @@ class _RunnerNode(SpunNode):
         from std_msgs.msg import Float64
 
         from . import interfaces as ifc
+        from .node_runtime import LeanNode
         from .recorder_node import message_class
         types = {'depth': 'std_msgs/msg/Float64', 'u_ref': 'std_msgs/msg/Float64',
                  'state': 'trajectory_msgs/msg/JointTrajectory',
@@ -467,12 +478,18 @@ class _RunnerNode(SpunNode):
                  'plan': 'sensor_msgs/msg/JointState',
                  '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray'}
         self.types = {topic: message_class(name) for topic, name in types.items()}
+        self._witness = LeanNode('mission_witness', context=self.context)
+        self._witnessed = {}
         for topic in RECORDED_TOPICS:
             base = ifc.LATCHED_QOS if topic == 'plan' else ifc.STREAM_QOS
             qos = QoSProfile(depth=QUEUE_DEPTH, history=HistoryPolicy.KEEP_LAST,
                              reliability=base.reliability, durability=base.durability)
-            self.node.create_subscription(self.types[topic], topic, self._on_raw(topic), qos,
-                                          raw=True)
+            if topic in STREAM_TOPICS:
+                self._witnessed[topic] = self._witness.create_subscription(
+                    self.types[topic], topic, lambda _: None, qos, raw=True)
+            else:
+                self.node.create_subscription(self.types[topic], topic, self._on_raw(topic),
+                                              qos, raw=True)
         self.initial_depth_pub = self.node.create_publisher(
             Float64, ifc.INITIAL_DEPTH_TOPIC, ifc.COMMAND_QOS,
             event_callbacks=PublisherEventCallbacks(matched=self._on_matched))
@@ -491,10 +508,7 @@ class _RunnerNode(SpunNode):
         def on_message(data):
             with self._condition:
                 self.raw[topic].append(bytes(data))
-                if topic == 'state':
-                    self.last_state_ns = stamp_to_ns(
-                        deserialize_message(data, msg_type).header.stamp)
-                elif topic == 'plan':
+                if topic == 'plan':
                     self.plan = msg_to_plan_fields(deserialize_message(data, msg_type))
                 elif topic == '/diagnostics':
                     msg = deserialize_message(data, msg_type)
@@ -509,9 +523,15 @@ class _RunnerNode(SpunNode):
         return on_message
 
     def _wait(self, what, predicate, deadline):
-        """Wait until ``predicate()`` (under the lock) or raise; fail fast if a node dies."""
+        """
+        Wait until ``predicate()`` (under the lock) or raise; fail fast if a node dies.
+
+        The witness is read out at every look (``GRAPH_POLL_S`` at most): a DDS reader
+        holds at most 5000 samples (Fast DDS's default limit), 12 s of a stream here.
+        """
         with self._condition:
             while not predicate():
+                self.take_witnessed()
                 for name, process in self.processes.items():
                     if process.poll() is not None:
                         raise MissionError(f'{name} exited ({process.returncode}) while '
@@ -523,6 +543,25 @@ class _RunnerNode(SpunNode):
 
     def _subscribers_of(self, topic):
         return {info.node_name for info in self.node.get_subscriptions_info_by_topic(topic)}
+
+    def __exit__(self, *exc_info):
+        """Destroy the witness node, then the runner's node and context."""
+        self._witness.destroy_node()
+        return super().__exit__(*exc_info)
+
+    def take_witnessed(self):
+        """Move what the witness subscriptions have queued into ``raw`` (in arrival order)."""
+        with self._condition:
+            for topic, subscription in self._witnessed.items():
+                with subscription.handle:
+                    taken = subscription.handle.take_message(subscription.msg_type, True)
+                    while taken is not None:
+                        self.raw[topic].append(bytes(taken[0]))
+                        taken = subscription.handle.take_message(subscription.msg_type, True)
+
+    def _sim_now_ns(self):
+        """Return the simulated time [ns] of the latest plant or recorder report."""
+        return max(self.statuses.get(name, (0, {}))[0] for name in ('plant', 'recorder'))
 
     def _reported(self, name, key):
         """Return the value of ``key`` in node ``name``'s last ``/diagnostics`` status."""
@@ -551,6 +590,7 @@ class _RunnerNode(SpunNode):
                    startup)
         self.initial_depth_pub.publish(Float64(data=float(depth_m)))
         self._wait('the plan', lambda: self.plan is not None, startup)
+        self.take_witnessed()
         with self._condition:  # the lost-message check covers the maneuver from here on
             self.ready_index = {topic: len(msgs) for topic, msgs in self.raw.items()}
         startup_wall = time.monotonic() - wall_start
@@ -559,14 +599,19 @@ class _RunnerNode(SpunNode):
             raise MissionError(f'the plan starts at {fields.get("start_depth")} m, '
                                f'not {depth_m} m')
         end_ns = start_ns + round((_duration_s(fields) + settle_s) * 1e9)
-        self._wait('the state at plan start', lambda: (self.last_state_ns or 0) >= start_ns,
+        self._wait('simulated time at the plan start', lambda: self._sim_now_ns() >= start_ns,
                    deadline)
         maneuver_wall = time.monotonic()
-        self._wait('the end of the maneuver', lambda: self.last_state_ns >= end_ns, deadline)
+        self._wait('the end of the maneuver', lambda: self._sim_now_ns() >= end_ns, deadline)
         maneuver_wall = time.monotonic() - maneuver_wall
         return {'fields': fields, 'start_ns': start_ns, 'end_ns': end_ns,
                 'maneuver_wall_s': maneuver_wall, 'startup_wall_s': startup_wall,
                 'runner': self}
+
+    def finish(self):
+        """Wait for the recorder to write everything, then read out the witness."""
+        self.wait_recorder_drained()
+        self.take_witnessed()
 
     def wait_recorder_drained(self, timeout_s=30.0):
         """Wait (bounded) until two recorder reports in a row show the same counts."""
@@ -589,15 +634,21 @@ class _RunnerNode(SpunNode):
                 self._condition.wait(min(remaining, 0.5))
 
 
-def read_bag(bag_path):
-    """Return ``{topic: [(bag timestamp ns, raw bytes, message)]}`` read with rosbags."""
+def read_bag(bag_path, decode=None):
+    """
+    Return ``{topic: [(bag timestamp ns, raw bytes, message)]}`` read with rosbags.
+
+    ``decode``: the topics whose messages are deserialized (default all; the others get
+    ``None``, which halves the read of a mission's bag).
+    """
     from rosbags.rosbag2 import Reader
     from rosbags.typesys import get_typestore, Stores
     typestore = get_typestore(Stores.ROS2_JAZZY)
     topics = {}
     with Reader(bag_path) as reader:
         for connection, timestamp, raw in reader.messages():
-            message = typestore.deserialize_cdr(raw, connection.msgtype)
+            message = (typestore.deserialize_cdr(raw, connection.msgtype)
+                       if decode is None or connection.topic in decode else None)
             topics.setdefault(connection.topic, []).append((timestamp, bytes(raw), message))
     return topics
 
@@ -635,7 +686,7 @@ def _summarize(outcome, bag_path, depth_m, real_time_factor, wall_start):
 
     from .simulation import reach_time_s
     runner, fields, start_ns = outcome['runner'], outcome['fields'], outcome['start_ns']
-    bag = read_bag(bag_path)
+    bag = read_bag(bag_path, decode=('/state', '/u_ref'))
 
     def topic_of(name):
         return name if name.startswith('/') else f'/{name}'

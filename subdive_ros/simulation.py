@@ -23,8 +23,6 @@ below a tolerance (default 0.1 m) until the end of the simulated horizon.
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.integrate import solve_ivp
-from scipy.signal import lfilter, lfiltic
 
 DEFAULT_TOLERANCE_M = 0.1
 """Depth band around the target inside which the vehicle counts as arrived [m]."""
@@ -102,6 +100,7 @@ def zoh_response(model, period_s, initial_state, u):
     x1, x2, x3 = np.asarray(initial_state, dtype=float)
     u = np.asarray(u, dtype=float)
     b, a = [gamma[2]], [1.0, -phi[2, 2]]
+    from scipy.signal import lfilter, lfiltic  # here: the mission summary imports this module
     acceleration = np.concatenate(([x3], lfilter(b, a, u, zi=lfiltic(b, a, [x3]))[0]))
     velocity = x2 + np.concatenate(([0.0], np.cumsum(phi[1, 2] * acceleration[:-1]
                                                      + gamma[1] * u)))
@@ -200,6 +199,7 @@ def _continuous_feedback(baseline, start, target_depth_m, duration_s, output_per
     model = baseline.model
     n_out = max(int(np.ceil(duration_s / output_period_s - 1e-9)), 1)
     times = np.linspace(0.0, duration_s, n_out + 1)
+    from scipy.integrate import solve_ivp
     solution = solve_ivp(
         lambda t, x: model.derivative(x, baseline.command(x, target_depth_m)),
         (0.0, duration_s), start, method='DOP853', t_eval=times, rtol=1e-10, atol=1e-12)
