@@ -42,6 +42,44 @@ class LeanNode(Node):
             SubscriptionEventCallbacks(use_default_callbacks=False)), **kwargs)
 
 
+class LatestMessage:
+    """
+    The newest message on a topic, read when a node needs it rather than at each arrival.
+
+    A keep-last-1 subscription of a companion node (``<node>_<suffix>``, same namespace
+    and context, so the same remappings) that no executor spins: DDS keeps the newest
+    sample and ``take`` reads it. For a stream read only now and then (the planner's
+    vehicle state, published every tick, used when a ``target_depth`` is planned) this
+    saves the executor wake-up of every message: a fifth of the planner's CPU at the
+    lockstep's rate (``bench/bench_mission.py``).
+    """
+
+    def __init__(self, node, msg_type, topic, qos, suffix):
+        from rclpy.parameter import Parameter
+        from rclpy.qos import HistoryPolicy, QoSProfile
+        self._node = LeanNode(f'{node.get_name()}_{suffix}', namespace=node.get_namespace(),
+                              context=node.context, start_parameter_services=False,
+                              parameter_overrides=[Parameter('use_sim_time', value=False)])
+        self._subscription = self._node.create_subscription(
+            msg_type, topic, lambda _: None, QoSProfile(
+                history=HistoryPolicy.KEEP_LAST, depth=1, reliability=qos.reliability,
+                durability=qos.durability))
+
+    def take(self):
+        """Return the newest message received since the last ``take``, or ``None``."""
+        latest, handle = None, self._subscription.handle
+        with handle:
+            taken = handle.take_message(self._subscription.msg_type, False)
+            while taken is not None:
+                latest = taken[0]
+                taken = handle.take_message(self._subscription.msg_type, False)
+        return latest
+
+    def destroy(self):
+        """Destroy the companion node."""
+        self._node.destroy_node()
+
+
 def declare(node, name, default, description, low=None, high=None, read_only=False,
             constraints=''):
     """

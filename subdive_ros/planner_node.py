@@ -7,7 +7,8 @@ The planner node: ``initial_depth`` / ``target_depth`` requests in, a latched ``
   the latched ``plan`` or the controller's latched ``plan_in_force``, which outlives this
   process): the vehicle is not at rest there; ``target_depth`` changes course.
 - ``target_depth`` (m, 0 = the surface): with no maneuver in force, a plan from the last
-  ``state`` received (refused if there is none, or it is older than ``max_state_age_s``);
+  ``state`` received (read when planning and reporting, not at each of its messages;
+  refused if there is none, or it is older than ``max_state_age_s``);
   during a maneuver, a replan (``planner.replan``, always the exponential family) from
   the reference of the plan in force at the switch, ``now + start_delay_s`` (never before
   that plan's start), stamped with its own start so that ``u_ref`` stays continuous.
@@ -41,7 +42,7 @@ from trajectory_msgs.msg import JointTrajectory
 from . import interfaces as ifc
 from .fitted_laws import load_laws
 from .model import DEFAULT_DAMPING_PER_S, DEFAULT_U_MAX, DepthModel
-from .node_runtime import ChangeChecks, declare, LeanNode, run_node
+from .node_runtime import ChangeChecks, declare, LatestMessage, LeanNode, run_node
 from .plan import METHODS, plan_from_fields
 from .planner import plan_maneuver, replan
 from .request_queue import INITIAL_DEPTH, RequestQueue, StartupGrace, TARGET_DEPTH
@@ -97,8 +98,8 @@ class PlannerNode(LeanNode):
                             (TARGET_DEPTH, ifc.TARGET_DEPTH_TOPIC)):
             self.create_subscription(Float64, topic, lambda msg, kind=kind: self._on_request(
                 kind, msg.data), ifc.COMMAND_QOS, event_callbacks=SubscriptionEventCallbacks())
-        self.create_subscription(JointTrajectory, ifc.STATE_TOPIC, self._on_state,
-                                 ifc.STREAM_QOS)
+        self._state_reader = LatestMessage(self, JointTrajectory, ifc.STATE_TOPIC,
+                                           ifc.STREAM_QOS, 'state_reader')
         for topic in (ifc.PLAN_TOPIC, ifc.PLAN_IN_FORCE_TOPIC):
             self.create_subscription(JointState, topic, lambda msg, topic=topic:
                                      self._on_plan_seen(msg, topic), ifc.LATCHED_QOS)
@@ -114,8 +115,11 @@ class PlannerNode(LeanNode):
             self._log_refusal(reason)
         self._dirty = True
 
-    def _on_state(self, msg):
-        """Keep the vehicle's last state (depth, velocity, acceleration) and its stamp."""
+    def _read_state(self):
+        """Keep the vehicle's newest valid state (depth, velocity, acceleration), its stamp."""
+        msg = self._state_reader.take()
+        if msg is None:
+            return
         try:
             state, _ = ifc.msg_to_state(msg)
             state = tuple(float(x) for x in state)
@@ -178,6 +182,7 @@ class PlannerNode(LeanNode):
             switch = replan(active['plan'].trajectory, since_start_s, request.depth_m, limit)
             return (active['start_ns'] + round(switch.switch_after_start_s * 1e9), switch.plan,
                     switch.command_jump)
+        self._read_state()
         if self._state is None:
             raise ValueError(f'no vehicle state received yet on {ifc.STATE_TOPIC}')
         (depth, velocity, acceleration), stamp_ns = self._state
@@ -226,6 +231,7 @@ class PlannerNode(LeanNode):
         if not self._grace.over:
             return
         self._dirty = False
+        self._read_state()
         queue, active = self._queue, self._active
         values = {}
         if active is not None:
@@ -282,6 +288,11 @@ class PlannerNode(LeanNode):
             self.destroy_timer(self._request_timer)
             self._request_timer = self.create_timer(values['request_period_s'], self._process,
                                                     clock=self._steady)
+
+    def destroy_node(self):
+        """Destroy the state reader, then the node."""
+        self._state_reader.destroy()
+        return super().destroy_node()
 
 
 def _default_laws():

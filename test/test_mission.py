@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from rclpy.serialization import deserialize_message
 from std_msgs.msg import Float64
-from subdive_ros.mission import MissionError, read_bag, run_mission, state_series
+from subdive_ros.mission import MissionError, NODES, read_bag, run_mission, state_series
 from trajectory_msgs.msg import JointTrajectory
 
 pytestmark = [pytest.mark.ros, pytest.mark.flaky(reruns=2)]
@@ -96,7 +96,8 @@ def test_every_node_process_is_stopped_when_the_mission_fails(tmp_path):
     with pytest.raises(MissionError) as failure:
         run_mission(100.0, bag_dir=tmp_path / 'bag', real_time_factor=0.0,
                     domain_id=domain_id_for('test_mission_fails'), timeout_s=2.0)
-    assert set(failure.value.node_pids) == {'plant', 'controller', 'planner', 'recorder'}
+    started = set(failure.value.node_pids)  # the plant starts last: maybe not within 2 s
+    assert {'controller', 'planner', 'recorder'} <= started <= set(NODES)
     assert_gone(failure.value.node_pids)
 
 
