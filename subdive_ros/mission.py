@@ -13,10 +13,9 @@ matched on ``initial_depth``, the plant's lockstep ``on`` (the controller answer
 ticks), the planner's ``clock: running`` and the recorder ``ready`` on ``/diagnostics``
 (each node reports these at once), publishes the initial depth, takes the plan, follows
 simulated time (the stamps of those reports) until it passes ``plan start + t_f +
-settle_s``, stops the nodes
-(plant first, so the streams end; then controller and planner together; the recorder
-last, once its counts stop moving; SIGINT, then SIGTERM, then SIGKILL), reads the bag back
-and returns a ``MissionSummary``.
+settle_s``, stops the nodes (plant first, so the streams end; then controller and planner
+together; the recorder last, once its counts stop moving; SIGINT, then SIGTERM, then
+SIGKILL), reads the bag back and returns a ``MissionSummary``.
 
 Every process is stopped in every outcome (``try``/``finally``). The runner subscribes
 to every recorded topic with ``raw=True`` (the streams without a callback: read out of

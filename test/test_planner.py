@@ -83,8 +83,9 @@ def test_a_replan_in_flight_keeps_the_command_continuous(fraction, target):
     assert new.max_abs_u <= MODEL.u_max
     assert new.min_depth_m >= -1e-9
     assert_allclose(new.states(new.duration_s), [target, 0.0, 0.0], atol=1e-8)
+    # atol: round-off at the 300 m scale of the plan (seen: 9.5e-12 m near its end)
     assert_allclose(new.states(0.0), ACTIVE.states(result.switch_after_start_s), rtol=1e-9,
-                    atol=1e-12)
+                    atol=1e-10)
 
 
 def test_a_replan_without_a_continuous_switch_steps_within_the_limit():
