@@ -587,6 +587,8 @@ class _RunnerNode(SpunNode):
                    lambda: self._reported('planner', 'clock') == 'running', startup)
         self._wait('recorder ready', lambda: self._reported('recorder', 'ready') == 'true',
                    startup)
+        self._wait('the witness matched to the streams', lambda: all(
+            sub.get_publisher_count() > 0 for sub in self._witnessed.values()), startup)
         self.initial_depth_pub.publish(Float64(data=float(depth_m)))
         self._wait('the plan', lambda: self.plan is not None, startup)
         self.take_witnessed()
