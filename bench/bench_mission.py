@@ -54,7 +54,7 @@ def offline_final_state(summary):
 
 
 def time_the_command():
-    """Run ``subdive mission --depth 100 --json`` ``RUNS`` times; return (ok, wall times)."""
+    """Run ``subdive mission --depth 100 --json`` ``RUNS`` times; return whether all met."""
     ok, walls = True, []
     command = [str(Path(sys.executable).with_name('subdive')), 'mission', '--depth',
                f'{DEPTH_M:g}', '--json', '--domain-id', str(DOMAIN_ID)]
@@ -64,7 +64,7 @@ def time_the_command():
         walls.append(time.monotonic() - start)
         if done.returncode != 0:
             print(f'subdive mission failed ({done.returncode}): {done.stderr}')
-            return False, walls
+            return False
         summary = json.loads(done.stdout)
         lost = sum(summary['lost_messages'].values())
         print(f'subdive mission --depth {DEPTH_M:g}, run {run + 1}: {walls[-1]:.2f} s wall '
@@ -76,12 +76,12 @@ def time_the_command():
                and summary['max_abs_u'] <= summary['u_max'] and lost == 0)
     print(f'wall time of the command: median {statistics.median(walls):.2f} s, max '
           f'{max(walls):.2f} s (target < {WALL_TARGET_S:g} s)\n')
-    return ok and max(walls) < WALL_TARGET_S, walls
+    return ok and max(walls) < WALL_TARGET_S
 
 
 def main():
     """Run the missions, print the figures, return the exit status."""
-    ok, _ = time_the_command()
+    ok = time_the_command()
     finals = {}
     with tempfile.TemporaryDirectory() as scratch:
         for factor in FACTORS:

@@ -58,9 +58,9 @@ STREAM_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
 Depth, state, reference, and the publisher of ``u_ref``: reliable with room to spare.
 
 A reliable writer with keep-last history drops a sample from its history when the history
-is full, acknowledged by every reader or not: at ~35x real time a stream carries ~350
+is full, acknowledged by every reader or not: at ~35x real time a stream carried ~350
 messages a second, so a depth of 50 lost messages to a recorder descheduled for 0.15 s
-(seen on 2 cores); 1000 covers about 3 s.
+(seen on 2 cores); 1000 covers about 2 s at the ~50x the lockstep reaches now.
 """
 
 CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,

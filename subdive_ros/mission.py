@@ -63,7 +63,8 @@ STARTUP_TIMEOUT_S = 90.0
 STOP_TIMEOUTS_S = (15.0, 5.0)
 QUEUE_DEPTH = 100000
 GRAPH_POLL_S = 0.05
-"""How often a wait on the ROS graph (which notifies nobody) looks again [s, wall]."""
+"""How often the runner's waits look again [s, wall]: the ROS graph notifies nobody, and
+the witness is read out at each look."""
 
 
 class MissionError(RuntimeError):
@@ -792,15 +793,12 @@ def add_mission_arguments(parser):
 def mission_command(args):
     """Run ``subdive mission``: print the summary (or JSON); return the exit status."""
     import json
-    try:
+    try:  # a ValueError or OSError is the CLI's to report (exit 2), as for every command
         summary = run_mission(args.depth, bag_dir=args.bag, plot_path=args.plot,
                               real_time_factor=args.rtf, domain_id=args.domain_id,
                               method=args.method, timeout_s=args.timeout)
     except MissionError as error:
         print(f'subdive mission: failed: {error}', file=sys.stderr)
         return 1
-    except (ValueError, OSError) as error:
-        print(f'subdive mission: error: {error}', file=sys.stderr)
-        return 2
     print(json.dumps(summary.to_dict()) if args.json else summary.report())
     return 0

@@ -16,6 +16,8 @@ from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallba
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import HistoryPolicy, QoSProfile
 from rclpy.signals import SignalHandlerOptions
 
 
@@ -55,8 +57,6 @@ class LatestMessage:
     """
 
     def __init__(self, node, msg_type, topic, qos, suffix):
-        from rclpy.parameter import Parameter
-        from rclpy.qos import HistoryPolicy, QoSProfile
         self._node = LeanNode(f'{node.get_name()}_{suffix}', namespace=node.get_namespace(),
                               context=node.context, start_parameter_services=False,
                               parameter_overrides=[Parameter('use_sim_time', value=False)])

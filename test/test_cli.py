@@ -119,3 +119,10 @@ def test_a_start_with_no_admissible_maneuver_is_reported_not_crashed():
     assert completed.returncode == 1
     assert 'no admissible maneuver' in completed.stderr
     assert 'Traceback' not in completed.stderr
+
+
+def test_a_mission_into_an_existing_bag_is_refused_before_starting_anything(tmp_path):
+    completed = run('mission', '--bag', str(tmp_path))
+    assert completed.returncode == 2
+    assert completed.stderr.strip() == f'subdive mission: error: bag directory {tmp_path} ' \
+                                       'exists already'
