@@ -49,17 +49,18 @@ def _plan_report(plan):
     return report
 
 
-def _note_plot(path, report, lines):
-    """Say in the report, and in its lines, where the plot was written."""
-    report['plot'] = path
-    lines.append(f'plot written to {path}')
+def _report(args, report, lines, draw=None):
+    """
+    Print the report (one JSON object with ``--json``, else its lines); return status 0.
 
-
-def _print_report(report, json_output, lines):
-    if json_output:
-        print(json.dumps(report))
-    else:
-        print('\n'.join(lines))
+    With ``draw`` and ``--plot FILE``, first ``draw(FILE)``, and say in the report where.
+    """
+    if draw is not None and args.plot:
+        draw(args.plot)
+        report['plot'] = args.plot
+        lines.append(f'plot written to {args.plot}')
+    print(json.dumps(report) if args.json else '\n'.join(lines))
+    return 0
 
 
 def _plan_lines(report):
@@ -82,8 +83,7 @@ def cmd_plan(args):
     from .planner import plan_maneuver
     laws = load_laws(args.laws) if args.method == 'fitted' else None
     report = _plan_report(plan_maneuver(_request(args), args.method, laws))
-    _print_report(report, args.json, _plan_lines(report))
-    return 0
+    return _report(args, report, _plan_lines(report))
 
 
 def cmd_search(args):
@@ -105,8 +105,7 @@ def cmd_search(args):
                        'paper_grid_time_ms': grid_s * 1e3})
         lines.append(f'paper grid  t_f {grid_t_f:.1f} s, k {grid_k:.3e} 1/s in {grid_s:.1f} s '
                      f'({grid_s / elapsed_s:.0f}x slower)')
-    _print_report(report, args.json, lines)
-    return 0
+    return _report(args, report, lines)
 
 
 def cmd_fit(args):
@@ -131,8 +130,7 @@ def cmd_fit(args):
         save_laws(laws, path, result)
         report['written'] = str(path)
         lines.append(f'written to {path}')
-    _print_report(report, args.json, lines)
-    return 0
+    return _report(args, report, lines)
 
 
 def _rate_period_s(rate_hz):
@@ -185,13 +183,12 @@ def cmd_simulate(args):
                   + (', unsaturated)' if args.unsaturated else ', saturated)'))
         report['linear'] = {'omega': omega, **_simulation_report(baseline_result)}
         lines += _simulation_lines(baseline_result.label, report['linear'])
-    if args.plot:
+
+    def draw(path):
         from .plotting import plot_maneuver
-        plot_maneuver(feedforward, args.plot, f'Maneuver from {args.depth:g} m',
+        plot_maneuver(feedforward, path, f'Maneuver from {args.depth:g} m',
                       comparison=baseline_result)
-        _note_plot(args.plot, report, lines)
-    _print_report(report, args.json, lines)
-    return 0
+    return _report(args, report, lines, draw)
 
 
 def cmd_montecarlo(args):
@@ -221,12 +218,11 @@ def cmd_montecarlo(args):
               f'{report["duration_s"]["max"]:.1f} s',
               f'max |u|           {report["max_abs_u_mps3"]:.6g} m/s^3, runs over u_max: '
               f'{report["runs_over_u_max"]}']
-    if args.plot:
+
+    def draw(path):
         from .plotting import plot_monte_carlo
-        plot_monte_carlo(result, args.plot)
-        _note_plot(args.plot, report, lines)
-    _print_report(report, args.json, lines)
-    return 0
+        plot_monte_carlo(result, path)
+    return _report(args, report, lines, draw)
 
 
 def _robustness(args):
@@ -242,12 +238,8 @@ def _robustness(args):
                               dispersions=dispersions, keep_histories=bool(args.plot))
     result = run_robustness(config)
     report = robustness_to_dict(result)
-    lines = [format_robustness_table(result)]
-    if args.plot:
-        plot_robustness(result, args.plot)
-        _note_plot(args.plot, report, lines)
-    _print_report(report, args.json, lines)
-    return 0
+    return _report(args, report, [format_robustness_table(result)],
+                   lambda path: plot_robustness(result, path))
 
 
 def cmd_replan(args):
@@ -264,11 +256,7 @@ def cmd_replan(args):
              f't_f {demo.second.duration_s:.1f} s',
              f'u_ref step   {demo.command_jump_mps3:.3g} m/s^3 at the switch',
              f'max |u|      {report["max_abs_u"]:.6g} m/s^3']
-    if args.plot:
-        plot_replan(demo, args.plot)
-        _note_plot(args.plot, report, lines)
-    _print_report(report, args.json, lines)
-    return 0
+    return _report(args, report, lines, lambda path: plot_replan(demo, path))
 
 
 def cmd_bound(args):
@@ -281,8 +269,7 @@ def cmd_bound(args):
              'switches at        ' + ', '.join(f'{t:.3f} s' for t in bound.switch_times_s),
              'u levels           ' + ', '.join(f'{u:+.3g}' for u in bound.u_levels)
              + ' m/s^3']
-    _print_report(report, args.json, lines)
-    return 0
+    return _report(args, report, lines)
 
 
 def cmd_compare(args):
@@ -295,11 +282,8 @@ def cmd_compare(args):
              f'min-time gap to the bound at {args.depths[0]:g} m against the rate limit:']
     lines += [f'  |du/dt| <= {r["rate_per_s"]:.3g} m/s^4: {r["min_time_s"]:.2f} s, '
               f'gap {r["gap_s"]:.2f} s, ratio {r["ratio"]:.5f}' for r in sweep]
-    if args.plot:
-        plot_u_profiles(args.depths[0], args.plot, rate_limit_per_s=args.rate_limit)
-        _note_plot(args.plot, report, lines)
-    _print_report(report, args.json, lines)
-    return 0
+    return _report(args, report, lines, lambda path: plot_u_profiles(
+        args.depths[0], path, rate_limit_per_s=args.rate_limit))
 
 
 def build_parser():
