@@ -285,13 +285,18 @@ def test_signal_mid_maneuver_exits_cleanly_and_the_bag_is_readable(tmp_path, sig
         assert len(topics.get(topic, [])) > 0, f'{topic} missing from the bag'
 
 
+def wait_for_a_fresh_depth(run):
+    """Wait until the pipeline runs and the controller reports its depth stream fresh."""
+    run.wait_ready()
+    if not has_parameter(run, 'controller', 'depth_timeout_s'):
+        pytest.skip('the controller has no depth watchdog (no depth_timeout_s parameter)')
+    run.wait('a fresh depth stream', lambda: run.probe.status(
+        'controller', lambda v: v.get('depth_status') == 'fresh') is not None)
+
+
 def test_controller_reports_a_stale_depth_when_the_depth_stream_stops(tmp_path):
     with pipeline(tmp_path, 'faults_depth_stream', PACED) as run:
-        run.wait_ready()
-        if not has_parameter(run, 'controller', 'depth_timeout_s'):
-            pytest.skip('the controller has no depth watchdog (no depth_timeout_s parameter)')
-        run.wait('a fresh depth stream', lambda: run.probe.status(
-            'controller', lambda v: v.get('depth_status') == 'fresh') is not None)
+        wait_for_a_fresh_depth(run)
         stopped_at = run.probe.mark()
         set_parameter(run, 'plant', 'publish_period_s', 3600.0)  # the clock goes on
         run.wait('the controller to report a stale depth', lambda: run.probe.status(
@@ -314,11 +319,7 @@ def test_controller_reports_a_stale_depth_when_the_depth_stream_stops(tmp_path):
 
 def test_controller_reports_a_stale_depth_when_the_plant_is_killed(tmp_path):
     with pipeline(tmp_path, 'faults_plant_killed', PACED) as run:
-        run.wait_ready()
-        if not has_parameter(run, 'controller', 'depth_timeout_s'):
-            pytest.skip('the controller has no depth watchdog (no depth_timeout_s parameter)')
-        run.wait('a fresh depth stream', lambda: run.probe.status(
-            'controller', lambda v: v.get('depth_status') == 'fresh') is not None)
+        wait_for_a_fresh_depth(run)
         run.kill('plant')
         killed_at = run.probe.mark()
         timeout_s = 1.0

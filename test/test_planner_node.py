@@ -198,13 +198,19 @@ def test_no_admissible_replan_keeps_the_plan_in_force(monkeypatch):
         assert len(rig.plans.snapshot()) == 1
 
 
+def _latch_a_plan(session, publisher_name, topic):
+    """Latch a 100 m plan on ``topic`` from a probe node; return the plan and its start."""
+    probe = session.probe(publisher_name)
+    latched = probe.create_publisher(JointState, topic, ifc.LATCHED_QOS)
+    plan = plan_maneuver(ManeuverRequest(100.0), 'search')
+    start = probe.get_clock().now()
+    latched.publish(ifc.plan_to_msg(plan.to_fields(), start))
+    return plan, start
+
+
 def test_a_plan_learnt_from_the_topic_after_a_restart_is_in_force():
     with rh.ros_session() as session:
-        probe = session.probe('previous_planner')
-        latched = probe.create_publisher(JointState, ifc.PLAN_TOPIC, ifc.LATCHED_QOS)
-        old = plan_maneuver(ManeuverRequest(100.0), 'search')
-        old_start = probe.get_clock().now()
-        latched.publish(ifc.plan_to_msg(old.to_fields(), old_start))
+        old, old_start = _latch_a_plan(session, 'previous_planner', ifc.PLAN_TOPIC)
         rig = Rig(session)
         assert rig.wait(lambda v: v.get('plan_note') == 'learnt from the plan topic')
         rig.request(ifc.INITIAL_DEPTH_TOPIC, 300.0)
@@ -278,11 +284,7 @@ def test_parameter_changes_are_checked_and_bad_ones_refused():
 
 def test_a_restarted_planner_learns_the_plan_in_force_from_the_controller():
     with rh.ros_session() as session:
-        probe = session.probe('controller_stand_in')
-        in_force = probe.create_publisher(JointState, ifc.PLAN_IN_FORCE_TOPIC, ifc.LATCHED_QOS)
-        old = plan_maneuver(ManeuverRequest(100.0), 'search')
-        old_start = probe.get_clock().now()
-        in_force.publish(ifc.plan_to_msg(old.to_fields(), old_start))
+        _, old_start = _latch_a_plan(session, 'controller_stand_in', ifc.PLAN_IN_FORCE_TOPIC)
         rig = Rig(session, startup_grace_s=30.0)  # only the plan can end the grace in time
         rig.request(ifc.INITIAL_DEPTH_TOPIC, 300.0)  # kept, planned after the grace: refused
         assert rig.refused('in force')

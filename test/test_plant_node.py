@@ -100,13 +100,19 @@ def test_plant_moves_to_rest_on_initial_depth_unless_a_plan_is_in_force():
         assert not any(ifc.msg_to_state(x)[0][0] == 300.0 for x in states.snapshot())
 
 
+def _timed_out_plant(session):
+    """Fly a plant on ``U``, stop the commands, wait for its timeout report; return the rig."""
+    _, _, responder, states, diagnostics = _plant_rig(
+        session, command_timeout_s=0.5, command_wait_s=0.05)
+    assert states.wait_for(lambda m: any(ifc.msg_to_state(x)[1] == U for x in m))
+    responder.command = None
+    assert rh.wait_status(diagnostics, 'plant', lambda v: 'timeout' in v['command'])
+    return responder, states, diagnostics
+
+
 def test_command_timeout_applies_the_safe_command_and_commands_resume():
     with rh.ros_session() as session:
-        _, _, responder, states, diagnostics = _plant_rig(
-            session, command_timeout_s=0.5, command_wait_s=0.05)
-        assert states.wait_for(lambda m: any(ifc.msg_to_state(x)[1] == U for x in m))
-        responder.command = None
-        assert rh.wait_status(diagnostics, 'plant', lambda v: 'timeout' in v['command'])
+        responder, states, diagnostics = _timed_out_plant(session)
         seen = len(states.snapshot())
         assert states.wait_for(lambda m: len(m) > seen and ifc.msg_to_state(m[-1])[1] == 0.0)
         responder.command = U
@@ -184,11 +190,7 @@ def test_lockstep_never_takes_a_late_command_for_the_current_tick():
 
 def test_the_timeout_report_says_the_safe_command_is_applied():
     with rh.ros_session() as session:
-        _, _, responder, states, diagnostics = _plant_rig(
-            session, command_timeout_s=0.5, command_wait_s=0.05)
-        assert states.wait_for(lambda m: any(ifc.msg_to_state(x)[1] == U for x in m))
-        responder.command = None
-        assert rh.wait_status(diagnostics, 'plant', lambda v: 'timeout' in v['command'])
+        _, _, diagnostics = _timed_out_plant(session)
         first = next(s for s in rh.statuses(diagnostics, 'plant')
                      if 'timeout' in ifc.diagnostic_values(s)['command'])
         assert float(ifc.diagnostic_values(first)['u_applied']) == 0.0
