@@ -24,15 +24,12 @@ import time
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ['ROS_DOMAIN_ID'] = str(211 + os.getpid() % 20)
 
-import rclpy  # noqa: E402 -- after the environment above
-from rclpy.event_handler import PublisherEventCallbacks  # noqa: E402
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
+from rclpy.event_handler import PublisherEventCallbacks  # noqa: E402 -- after the environment
 from rclpy.qos import HistoryPolicy, QoSProfile  # noqa: E402
-from rclpy.signals import SignalHandlerOptions  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 from subdive_ros import interfaces as ifc  # noqa: E402
-from subdive_ros.mission import (NODES, rss_kib, start_nodes, stop_nodes,  # noqa: E402
-                                 write_params_file)
+from subdive_ros.mission import (NODES, rss_kib, SpunNode, start_nodes,  # noqa: E402
+                                 stop_nodes, write_params_file)
 
 SURFACE_TOLERANCE_M = 1e-3
 SETTLE_NS = 1_000_000_000
@@ -48,19 +45,18 @@ def alive(pid):
     return True
 
 
-class Listener:
+class Listener(SpunNode):
     """The bench's node (private context): plans, the last state, health reports."""
 
     def __init__(self, domain_id):
+        super().__init__('soak_bench', domain_id)
+        self.condition = threading.Condition()
+        self.plans, self.state, self.clocked, self.ready, self.matched = [], None, set(), False, 0
+
+    def _create_endpoints(self):
         from diagnostic_msgs.msg import DiagnosticArray
         from sensor_msgs.msg import JointState
         from trajectory_msgs.msg import JointTrajectory
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain_id,
-                   signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node('soak_bench', context=self.context)
-        self.condition = threading.Condition()
-        self.plans, self.state, self.clocked, self.ready, self.matched = [], None, set(), False, 0
         deep = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_LAST,
                           reliability=ifc.STREAM_QOS.reliability)
         self.node.create_subscription(JointState, ifc.PLAN_TOPIC, self._on_plan,
@@ -71,16 +67,6 @@ class Listener:
         self.publisher = self.node.create_publisher(
             Float64, ifc.INITIAL_DEPTH_TOPIC, ifc.COMMAND_QOS,
             event_callbacks=PublisherEventCallbacks(matched=self._on_matched))
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
-
-    def _spin(self):
-        try:
-            self.executor.spin()
-        except ExternalShutdownException:
-            pass
 
     def _notify(self, change):
         with self.condition:
@@ -117,13 +103,6 @@ class Listener:
                                        + (f'{dead} exited' if dead else 'timed out'))
                 self.condition.wait(0.25)
 
-    def close(self):
-        """Stop spinning and shut the context down."""
-        self.executor.shutdown(timeout_sec=5.0)
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-        self.thread.join(timeout=5.0)
-
 
 def fly(listener, processes, depth_m):
     """Fly one mission from ``depth_m``; return ``(t_f, final depth, wall s)``."""
@@ -151,31 +130,31 @@ def run(missions, depths, max_growth_mib):
         'plant': {'real_time_factor': 0.0, 'initial_depth_m': depths[0]},
         'recorder': {'bag_path': os.path.join(scratch, 'bag')}})
     from pathlib import Path
-    listener, processes, failures, rss, pids = Listener(domain_id), {}, 0, {}, {}
-    wall = time.monotonic()
-    try:
-        processes = start_nodes(params, domain_id, Path(logs))
-        pids = {name: p.pid for name, p in processes.items()}
-        listener.wait('the nodes', lambda: listener.matched >= 2 and {
-            'planner', 'controller'} <= listener.clocked and listener.ready, processes)
-        rss['start'] = {name: rss_kib(pid) for name, pid in pids.items()}
-        print(f'{missions} missions, depths {", ".join(f"{d:g}" for d in depths)} m, '
-              f'domain {domain_id}, pids {pids}')
-        for index in range(missions):
-            depth = depths[index % len(depths)]
-            t_f, final_m, seconds = fly(listener, processes, depth)
-            surfaced = abs(final_m) < SURFACE_TOLERANCE_M
-            failures += not surfaced
-            print(f'mission {index + 1:3d}: from {depth:5g} m, t_f {t_f:7.2f} s, final depth '
-                  f'{final_m:+.3e} m {"ok" if surfaced else "FAILED"} ({seconds:.1f} s wall)',
-                  flush=True)
-            if index == 0:
-                rss['warm'] = {name: rss_kib(pid) for name, pid in pids.items()}
-        rss['end'] = {name: rss_kib(pid) for name, pid in pids.items()}
-    finally:
-        codes = stop_nodes(processes)
-        listener.close()
-        shutil.rmtree(scratch, ignore_errors=True)
+    processes, failures, rss, pids = {}, 0, {}, {}
+    with Listener(domain_id) as listener:
+        wall = time.monotonic()
+        try:
+            processes = start_nodes(params, domain_id, Path(logs))
+            pids = {name: p.pid for name, p in processes.items()}
+            listener.wait('the nodes', lambda: listener.matched >= 2 and {
+                'planner', 'controller'} <= listener.clocked and listener.ready, processes)
+            rss['start'] = {name: rss_kib(pid) for name, pid in pids.items()}
+            print(f'{missions} missions, depths {", ".join(f"{d:g}" for d in depths)} m, '
+                  f'domain {domain_id}, pids {pids}')
+            for index in range(missions):
+                depth = depths[index % len(depths)]
+                t_f, final_m, seconds = fly(listener, processes, depth)
+                surfaced = abs(final_m) < SURFACE_TOLERANCE_M
+                failures += not surfaced
+                print(f'mission {index + 1:3d}: from {depth:5g} m, t_f {t_f:7.2f} s, final depth '
+                      f'{final_m:+.3e} m {"ok" if surfaced else "FAILED"} ({seconds:.1f} s wall)',
+                      flush=True)
+                if index == 0:
+                    rss['warm'] = {name: rss_kib(pid) for name, pid in pids.items()}
+            rss['end'] = {name: rss_kib(pid) for name, pid in pids.items()}
+        finally:
+            codes = stop_nodes(processes)
+            shutil.rmtree(scratch, ignore_errors=True)
     left = [f'{name} ({pid})' for name, pid in pids.items() if alive(pid)]
     wall = time.monotonic() - wall
     print(f'\n{"node":<11}{"RSS start":>12}{"after 1st":>12}{"end":>12}{"growth":>12}'
