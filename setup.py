@@ -23,10 +23,10 @@ setup(
     entry_points={
         'console_scripts': [
             'subdive = subdive_ros.cli:main',
-            'planner = subdive_ros.planner_node:main',
-            'controller = subdive_ros.controller_node:main',
-            'plant = subdive_ros.plant_node:main',
-            'recorder = subdive_ros.recorder_node:main',
+            'planner = subdive_ros.nodes.planner_node:main',
+            'controller = subdive_ros.nodes.controller_node:main',
+            'plant = subdive_ros.nodes.plant_node:main',
+            'recorder = subdive_ros.nodes.recorder_node:main',
         ],
     },
 )

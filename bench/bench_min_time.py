@@ -10,10 +10,10 @@ import os
 import time
 
 import numpy as np
-from subdive_ros.min_time import (compare_planners, DEFAULT_RATE_LIMIT_PER_S,
-                                  format_comparison, plan_min_time, rate_limit_sweep,
-                                  time_optimal_bound)
-from subdive_ros.search import ManeuverRequest
+from subdive_ros.core.min_time import DEFAULT_RATE_LIMIT_PER_S, plan_min_time, time_optimal_bound
+from subdive_ros.core.search import ManeuverRequest
+from subdive_ros.studies.planner_comparison import (compare_planners, format_comparison,
+                                                    rate_limit_sweep)
 
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 

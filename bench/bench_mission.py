@@ -23,10 +23,10 @@ import time
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
 import numpy as np  # noqa: E402 -- after the environment above
+from subdive_ros.core.model import DepthModel  # noqa: E402
+from subdive_ros.core.plan import plan_from_fields  # noqa: E402
 from subdive_ros.mission import read_bag, run_mission, state_series  # noqa: E402
-from subdive_ros.model import DepthModel  # noqa: E402
-from subdive_ros.plan import plan_from_fields  # noqa: E402
-from subdive_ros.simulation import simulate_feedforward  # noqa: E402
+from subdive_ros.studies.simulation import simulate_feedforward  # noqa: E402
 
 DEPTH_M = 100.0
 PERIOD_S = 0.1

@@ -1,7 +1,7 @@
 """
 The highest ``initial_depth`` message rate the planner absorbs without falling behind.
 
-The planner runs as a process of its own (``python -m subdive_ros.planner_node``); this
+The planner runs as a process of its own (``python -m subdive_ros.nodes.planner_node``); this
 script's node publishes ``initial_depth`` storms (valid and invalid depths mixed) at
 increasing rates for a few seconds each. For each rate it prints the rate achieved, the
 share of the messages the planner's callbacks received (the rest DDS drops at the
@@ -12,7 +12,6 @@ domain of its own. Every process started is stopped in every outcome.
 """
 
 import os
-import signal
 import subprocess
 import sys
 import tempfile
@@ -23,12 +22,10 @@ os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ['ROS_DOMAIN_ID'] = str(150 + os.getpid() % 50)
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402 -- after the environment
-import rclpy  # noqa: E402
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
-from subdive_ros import interfaces as ifc  # noqa: E402
-from subdive_ros.mission import rss_kib  # noqa: E402
+from subdive_ros.mission import rss_kib, SpunNode, stop_node  # noqa: E402
+from subdive_ros.nodes import interfaces as ifc  # noqa: E402
 
 RATES_PER_S = (100, 1000, 3000, 10000, 30000, 30000, 30000)
 """Increasing rates, then the highest again: RSS must not keep rising from repeat to repeat."""
@@ -37,13 +34,15 @@ WAIT_S = 30.0
 DEPTHS_M = (float('nan'), -1.0, 0.0, 1e6, 100.0, 200.0, 300.0, float('inf'))
 
 
-class Observer:
+class Observer(SpunNode):
     """The bench's node: publishers, and what the planner reports and publishes."""
 
-    def __init__(self, context):
-        self.node = rclpy.create_node('storm_bench', context=context)
+    def __init__(self):
+        super().__init__('storm_bench', int(os.environ['ROS_DOMAIN_ID']))
         self.condition = threading.Condition()
         self.values, self.plans = {}, []
+
+    def _create_endpoints(self):
         self.node.create_subscription(DiagnosticArray, ifc.DIAGNOSTICS_TOPIC, self._on_diag,
                                       ifc.DIAGNOSTICS_QOS)
         self.node.create_subscription(JointState, ifc.PLAN_TOPIC, self._on_plan,
@@ -120,51 +119,23 @@ def main():
     """Start the planner, storm it, print the figures, stop everything."""
     log = tempfile.NamedTemporaryFile(prefix='planner_storm_', suffix='.log', delete=False)
     planner = subprocess.Popen(
-        [sys.executable, '-m', 'subdive_ros.planner_node', '--ros-args', '-p',
+        [sys.executable, '-m', 'subdive_ros.nodes.planner_node', '--ros-args', '-p',
          'use_sim_time:=false', '-p', 'max_state_age_s:=3600.0'],
         stdout=log, stderr=subprocess.STDOUT)
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    executor = SingleThreadedExecutor(context=context)
-    observer = Observer(context)
-    executor.add_node(observer.node)
-    spinner = threading.Thread(target=_spin, args=(executor,), daemon=True)
-    spinner.start()
     try:
-        observer.wait(lambda: observer.values, 'the planner')
-        rss_first = rss_kib(planner.pid)
-        rows = run_stages(observer, planner.pid)
-        absorbed = [row for row in rows if row[3] >= 0.99 and row[6] < 0.5]
-        print(f'planner RSS {rss_first} KiB before the storms, {rss_kib(planner.pid)} KiB '
-              f'after; counts {observer.counts()}')
-        print('highest rate absorbed (>= 99 % received, replan < 0.5 s): '
-              + (f'{absorbed[-1][1]:.0f} messages/s' if absorbed else 'none'))
-        print(f'planner log: {log.name}')
+        with Observer() as observer:
+            observer.wait(lambda: observer.values, 'the planner')
+            rss_first = rss_kib(planner.pid)
+            rows = run_stages(observer, planner.pid)
+            absorbed = [row for row in rows if row[3] >= 0.99 and row[6] < 0.5]
+            print(f'planner RSS {rss_first} KiB before the storms, {rss_kib(planner.pid)} KiB '
+                  f'after; counts {observer.counts()}')
+            print('highest rate absorbed (>= 99 % received, replan < 0.5 s): '
+                  + (f'{absorbed[-1][1]:.0f} messages/s' if absorbed else 'none'))
+            print(f'planner log: {log.name}')
     finally:
-        observer.node.destroy_node()
-        executor.shutdown(timeout_sec=5.0)
-        rclpy.try_shutdown(context=context)
-        spinner.join(timeout=5.0)
-        _stop(planner)
+        stop_node(planner)
         log.close()
-
-
-def _spin(executor):
-    try:
-        executor.spin()
-    except ExternalShutdownException:
-        pass
-
-
-def _stop(process):
-    """Stop a process started here: SIGINT, then SIGKILL if it lingers."""
-    if process.poll() is None:
-        process.send_signal(signal.SIGINT)
-        try:
-            process.wait(timeout=10.0)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait()
 
 
 if __name__ == '__main__':

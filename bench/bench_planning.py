@@ -11,10 +11,10 @@ import os
 import statistics
 import time
 
-from subdive_ros.fitted_laws import load_laws
-from subdive_ros.model import DepthModel
-from subdive_ros.planner import plan_maneuver
-from subdive_ros.search import ManeuverRequest, paper_grid_search, search_exponential
+from subdive_ros.core.fitted_laws import load_laws
+from subdive_ros.core.model import DepthModel
+from subdive_ros.core.planner import plan_maneuver
+from subdive_ros.core.search import ManeuverRequest, paper_grid_search, search_exponential
 
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 

@@ -6,8 +6,8 @@ import sys
 
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
-from subdive_ros.robustness import (format_robustness_table, RobustnessConfig,  # noqa: E402
-                                    run_robustness, targets_met)
+from subdive_ros.studies.robustness import (format_robustness_table,  # noqa: E402
+                                            RobustnessConfig, run_robustness, targets_met)
 
 
 def bench(config, label):

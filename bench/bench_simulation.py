@@ -8,14 +8,16 @@ import time  # noqa: E402
 
 from scipy.optimize import brentq  # noqa: E402
 
-from subdive_ros.fitted_laws import load_laws  # noqa: E402
-from subdive_ros.linear_baseline import (analytic_reach_time_s, default_omega_per_s,  # noqa: E402
-                                         LinearBaseline, PAPER_SURFACING_TIMES_S)
-from subdive_ros.model import DepthModel  # noqa: E402
-from subdive_ros.monte_carlo import PAPER_TABLE_1, run_monte_carlo  # noqa: E402
-from subdive_ros.planner import plan_maneuver  # noqa: E402
-from subdive_ros.search import ManeuverRequest  # noqa: E402
-from subdive_ros.simulation import simulate_feedforward, simulate_linear_baseline  # noqa: E402
+from subdive_ros.core.fitted_laws import load_laws  # noqa: E402
+from subdive_ros.core.model import DepthModel  # noqa: E402
+from subdive_ros.core.planner import plan_maneuver  # noqa: E402
+from subdive_ros.core.search import ManeuverRequest  # noqa: E402
+from subdive_ros.studies.linear_baseline import (analytic_reach_time_s,  # noqa: E402
+                                                 default_omega_per_s, LinearBaseline,
+                                                 PAPER_SURFACING_TIMES_S)
+from subdive_ros.studies.monte_carlo import PAPER_TABLE_1, run_monte_carlo  # noqa: E402
+from subdive_ros.studies.simulation import (simulate_feedforward,  # noqa: E402
+                                            simulate_linear_baseline)
 
 MODEL = DepthModel()
 

@@ -27,9 +27,9 @@ os.environ['ROS_DOMAIN_ID'] = str(211 + os.getpid() % 20)
 from rclpy.event_handler import PublisherEventCallbacks  # noqa: E402 -- after the environment
 from rclpy.qos import HistoryPolicy, QoSProfile  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
-from subdive_ros import interfaces as ifc  # noqa: E402
-from subdive_ros.mission import (NODES, rss_kib, SpunNode, start_nodes,  # noqa: E402
-                                 stop_nodes, write_params_file)
+from subdive_ros.mission import (NODES, rss_kib, SpunNode, start_nodes, stop_nodes,  # noqa: E402
+                                 write_params_file)
+from subdive_ros.nodes import interfaces as ifc  # noqa: E402
 
 SURFACE_TOLERANCE_M = 1e-3
 SETTLE_NS = 1_000_000_000

@@ -82,8 +82,8 @@ class Probe(SpunNode):
 
     def _create_endpoints(self):
         from rclpy.qos import HistoryPolicy, QoSProfile
-        from subdive_ros import interfaces as ifc
-        from subdive_ros.recorder_node import message_class
+        from subdive_ros.nodes import interfaces as ifc
+        from subdive_ros.nodes.recorder_node import message_class
         handlers = {'plan': self._on_plan, 'u_ref': self._on_u_ref,
                     'reference': self._on_reference, 'state': self._on_state,
                     'depth': self._on_depth, '/diagnostics': self._on_diagnostics}
@@ -120,7 +120,7 @@ class Probe(SpunNode):
             self.condition.notify_all()
 
     def _on_plan(self, msg):
-        from subdive_ros.interfaces import msg_to_plan_fields
+        from subdive_ros.nodes.interfaces import msg_to_plan_fields
         try:
             fields, start_ns = msg_to_plan_fields(msg)
         except ValueError:
@@ -131,13 +131,13 @@ class Probe(SpunNode):
         self._keep(self.u_refs, msg.data)
 
     def _on_reference(self, msg):
-        from subdive_ros.interfaces import stamp_to_ns
+        from subdive_ros.nodes.interfaces import stamp_to_ns
         point = msg.points[0]
         since = point.time_from_start.sec + point.time_from_start.nanosec * 1e-9
         self._keep(self.references, stamp_to_ns(msg.header.stamp), point.effort[0], since)
 
     def _on_state(self, msg):
-        from subdive_ros.interfaces import stamp_to_ns
+        from subdive_ros.nodes.interfaces import stamp_to_ns
         point = msg.points[0]
         self._keep(self.states, stamp_to_ns(msg.header.stamp), point.effort[0],
                    point.positions[0])
@@ -146,7 +146,7 @@ class Probe(SpunNode):
         self._keep(self.depths, msg.data)
 
     def _on_diagnostics(self, msg):
-        from subdive_ros.interfaces import diagnostic_values, stamp_to_ns
+        from subdive_ros.nodes.interfaces import diagnostic_values, stamp_to_ns
         for status in msg.status:
             self._keep(self.statuses, stamp_to_ns(msg.header.stamp), status.name,
                        int.from_bytes(status.level, 'little')
@@ -268,7 +268,7 @@ class Pipeline:
     def wait_ready(self):
         """Wait until the planner and plant take ``initial_depth`` and the nodes are clocked."""
         from std_msgs.msg import Float64
-        from subdive_ros import interfaces as ifc
+        from subdive_ros.nodes import interfaces as ifc
         self.initial_depth = self.probe.publisher(Float64, ifc.INITIAL_DEPTH_TOPIC,
                                                   ifc.COMMAND_QOS)
         takers = {'planner', 'plant'} & set(self.nodes)

@@ -13,14 +13,22 @@ import threading
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ['ROS_DOMAIN_ID'] = str(1 + os.getpid() % 100)
 
-import rclpy  # noqa: E402 -- after the environment above
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402 -- after the environment above
+import numpy as np  # noqa: E402
+import rclpy  # noqa: E402
 from rclpy.event_handler import PublisherEventCallbacks  # noqa: E402
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
-from subdive_ros.interfaces import diagnostic_values  # noqa: E402
+from rosgraph_msgs.msg import Clock  # noqa: E402
+from std_msgs.msg import Float64  # noqa: E402
+from subdive_ros.nodes import interfaces as ifc  # noqa: E402
+from subdive_ros.nodes.interfaces import diagnostic_values  # noqa: E402
+from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 
 WAIT_S = 20.0
 """Generous bound for any single expected event (never slept: waited on)."""
+PLANT_RIG_U = 1e-5
+"""The command [m/s^3] a ``plant_rig``'s responder answers every tick with."""
 
 
 def overrides(**values):
@@ -156,3 +164,38 @@ def wait_status(collector, name, predicate, timeout=WAIT_S):
         return any(status.name == name and predicate(diagnostic_values(status))
                    for array in messages for status in array.status)
     return collector.wait_for(seen, timeout)
+
+
+class Responder:
+    """Answer every ``/clock`` tick with ``u_ref = command`` (``None``: stay silent)."""
+
+    def __init__(self, node, command=PLANT_RIG_U):
+        self.command = command
+        self._publisher = node.create_publisher(Float64, ifc.U_REF_TOPIC, ifc.COMMAND_QOS)
+        node.create_subscription(Clock, ifc.CLOCK_TOPIC, self._on_clock, ifc.CLOCK_QOS)
+
+    def _on_clock(self, msg):
+        """Publish the command for this tick."""
+        if self.command is not None:
+            self._publisher.publish(Float64(data=self.command))
+
+
+def plant_rig(session, **params):
+    """Start a plant (RTF 50 unless given) and a probe that answers and listens."""
+    from subdive_ros.nodes.plant_node import PlantNode
+    params.setdefault('real_time_factor', 50.0)
+    params.setdefault('plan_wait_s', 0.0)
+    plant = session.add(PlantNode, parameter_overrides=overrides(**params))
+    probe = session.probe()
+    responder = Responder(probe)
+    states = subscribe(probe, JointTrajectory, ifc.STATE_TOPIC, ifc.STREAM_QOS)
+    diagnostics = subscribe(probe, DiagnosticArray, ifc.DIAGNOSTICS_TOPIC,
+                            ifc.DIAGNOSTICS_QOS)
+    return plant, probe, responder, states, diagnostics
+
+
+def unpack_states(messages):
+    """Return stamps [ns], states ``(n, 3)`` and efforts ``(n,)`` of state messages."""
+    stamps = np.array([ifc.stamp_to_ns(m.header.stamp) for m in messages])
+    unpacked = [ifc.msg_to_state(m) for m in messages]
+    return (stamps, np.array([s for s, _ in unpacked]), np.array([u for _, u in unpacked]))

@@ -126,3 +126,31 @@ def test_a_mission_into_an_existing_bag_is_refused_before_starting_anything(tmp_
     assert completed.returncode == 2
     assert completed.stderr.strip() == f'subdive mission: error: bag directory {tmp_path} ' \
                                        'exists already'
+
+
+def test_version_matches_the_package_metadata():
+    import re
+
+    from subdive_ros import __version__
+    completed = run('--version')
+    assert completed.returncode == 0
+    assert completed.stdout.strip() == f'subdive {__version__}'
+    repo = Path(__file__).resolve().parents[1]
+    package_xml = (repo / 'package.xml').read_text(encoding='utf-8')
+    assert re.search(r'<version>(.*)</version>', package_xml).group(1) == __version__
+    setup_py = (repo / 'setup.py').read_text(encoding='utf-8')
+    assert re.search(r"version='(.*)'", setup_py).group(1) == __version__
+
+
+@pytest.mark.parametrize('command', [(), ('plan',), ('mission',), ('montecarlo',)])
+def test_help_has_no_docstring_markup(command):
+    completed = run(*command, '--help')
+    assert completed.returncode == 0
+    assert '``' not in completed.stdout and 'usage: subdive' in completed.stdout
+
+
+def test_plan_plot_draws_the_reference(tmp_path):
+    path = tmp_path / 'plan.png'
+    report = run_json('plan', '--depth', '100', '--method', 'min-time', '--plot', str(path))
+    assert report['plot'] == str(path)
+    assert path.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n' and path.stat().st_size > 20000

@@ -9,13 +9,13 @@ finite and within ``+-u_max``.
 from hypothesis import given, HealthCheck, settings, strategies as st
 import numpy as np
 import pytest
-from subdive_ros.control_loop import clamp, ControlLoop
-from subdive_ros.disturbances import WaterConditions, WaterPlant
-from subdive_ros.fitted_laws import load_laws
-from subdive_ros.model import DepthModel
-from subdive_ros.plan import held_command, plan_from_fields
-from subdive_ros.planner import plan_maneuver, replan
-from subdive_ros.search import ManeuverRequest
+from subdive_ros.control.control_loop import clamp, ControlLoop
+from subdive_ros.core.disturbances import WaterConditions, WaterPlant
+from subdive_ros.core.fitted_laws import load_laws
+from subdive_ros.core.model import DepthModel
+from subdive_ros.core.plan import held_command, plan_from_fields
+from subdive_ros.core.planner import plan_maneuver, replan
+from subdive_ros.core.search import ManeuverRequest
 
 MODEL = DepthModel()
 U_MAX = MODEL.u_max

@@ -16,13 +16,13 @@ import ros_helpers as rh
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
-from subdive_ros import interfaces as ifc
-from subdive_ros.controller_node import ControllerNode
-from subdive_ros.fitted_laws import load_laws
-from subdive_ros.model import DepthModel
-from subdive_ros.plan import held_command, plan_from_fields
-from subdive_ros.planner import plan_maneuver, replan
-from subdive_ros.search import ManeuverRequest
+from subdive_ros.core.fitted_laws import load_laws
+from subdive_ros.core.model import DepthModel
+from subdive_ros.core.plan import held_command, plan_from_fields
+from subdive_ros.core.planner import plan_maneuver, replan
+from subdive_ros.core.search import ManeuverRequest
+from subdive_ros.nodes import interfaces as ifc
+from subdive_ros.nodes.controller_node import ControllerNode
 from trajectory_msgs.msg import JointTrajectory
 
 pytestmark = pytest.mark.ros

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from subdive_ros.disturbances import (batch_zoh, disturbance_sequence, gauge_noise_sequence,
-                                      step_batch, WaterConditions, WaterPlant)
-from subdive_ros.model import DepthModel
+from subdive_ros.core.disturbances import (batch_zoh, disturbance_sequence, gauge_noise_sequence,
+                                           step_batch, WaterConditions, WaterPlant)
+from subdive_ros.core.model import DepthModel
 
 MODEL = DepthModel()
 START = (100.0, -0.02, 1e-4)

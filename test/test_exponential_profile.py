@@ -6,8 +6,8 @@ from numpy.testing import assert_allclose
 from paper_closed_forms import paper_coefficient
 import pytest
 from scipy.integrate import quad
-from subdive_ros.exponential_profile import ExponentialProfile
-from subdive_ros.model import DepthModel
+from subdive_ros.core.exponential_profile import ExponentialProfile
+from subdive_ros.core.model import DepthModel
 
 
 @pytest.mark.parametrize('lam', [0.45, 1.0, -0.7, 2.5])

@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
+from subdive_ros.core.model import DepthModel
+from subdive_ros.core.plan import held_command, plan_from_fields
 from subdive_ros.mission import read_bag
-from subdive_ros.model import DepthModel
-from subdive_ros.plan import held_command, plan_from_fields
 
 pytestmark = [pytest.mark.ros, pytest.mark.flaky(reruns=2)]
 """Over DDS on a loaded 2-core machine: retried up to twice (see the README)."""

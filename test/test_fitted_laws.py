@@ -2,10 +2,10 @@
 
 import numpy as np
 import pytest
-from subdive_ros.fitted_laws import (default_laws_path, fit_laws, FittedLaws, load_laws,
-                                     plan_with_laws, PowerLaw, save_laws)
-from subdive_ros.model import DepthModel
-from subdive_ros.search import ManeuverRequest, search_exponential
+from subdive_ros.core.fitted_laws import (default_laws_path, fit_laws, FittedLaws, load_laws,
+                                          plan_with_laws, PowerLaw, save_laws)
+from subdive_ros.core.model import DepthModel
+from subdive_ros.core.search import ManeuverRequest, search_exponential
 
 
 @pytest.fixture(scope='module')

@@ -28,11 +28,11 @@ import numpy as np
 import pytest
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
-from subdive_ros import interfaces as ifc
-from subdive_ros.control_loop import ControlLoop
-from subdive_ros.model import DepthModel
-from subdive_ros.planner import plan_maneuver
-from subdive_ros.search import ManeuverRequest
+from subdive_ros.control.control_loop import ControlLoop
+from subdive_ros.core.model import DepthModel
+from subdive_ros.core.planner import plan_maneuver
+from subdive_ros.core.search import ManeuverRequest
+from subdive_ros.nodes import interfaces as ifc
 
 pytestmark = pytest.mark.flaky(reruns=2)
 """Over DDS on a loaded 2-core machine: retried up to twice (see the README)."""

@@ -3,11 +3,12 @@
 import numpy as np
 import pytest
 
-from subdive_ros.linear_baseline import (analytic_reach_time_s, default_omega_per_s,
-                                         LinearBaseline, reach_time_from_depth_s,
-                                         triple_pole_gains, unsaturated_peak, unsaturated_u)
-from subdive_ros.model import DepthModel
-from subdive_ros.simulation import simulate_linear_baseline
+from subdive_ros.core.model import DepthModel
+from subdive_ros.studies.linear_baseline import (analytic_reach_time_s, default_omega_per_s,
+                                                 LinearBaseline, reach_time_from_depth_s,
+                                                 triple_pole_gains, unsaturated_peak,
+                                                 unsaturated_u)
+from subdive_ros.studies.simulation import simulate_linear_baseline
 
 MODEL = DepthModel()
 OMEGA = default_omega_per_s(MODEL, 100.0)

@@ -6,12 +6,11 @@ from hypothesis import assume, given, settings, strategies
 import numpy as np
 import pytest
 from scipy.integrate import quad
-from subdive_ros.min_time import (BangBangBound, compare_planners, FAMILY_CODE,
-                                  plan_min_time, plot_u_profiles, rate_limit_sweep,
-                                  RateLimitedProfile, time_optimal_bound, transitions)
-from subdive_ros.model import DepthModel, ramp_transition
-from subdive_ros.plan import family_code, Plan, plan_from_fields
-from subdive_ros.search import ManeuverRequest, NoAdmissibleProfile, search_exponential
+from subdive_ros.core.min_time import (BangBangBound, FAMILY_CODE, plan_min_time,
+                                       RateLimitedProfile, time_optimal_bound, transitions)
+from subdive_ros.core.model import DepthModel, ramp_transition
+from subdive_ros.core.plan import family_code, Plan, plan_from_fields
+from subdive_ros.core.search import ManeuverRequest, NoAdmissibleProfile, search_exponential
 
 MODEL = DepthModel()
 RATE = 2.5e-6
@@ -287,16 +286,3 @@ def test_planning_is_fast():
         plan_min_time(request)
         durations.append(time.perf_counter() - started)
     assert np.median(durations) < 0.05
-
-
-def test_comparison_sweep_and_plot(tmp_path):
-    rows = compare_planners(depths=(100,))
-    row = rows[0]
-    assert row['paper_s'] == 580.0
-    assert row['bound_s'] < row['min_time_s'] < row['exponential_s']
-    assert row['min_time_ratio'] <= 1.02 < row['exponential_ratio']
-    sweep = rate_limit_sweep(100.0, (2.5e-6, 1e-5, 5e-5))
-    gaps = [entry['gap_s'] for entry in sweep]
-    assert gaps[0] > gaps[1] > gaps[2] > 0.0
-    path = plot_u_profiles(100.0, tmp_path / 'u.png')
-    assert path.stat().st_size > 10000

@@ -3,7 +3,7 @@
 import numpy as np
 from numpy.testing import assert_allclose
 import pytest
-from subdive_ros.model import DepthModel, ramp_transition
+from subdive_ros.core.model import DepthModel, ramp_transition
 
 
 @pytest.mark.parametrize('damping', [0.0, 0.005, 0.05])

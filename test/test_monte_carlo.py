@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from subdive_ros.monte_carlo import run_monte_carlo
+from subdive_ros.studies.monte_carlo import run_monte_carlo
 
 
 @pytest.fixture(scope='module')

@@ -3,12 +3,12 @@
 from hypothesis import given, settings, strategies as st
 from numpy.testing import assert_allclose
 import pytest
-from subdive_ros.exponential_profile import ExponentialProfile
-from subdive_ros.fitted_laws import load_laws
-from subdive_ros.model import DepthModel
-from subdive_ros.plan import held_command, Plan, plan_from_fields
-from subdive_ros.planner import plan_maneuver, replan
-from subdive_ros.search import ManeuverRequest, NoAdmissibleProfile
+from subdive_ros.core.exponential_profile import ExponentialProfile
+from subdive_ros.core.fitted_laws import load_laws
+from subdive_ros.core.model import DepthModel
+from subdive_ros.core.plan import held_command, Plan, plan_from_fields
+from subdive_ros.core.planner import plan_maneuver, replan
+from subdive_ros.core.search import ManeuverRequest, NoAdmissibleProfile
 
 LAWS = load_laws()
 MODEL = DepthModel()

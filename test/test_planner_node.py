@@ -12,14 +12,14 @@ import ros_helpers as rh
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
-from subdive_ros import interfaces as ifc
-from subdive_ros import planner_node
-from subdive_ros.fitted_laws import load_laws
-from subdive_ros.model import DepthModel
-from subdive_ros.plan import plan_from_fields
-from subdive_ros.planner import plan_maneuver
-from subdive_ros.planner_node import PlannerNode
-from subdive_ros.search import ManeuverRequest, NoAdmissibleProfile
+from subdive_ros.core.fitted_laws import load_laws
+from subdive_ros.core.model import DepthModel
+from subdive_ros.core.plan import plan_from_fields
+from subdive_ros.core.planner import plan_maneuver
+from subdive_ros.core.search import ManeuverRequest, NoAdmissibleProfile
+from subdive_ros.nodes import interfaces as ifc
+from subdive_ros.nodes import planner_node
+from subdive_ros.nodes.planner_node import PlannerNode
 from trajectory_msgs.msg import JointTrajectory
 
 pytestmark = pytest.mark.ros

@@ -9,8 +9,8 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 import ros_helpers as rh
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
-from subdive_ros import interfaces as ifc
-from subdive_ros.planner_node import PlannerNode
+from subdive_ros.nodes import interfaces as ifc
+from subdive_ros.nodes.planner_node import PlannerNode
 from trajectory_msgs.msg import JointTrajectory
 
 pytestmark = pytest.mark.ros

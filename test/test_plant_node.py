@@ -5,69 +5,33 @@ A test "controller" answers each ``/clock`` tick with a ``u_ref`` of its choice;
 plant's published states are then checked against ``DepthModel.step_held``.
 """
 
-from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
 from rclpy.time import Time
 import ros_helpers as rh
-from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
-from subdive_ros import interfaces as ifc
-from subdive_ros.controller_node import ControllerNode
-from subdive_ros.lockstep import Lockstep
-from subdive_ros.model import DepthModel
-from subdive_ros.plan import plan_from_fields
-from subdive_ros.planner_node import PlannerNode
-from subdive_ros.plant_node import PlantNode
-from subdive_ros.simulation import simulate_feedforward
+from subdive_ros.control.lockstep import Lockstep
+from subdive_ros.core.model import DepthModel
+from subdive_ros.core.plan import plan_from_fields
+from subdive_ros.nodes import interfaces as ifc
+from subdive_ros.nodes.controller_node import ControllerNode
+from subdive_ros.nodes.planner_node import PlannerNode
+from subdive_ros.nodes.plant_node import PlantNode
+from subdive_ros.studies.simulation import simulate_feedforward
 from trajectory_msgs.msg import JointTrajectory
 
 pytestmark = pytest.mark.ros
 STEP_S = 0.1
-U = 1e-5
-
-
-class Responder:
-    """Answer every ``/clock`` tick with ``u_ref = command`` (``None``: stay silent)."""
-
-    def __init__(self, node, command=U):
-        self.command = command
-        self._publisher = node.create_publisher(Float64, ifc.U_REF_TOPIC, ifc.COMMAND_QOS)
-        node.create_subscription(Clock, ifc.CLOCK_TOPIC, self._on_clock, ifc.CLOCK_QOS)
-
-    def _on_clock(self, msg):
-        """Publish the command for this tick."""
-        if self.command is not None:
-            self._publisher.publish(Float64(data=self.command))
-
-
-def _plant_rig(session, **params):
-    """Start a plant (RTF 50 unless given) and a probe that answers and listens."""
-    params.setdefault('real_time_factor', 50.0)
-    params.setdefault('plan_wait_s', 0.0)
-    plant = session.add(PlantNode, parameter_overrides=rh.overrides(**params))
-    probe = session.probe()
-    responder = Responder(probe)
-    states = rh.subscribe(probe, JointTrajectory, ifc.STATE_TOPIC, ifc.STREAM_QOS)
-    diagnostics = rh.subscribe(probe, DiagnosticArray, ifc.DIAGNOSTICS_TOPIC,
-                               ifc.DIAGNOSTICS_QOS)
-    return plant, probe, responder, states, diagnostics
-
-
-def _unpack(messages):
-    """Return stamps [ns], states ``(n, 3)`` and efforts ``(n,)`` of state messages."""
-    stamps = np.array([ifc.stamp_to_ns(m.header.stamp) for m in messages])
-    unpacked = [ifc.msg_to_state(m) for m in messages]
-    return (stamps, np.array([s for s, _ in unpacked]), np.array([u for _, u in unpacked]))
+U = rh.PLANT_RIG_U
 
 
 def test_plant_integrates_the_held_command_exactly():
     with rh.ros_session() as session:
-        _, _, _, states, _ = _plant_rig(session, initial_depth_m=50.0)
+        _, _, _, states, _ = rh.plant_rig(session, initial_depth_m=50.0)
         assert states.wait_for(lambda m: sum(ifc.msg_to_state(x)[1] == U for x in m) >= 40)
-        stamps, x, u = _unpack(states.snapshot())
+        stamps, x, u = rh.unpack_states(states.snapshot())
         model = DepthModel()
         consecutive = np.flatnonzero(np.diff(stamps) == round(STEP_S * 1e9))
         assert len(consecutive) >= 40 and np.sum(u[consecutive + 1] == U) >= 30
@@ -79,7 +43,7 @@ def test_plant_integrates_the_held_command_exactly():
 
 def test_plant_moves_to_rest_on_initial_depth_unless_a_plan_is_in_force():
     with rh.ros_session() as session:
-        _, probe, _, states, diagnostics = _plant_rig(session)
+        _, probe, _, states, diagnostics = rh.plant_rig(session)
         depth = rh.MatchedPublisher(probe, Float64, ifc.INITIAL_DEPTH_TOPIC, ifc.COMMAND_QOS)
         plans = rh.MatchedPublisher(probe, JointState, ifc.PLAN_TOPIC, ifc.LATCHED_QOS)
         assert depth.wait_matched() and plans.wait_matched()
@@ -102,7 +66,7 @@ def test_plant_moves_to_rest_on_initial_depth_unless_a_plan_is_in_force():
 
 def _timed_out_plant(session):
     """Fly a plant on ``U``, stop the commands, wait for its timeout report; return the rig."""
-    _, _, responder, states, diagnostics = _plant_rig(
+    _, _, responder, states, diagnostics = rh.plant_rig(
         session, command_timeout_s=0.5, command_wait_s=0.05)
     assert states.wait_for(lambda m: any(ifc.msg_to_state(x)[1] == U for x in m))
     responder.command = None
@@ -124,7 +88,7 @@ def test_command_timeout_applies_the_safe_command_and_commands_resume():
 
 def test_plant_refuses_bad_parameter_changes():
     with rh.ros_session() as session:
-        plant, *_ = _plant_rig(session)
+        plant, *_ = rh.plant_rig(session)
         for parameter in [Parameter('real_time_factor', value=-1.0),
                           Parameter('publish_period_s', value=0.0),
                           Parameter('command_timeout_s', value='long'),
@@ -154,7 +118,7 @@ def test_three_node_mission_on_the_plant_clock_surfaces_within_a_millimetre():
         end_ns = start_ns + round(fields['t_f'] * 1e9)
         assert states.wait_for(lambda m: ifc.stamp_to_ns(m[-1].header.stamp) > end_ns,
                                timeout=90.0), 'the mission did not end in 90 s'
-        stamps, x, _ = _unpack(states.snapshot())
+        stamps, x, _ = rh.unpack_states(states.snapshot())
         final = x[np.flatnonzero(stamps >= end_ns)[0]]
         assert abs(final[0]) < 1e-3 and abs(final[1]) < 1e-5
         assert max(abs(m.data) for m in commands.snapshot()) <= 2.5e-5

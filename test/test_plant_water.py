@@ -13,15 +13,14 @@ from rclpy.time import Time
 import ros_helpers as rh
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
-from subdive_ros import interfaces as ifc
-from subdive_ros.controller_node import ControllerNode
-from subdive_ros.fitted_laws import load_laws
-from subdive_ros.model import DepthModel
-from subdive_ros.plan import held_command, plan_from_fields
-from subdive_ros.planner import plan_maneuver
-from subdive_ros.plant_node import PlantNode
-from subdive_ros.search import ManeuverRequest
-from test_plant_node import _plant_rig, _unpack, U
+from subdive_ros.core.fitted_laws import load_laws
+from subdive_ros.core.model import DepthModel
+from subdive_ros.core.plan import held_command, plan_from_fields
+from subdive_ros.core.planner import plan_maneuver
+from subdive_ros.core.search import ManeuverRequest
+from subdive_ros.nodes import interfaces as ifc
+from subdive_ros.nodes.controller_node import ControllerNode
+from subdive_ros.nodes.plant_node import PlantNode
 from trajectory_msgs.msg import JointTrajectory
 
 pytestmark = [pytest.mark.ros, pytest.mark.flaky(reruns=2)]
@@ -35,11 +34,12 @@ ROUGH = {'gauge_noise_std_m': 0.05, 'constant_disturbance_mps3': 0.1 * U_MAX,
 
 def test_plant_in_water_integrates_command_plus_disturbance_with_its_own_a():
     with rh.ros_session() as session:
-        _, probe, _, states, _ = _plant_rig(session, initial_depth_m=50.0, **ROUGH)
+        _, probe, _, states, _ = rh.plant_rig(session, initial_depth_m=50.0, **ROUGH)
         depths = rh.subscribe(probe, Float64, ifc.DEPTH_TOPIC, ifc.STREAM_QOS)
-        assert states.wait_for(lambda m: sum(ifc.msg_to_state(x)[1] == U for x in m) >= 40)
+        assert states.wait_for(
+            lambda m: sum(ifc.msg_to_state(x)[1] == rh.PLANT_RIG_U for x in m) >= 40)
         assert depths.wait_for(lambda m: len(m) >= 40)
-        stamps, x, u = _unpack(states.snapshot())
+        stamps, x, u = rh.unpack_states(states.snapshot())
         truth = DepthModel(damping_per_s=ROUGH['plant_damping_per_s'])
         consecutive = np.flatnonzero(np.diff(stamps) == STEP_NS)
         assert len(consecutive) >= 30
@@ -80,7 +80,7 @@ def _state_after(rig, t_ns):
     """Wait for and return the first true state stamped at or after ``t_ns``."""
     assert rig['states'].wait_for(lambda m: ifc.stamp_to_ns(m[-1].header.stamp) >= t_ns,
                                   timeout=60.0), 'the mission did not get there in 60 s'
-    stamps, x, _ = _unpack(rig['states'].snapshot())
+    stamps, x, _ = rh.unpack_states(rig['states'].snapshot())
     return x[np.flatnonzero(stamps >= t_ns)[0]]
 
 
@@ -110,7 +110,7 @@ def test_controller_killed_mid_maneuver_safe_command_then_a_new_controller_resum
             """Count states whose applied u is the plan's held command at their tick."""
             if len(messages) <= seen:
                 return 0
-            stamps, _, efforts = _unpack(messages[seen:])
+            stamps, _, efforts = rh.unpack_states(messages[seen:])
             held = [held_command(flown, (t_ns - STEP_NS - start_ns) * 1e-9, 0.1)
                     for t_ns in stamps]
             return int(np.sum(np.isclose(efforts, held, rtol=1e-9, atol=0.0)))

@@ -2,11 +2,11 @@
 
 import pytest
 
-from subdive_ros.linear_baseline import default_omega_per_s, LinearBaseline
-from subdive_ros.monte_carlo import run_monte_carlo
-from subdive_ros.plotting import plot_maneuver, plot_monte_carlo
-from subdive_ros.search import ManeuverRequest, search_exponential
-from subdive_ros.simulation import simulate_feedforward, simulate_linear_baseline
+from subdive_ros.core.search import ManeuverRequest, search_exponential
+from subdive_ros.studies.linear_baseline import default_omega_per_s, LinearBaseline
+from subdive_ros.studies.monte_carlo import run_monte_carlo
+from subdive_ros.studies.plotting import plot_maneuver, plot_monte_carlo
+from subdive_ros.studies.simulation import simulate_feedforward, simulate_linear_baseline
 
 PNG_SIGNATURE = b'\x89PNG'
 

@@ -20,8 +20,8 @@ from rosbags.rosbag2 import Reader
 from rosbags.typesys import get_typestore, Stores
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
-from subdive_ros.interfaces import (LATCHED_QOS, plan_to_msg, state_to_msg, STREAM_QOS)
-from subdive_ros.recorder_node import RecorderNode, STATUS_NAME
+from subdive_ros.nodes.interfaces import LATCHED_QOS, plan_to_msg, state_to_msg, STREAM_QOS
+from subdive_ros.nodes.recorder_node import RecorderNode, STATUS_NAME
 from trajectory_msgs.msg import JointTrajectory
 import yaml
 
@@ -191,7 +191,7 @@ def test_signal_closes_the_bag(tmp_path, request, signum):
     bag_path = tmp_path / 'bag'
     env = ros_environment(domain_id_for(request.node.name))
     process = subprocess.Popen(
-        [sys.executable, '-m', 'subdive_ros.recorder_node', '--ros-args',
+        [sys.executable, '-m', 'subdive_ros.nodes.recorder_node', '--ros-args',
          '-p', f'bag_path:={bag_path}'], env=env, stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT, text=True)
     try:
@@ -212,7 +212,7 @@ def test_signal_closes_the_bag(tmp_path, request, signum):
 
 
 def test_latched_qos_is_kept_for_late_subscribers():
-    from subdive_ros.recorder_node import subscription_qos
+    from subdive_ros.nodes.recorder_node import subscription_qos
     assert subscription_qos([LATCHED_QOS], 1000).durability == (
         DurabilityPolicy.TRANSIENT_LOCAL)
     assert subscription_qos([LATCHED_QOS, STREAM_QOS], 1000).durability == (

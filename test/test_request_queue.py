@@ -4,8 +4,8 @@ import math
 import threading
 
 import pytest
-from subdive_ros.request_queue import (depth_refusal, DepthRequest, INITIAL_DEPTH,
-                                       RequestQueue, StartupGrace, TARGET_DEPTH)
+from subdive_ros.control.request_queue import (depth_refusal, DepthRequest, INITIAL_DEPTH,
+                                               RequestQueue, StartupGrace, TARGET_DEPTH)
 
 
 @pytest.mark.parametrize('kind, depth, reason', [

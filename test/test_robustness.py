@@ -5,10 +5,10 @@ import json
 import numpy as np
 import pytest
 
-from subdive_ros.model import DepthModel
-from subdive_ros.replan_demo import plot_replan, replan_demo
-from subdive_ros.robustness import (format_robustness_table, plot_robustness, RobustnessConfig,
-                                    run_robustness, targets_met)
+from subdive_ros.core.model import DepthModel
+from subdive_ros.studies.replan_demo import plot_replan, replan_demo
+from subdive_ros.studies.robustness import (format_robustness_table, plot_robustness,
+                                            RobustnessConfig, run_robustness, targets_met)
 
 MODEL = DepthModel()
 

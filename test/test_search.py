@@ -4,10 +4,10 @@ from hypothesis import given, settings, strategies as st
 import numpy as np
 from numpy.testing import assert_allclose
 import pytest
-from subdive_ros.exponential_profile import ExponentialProfile
-from subdive_ros.model import DepthModel
-from subdive_ros.search import (ManeuverRequest, NoAdmissibleProfile, paper_grid_search,
-                                search_exponential)
+from subdive_ros.core.exponential_profile import ExponentialProfile
+from subdive_ros.core.model import DepthModel
+from subdive_ros.core.search import (ManeuverRequest, NoAdmissibleProfile, paper_grid_search,
+                                     search_exponential)
 
 MODEL = DepthModel()
 

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from subdive_ros.model import DepthModel
-from subdive_ros.plan import held_command
-from subdive_ros.search import ManeuverRequest, search_exponential
-from subdive_ros.simulation import (reach_time_s, sampled_feedforward, simulate_feedforward,
-                                    zoh_response)
+from subdive_ros.core.model import DepthModel
+from subdive_ros.core.plan import held_command
+from subdive_ros.core.search import ManeuverRequest, search_exponential
+from subdive_ros.studies.simulation import (reach_time_s, sampled_feedforward,
+                                            simulate_feedforward, zoh_response)
 
 
 @pytest.fixture(scope='module')

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from subdive_ros.disturbances import WaterConditions, WaterPlant
-from subdive_ros.model import DepthModel
-from subdive_ros.plan import held_command
-from subdive_ros.search import ManeuverRequest, search_exponential
-from subdive_ros.state_estimator import DepthKalmanFilter, FilterNoise, steady_state_gain
+from subdive_ros.control.state_estimator import DepthKalmanFilter, FilterNoise, steady_state_gain
+from subdive_ros.core.disturbances import WaterConditions, WaterPlant
+from subdive_ros.core.model import DepthModel
+from subdive_ros.core.plan import held_command
+from subdive_ros.core.search import ManeuverRequest, search_exponential
 
 MODEL = DepthModel()
 PERIOD_S = 0.1

@@ -43,10 +43,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .model import DepthModel
-from .plan import held_command, plan_from_fields
 from .state_estimator import DepthKalmanFilter, FilterNoise
 from .tracking_controller import feedback_law, lqr_gain
+from ..core.model import DepthModel
+from ..core.plan import held_command, plan_from_fields
 
 MODES = ('feedforward', 'feedback')
 MIN_DEPTH_M = -100.0

@@ -12,8 +12,12 @@ import time
 
 from .arguments import (depth_arg, finite_arg, fraction_arg, non_negative_arg, OneLineParser,
                         positive_arg, rate_hz_arg, run_count_arg, target_depth_arg)
-from .model import DepthModel
-from .search import ManeuverRequest, NoAdmissibleProfile
+from .. import __version__
+from ..core.model import DepthModel
+from ..core.search import ManeuverRequest, NoAdmissibleProfile
+
+DESCRIPTION = ('Minimum-time submarine depth maneuvers: plan, search, fit, simulate, '
+               'Monte Carlo, compare, and fly missions over ROS 2.')
 
 
 def _add_request_arguments(parser):
@@ -79,16 +83,22 @@ def _plan_lines(report):
 
 def cmd_plan(args):
     """Plan one maneuver with the chosen method."""
-    from .fitted_laws import load_laws
-    from .planner import plan_maneuver
+    from ..core.fitted_laws import load_laws
+    from ..core.planner import plan_maneuver
     laws = load_laws(args.laws) if args.method == 'fitted' else None
-    report = _plan_report(plan_maneuver(_request(args), args.method, laws))
-    return _report(args, report, _plan_lines(report))
+    plan = plan_maneuver(_request(args), args.method, laws)
+    report = _plan_report(plan)
+
+    def draw(path):
+        from ..studies.plotting import plot_plan
+        plot_plan(plan.trajectory, path, title=f'{plan.method} plan from '
+                  f'{args.depth:g} m to {args.target_depth:g} m: t_f = {report["t_f"]:.1f} s')
+    return _report(args, report, _plan_lines(report), draw)
 
 
 def cmd_search(args):
     """Run the direct search (and optionally the paper's two-loop grid beside it)."""
-    from .search import paper_grid_search, search_exponential
+    from ..core.search import paper_grid_search, search_exponential
     started = time.perf_counter()
     result = search_exponential(_request(args))
     elapsed_s = time.perf_counter() - started
@@ -110,7 +120,7 @@ def cmd_search(args):
 
 def cmd_fit(args):
     """Fit the power laws to searches at the given depths; optionally write the YAML."""
-    from .fitted_laws import default_laws_path, fit_laws, save_laws
+    from ..core.fitted_laws import default_laws_path, fit_laws, save_laws
     result = fit_laws(tuple(args.depths))
     laws = result.laws
     rows = [{'depth': h, 'search_t_f': t, 'law_t_f': float(laws.t_f(h)), 'search_k': k,
@@ -160,10 +170,10 @@ def _simulation_lines(name, report):
 
 def cmd_simulate(args):
     """Simulate one maneuver offline: planned feedforward and/or the linear baseline."""
-    from .fitted_laws import load_laws
-    from .linear_baseline import default_omega_per_s, LinearBaseline
-    from .planner import plan_maneuver
-    from .simulation import simulate_feedforward, simulate_linear_baseline
+    from ..core.fitted_laws import load_laws
+    from ..studies.linear_baseline import default_omega_per_s, LinearBaseline
+    from ..core.planner import plan_maneuver
+    from ..studies.simulation import simulate_feedforward, simulate_linear_baseline
     period_s = _rate_period_s(args.rate)
     request = _request(args)
     plan = plan_maneuver(request, args.method, load_laws() if args.method == 'fitted' else None)
@@ -185,7 +195,7 @@ def cmd_simulate(args):
         lines += _simulation_lines(baseline_result.label, report['linear'])
 
     def draw(path):
-        from .plotting import plot_maneuver
+        from ..studies.plotting import plot_maneuver
         plot_maneuver(feedforward, path, f'Maneuver from {args.depth:g} m',
                       comparison=baseline_result)
     return _report(args, report, lines, draw)
@@ -193,7 +203,7 @@ def cmd_simulate(args):
 
 def cmd_montecarlo(args):
     """Run the Monte Carlo of the paper's section 6 (Table 1, Fig. 6), or the robustness one."""
-    from .monte_carlo import PAPER_TABLE_1, run_monte_carlo
+    from ..studies.monte_carlo import PAPER_TABLE_1, run_monte_carlo
     if args.min_depth >= args.max_depth:
         raise ValueError(f'--min-depth {args.min_depth:g} must be below '
                          f'--max-depth {args.max_depth:g}')
@@ -220,15 +230,15 @@ def cmd_montecarlo(args):
               f'{report["runs_over_u_max"]}']
 
     def draw(path):
-        from .plotting import plot_monte_carlo
+        from ..studies.plotting import plot_monte_carlo
         plot_monte_carlo(result, path)
     return _report(args, report, lines, draw)
 
 
 def _robustness(args):
     """Fly open and closed loop side by side under dispersions (``robustness``)."""
-    from .robustness import (Dispersions, format_robustness_table, plot_robustness,
-                             robustness_to_dict, RobustnessConfig, run_robustness)
+    from ..studies.robustness import (Dispersions, format_robustness_table, plot_robustness,
+                                      robustness_to_dict, RobustnessConfig, run_robustness)
     dispersions = Dispersions(
         depth_range_m=(args.min_depth, args.max_depth),
         start_velocity_mps=args.velocity_spread, damping_fraction=args.damping_spread,
@@ -244,7 +254,7 @@ def _robustness(args):
 
 def cmd_replan(args):
     """Fly a maneuver, switch to a new target in flight, and show the spliced command."""
-    from .replan_demo import plot_replan, replan_demo
+    from ..studies.replan_demo import plot_replan, replan_demo
     demo = replan_demo(args.depth, args.target_depth, args.new_target, args.switch_fraction,
                        first_share=1.0 - args.margin)
     report = {'switch_time': demo.switch_time_s, 'command_jump': demo.command_jump_mps3,
@@ -261,7 +271,7 @@ def cmd_replan(args):
 
 def cmd_bound(args):
     """Print the time-optimal (bang-bang) bound for a maneuver."""
-    from .min_time import time_optimal_bound
+    from ..core.min_time import time_optimal_bound
     bound = time_optimal_bound(_request(args))
     report = {'bound_t_f': bound.total_time_s, 'switch_times': list(bound.switch_times_s),
               'u_levels': list(bound.u_levels)}
@@ -274,7 +284,8 @@ def cmd_bound(args):
 
 def cmd_compare(args):
     """Compare the paper, the exponential optimum, min-time and the bound (issue table)."""
-    from .min_time import compare_planners, format_comparison, plot_u_profiles, rate_limit_sweep
+    from ..studies.planner_comparison import (compare_planners, format_comparison,
+                                              plot_u_profiles, rate_limit_sweep)
     rows = compare_planners(tuple(args.depths), rate_limit_per_s=args.rate_limit)
     sweep = rate_limit_sweep(args.depths[0], tuple(args.sweep))
     report = {'rows': rows, 'rate_limit_sweep': sweep}
@@ -288,13 +299,16 @@ def cmd_compare(args):
 
 def build_parser():
     """Build the ``subdive`` argument parser with all its subcommands."""
-    parser = OneLineParser(prog='subdive', description=__doc__.strip().splitlines()[0])
+    parser = OneLineParser(prog='subdive', description=DESCRIPTION)
+    parser.add_argument('--version', action='version', version=f'subdive {__version__}')
     commands = parser.add_subparsers(dest='command', required=True, parser_class=OneLineParser)
 
     plan = commands.add_parser('plan', help='plan a maneuver (fitted laws, search, min-time)')
     _add_request_arguments(plan)
     plan.add_argument('--method', choices=('fitted', 'search', 'min-time'), default='fitted')
     plan.add_argument('--laws', help='fitted-laws YAML (default: config/fitted_laws.yaml)')
+    plan.add_argument('--plot', metavar='FILE.png',
+                      help='draw the planned depth, velocity, acceleration and u')
     plan.set_defaults(handler=cmd_plan)
 
     search = commands.add_parser('search', help="direct search of the paper's exponential "
@@ -376,7 +390,7 @@ def build_parser():
     replan.add_argument('--json', action='store_true', help='print one JSON object')
     replan.set_defaults(handler=cmd_replan)
 
-    from .mission import add_mission_arguments
+    from .mission_command import add_mission_arguments
     add_mission_arguments(commands.add_parser(
         'mission', help='fly a maneuver in the ROS 2 pipeline: plant, controller, planner '
                         'and recorder as separate processes'))

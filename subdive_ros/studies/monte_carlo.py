@@ -14,11 +14,11 @@ import time
 
 import numpy as np
 
-from .fitted_laws import load_laws
-from .model import DepthModel
-from .planner import plan_maneuver
-from .search import ManeuverRequest
 from .simulation import simulate_feedforward
+from ..core.fitted_laws import load_laws
+from ..core.model import DepthModel
+from ..core.planner import plan_maneuver
+from ..core.search import ManeuverRequest
 
 PAPER_TABLE_1 = {
     'depth_error_m': {'mean': -0.0293, 'min': -0.0693, 'max': -0.0035},

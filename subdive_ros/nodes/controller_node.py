@@ -39,10 +39,10 @@ from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory
 
 from . import interfaces as ifc
-from .control_loop import check_depth_timeout, ControlLoop, MODES
-from .model import DEFAULT_DAMPING_PER_S, DEFAULT_U_MAX, DepthModel
 from .node_runtime import ChangeChecks, declare, LeanNode, run_node
-from .state_estimator import FilterNoise
+from ..control.control_loop import check_depth_timeout, ControlLoop, MODES
+from ..control.state_estimator import FilterNoise
+from ..core.model import DEFAULT_DAMPING_PER_S, DEFAULT_U_MAX, DepthModel
 
 THROTTLE_S = 5.0
 """Repeated warnings (a stale depth stream, refused readings) are logged this often [s]."""

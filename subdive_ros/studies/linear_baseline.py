@@ -30,8 +30,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import brentq, minimize_scalar
 
-from .model import DepthModel
 from .simulation import DEFAULT_TOLERANCE_M, simulate_linear_baseline
+from ..core.model import DepthModel
 
 PAPER_SURFACING_TIMES_S = (1359.0, 1652.0)
 """The paper's linear-controller times from 100 m: abstract, and section 4 ("around")."""

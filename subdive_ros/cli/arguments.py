@@ -8,8 +8,7 @@ line on stderr and exit code 2, never a traceback.
 import argparse
 import math
 
-DEEPEST_OCEAN_M = 11000.0
-"""No depth beyond the deepest ocean trench is a sensible request [m]."""
+from ..core.model import DEEPEST_OCEAN_M
 
 
 class OneLineParser(argparse.ArgumentParser):

@@ -123,7 +123,7 @@ def default_laws_path():
         candidates.append(Path(get_package_share_directory('subdive_ros')) / 'config')
     except (ImportError, LookupError, OSError, ValueError):
         pass
-    candidates.append(Path(__file__).resolve().parent.parent / 'config')
+    candidates.append(Path(__file__).resolve().parents[2] / 'config')
     candidates.append(Path(sys.prefix) / 'share' / 'subdive_ros' / 'config')
     for directory in candidates:
         if (directory / LAWS_FILE_NAME).is_file():

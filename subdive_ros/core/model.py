@@ -13,6 +13,8 @@ from scipy.linalg import expm
 
 DEFAULT_DAMPING_PER_S = 0.005
 DEFAULT_U_MAX = 2.5e-5
+DEEPEST_OCEAN_M = 11000.0
+"""No depth beyond the deepest ocean trench is a sensible request [m]."""
 
 
 @dataclass(frozen=True)

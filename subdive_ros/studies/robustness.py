@@ -38,13 +38,13 @@ import time
 
 import numpy as np
 
-from .disturbances import (batch_zoh, disturbance_sequence, gauge_noise_sequence, step_batch,
-                           WaterConditions)
-from .model import DepthModel
-from .planner import plan_maneuver
-from .search import ManeuverRequest
-from .state_estimator import DepthKalmanFilter, FilterNoise
-from .tracking_controller import DEFAULT_MARGIN, feedback_law, lqr_gain, planning_limit
+from ..control.state_estimator import DepthKalmanFilter, FilterNoise
+from ..control.tracking_controller import DEFAULT_MARGIN, feedback_law, lqr_gain, planning_limit
+from ..core.disturbances import (batch_zoh, disturbance_sequence, gauge_noise_sequence, step_batch,
+                                 WaterConditions)
+from ..core.model import DepthModel
+from ..core.planner import plan_maneuver
+from ..core.search import ManeuverRequest
 
 MODES = ('open', 'closed')
 ERROR_NAMES = ('depth_error_m', 'velocity_error_mps', 'acceleration_error_mps2')

@@ -27,7 +27,6 @@ comes as soon as the clock runs, not at the next 1 Hz report: a runner waits on 
 """
 
 import collections
-import importlib.util
 import math
 import time
 
@@ -40,13 +39,13 @@ from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory
 
 from . import interfaces as ifc
-from .fitted_laws import load_laws
-from .model import DEFAULT_DAMPING_PER_S, DEFAULT_U_MAX, DepthModel
 from .node_runtime import ChangeChecks, declare, LatestMessage, LeanNode, run_node
-from .plan import METHODS, plan_from_fields
-from .planner import plan_maneuver, replan
-from .request_queue import INITIAL_DEPTH, RequestQueue, StartupGrace, TARGET_DEPTH
-from .search import ManeuverRequest
+from ..control.request_queue import INITIAL_DEPTH, RequestQueue, StartupGrace, TARGET_DEPTH
+from ..core.fitted_laws import load_laws
+from ..core.model import DEFAULT_DAMPING_PER_S, DEFAULT_U_MAX, DepthModel
+from ..core.plan import METHODS, plan_from_fields
+from ..core.planner import plan_maneuver, replan
+from ..core.search import ManeuverRequest
 
 LOG_THROTTLE_S = 1.0
 """At most one refusal line per this many seconds in the log (all are counted)."""
@@ -266,8 +265,6 @@ class PlannerNode(LeanNode):
         """Refuse an unknown method or one this build lacks."""
         if method not in METHODS:
             return f'unknown method {method!r}; choose one of {", ".join(METHODS)}'
-        if method == 'min-time' and importlib.util.find_spec('subdive_ros.min_time') is None:
-            return 'the min-time planner is not available in this build'
         return None
 
     def _check_laws(self, path):

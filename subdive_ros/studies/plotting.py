@@ -77,6 +77,25 @@ def plot_maneuver(result, path, title='Maneuver', comparison=None):
     return _save(figure, axes, path)
 
 
+def plot_plan(trajectory, path, title='Plan', samples=2001):
+    """
+    Plot a planned reference (an ``ExponentialProfile`` or ``RateLimitedProfile``).
+
+    Its depth, velocity, acceleration and command from 0 to ``t_f``, with ``+-u_max``.
+    Returns ``path``.
+    """
+    import numpy as np
+
+    times = np.linspace(0.0, trajectory.duration_s, samples)
+    states = trajectory.states(times)
+    figure, axes = _figure(title)
+    for _, row in PANELS:
+        axes[row].plot(times, states[row], color='k', linewidth=1.5, label='reference')
+    axes[3].plot(times, trajectory.u(times), color='k', linewidth=1.5, label='reference')
+    _u_max_lines(axes[3], trajectory.model.u_max)
+    return _save(figure, axes, path)
+
+
 def plot_monte_carlo(result, path, title=None):
     """
     Plot every run of a ``MonteCarloResult`` kept with histories, overlaid (Fig. 6).

@@ -13,9 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .model import DepthModel
-from .planner import plan_maneuver, replan
-from .search import ManeuverRequest
+from ..core.model import DepthModel
+from ..core.planner import plan_maneuver, replan
+from ..core.search import ManeuverRequest
 
 
 @dataclass(frozen=True, eq=False)

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import expm, solve_discrete_are
 
-from .model import DepthModel
+from ..core.model import DepthModel
 
 N_STATES = 4
 """Estimated quantities: depth, velocity, acceleration, bias."""

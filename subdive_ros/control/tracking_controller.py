@@ -35,9 +35,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
-from .model import DepthModel
-from .plan import held_command
 from .state_estimator import DepthKalmanFilter, discretize, FilterNoise, N_STATES
+from ..core.model import DepthModel
+from ..core.plan import held_command
 
 DEFAULT_MARGIN = 0.3
 """Share of ``u_max`` the planner leaves to the feedback (plans use ``0.7 u_max``)."""

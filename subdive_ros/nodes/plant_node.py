@@ -47,10 +47,10 @@ from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory
 
 from . import interfaces as ifc
-from .disturbances import WaterConditions, WaterPlant
-from .lockstep import Lockstep
-from .model import DEFAULT_DAMPING_PER_S, DepthModel
 from .node_runtime import ChangeChecks, declare, LeanNode, run_node
+from ..control.lockstep import Lockstep
+from ..core.disturbances import WaterConditions, WaterPlant
+from ..core.model import DEFAULT_DAMPING_PER_S, DepthModel
 
 
 class PlantNode(LeanNode):

@@ -1,0 +1,45 @@
+"""The ``subdive mission`` command: its options and its handler."""
+
+import json
+import sys
+
+from .arguments import depth_arg, domain_id_arg, positive_arg, real_time_factor_arg
+from ..core.plan import METHODS
+from ..mission import DEFAULT_REAL_TIME_FACTOR, DEFAULT_TIMEOUT_S, MissionError, run_mission
+
+
+def add_mission_arguments(parser):
+    """Add the ``subdive mission`` options to ``parser`` and set its handler."""
+    parser.add_argument('--depth', type=depth_arg, default=100.0,
+                        help='start depth [m, positive down], (0, 11000] (default 100)')
+    parser.add_argument('--json', action='store_true', help='print one JSON object')
+    parser.add_argument('--bag', metavar='DIR', default=None,
+                        help='keep the rosbag2 (MCAP) bag in DIR (must not exist)')
+    parser.add_argument('--plot', metavar='FILE.png', default=None,
+                        help='plot depth, velocity, acceleration and u from the bag')
+    parser.add_argument('--rtf', type=real_time_factor_arg,
+                        default=DEFAULT_REAL_TIME_FACTOR,
+                        help='real-time factor of the simulated plant (0: unpaced; '
+                        f'default {DEFAULT_REAL_TIME_FACTOR:g})')
+    parser.add_argument('--method', choices=METHODS, default='fitted',
+                        help='planning method (default fitted)')
+    parser.add_argument('--domain-id', type=domain_id_arg, default=None,
+                        help='ROS_DOMAIN_ID of the mission (default: $ROS_DOMAIN_ID, else '
+                        'one from the pid)')
+    parser.add_argument('--timeout', type=positive_arg, default=DEFAULT_TIMEOUT_S,
+                        help=f'wall-time bound [s] (default {DEFAULT_TIMEOUT_S:g})')
+    parser.set_defaults(handler=mission_command)
+    return parser
+
+
+def mission_command(args):
+    """Run ``subdive mission``: print the summary (or JSON); return the exit status."""
+    try:  # a ValueError or OSError is the CLI's to report (exit 2), as for every command
+        summary = run_mission(args.depth, bag_dir=args.bag, plot_path=args.plot,
+                              real_time_factor=args.rtf, domain_id=args.domain_id,
+                              method=args.method, timeout_s=args.timeout)
+    except MissionError as error:
+        print(f'subdive mission: failed: {error}', file=sys.stderr)
+        return 1
+    print(json.dumps(summary.to_dict()) if args.json else summary.report())
+    return 0

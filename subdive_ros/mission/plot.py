@@ -1,0 +1,38 @@
+"""The mission plot: depth, velocity, acceleration and u against time, from the bag."""
+
+from .summary import read_bag, state_series
+
+
+def plot_mission(bag_path, plot_path, summary):
+    """Plot depth, velocity, acceleration and u against time since the plan start."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    import numpy as np
+    bag = read_bag(bag_path)
+    times, states = state_series(bag)
+    t0 = summary.plan_start_s
+    keep = (times >= t0 - 5.0) & (times <= t0 + summary.t_f_s + 5.0)
+    u_times = np.array([ts * 1e-9 for ts, _, _ in bag.get('/u_ref', [])])
+    u_values = np.array([m.data for _, _, m in bag.get('/u_ref', [])])
+    u_keep = (u_times >= t0 - 5.0) & (u_times <= t0 + summary.t_f_s + 5.0)
+    figure, axes = plt.subplots(4, 1, sharex=True, figsize=(8, 9))
+    labels = ('depth [m]', 'velocity [m/s]', 'acceleration [m/s$^2$]')
+    for axis, signal_values, label in zip(axes, states, labels):
+        axis.plot(times[keep] - t0, signal_values[keep])
+        axis.set_ylabel(label)
+        axis.grid(True)
+    axes[3].step(u_times[u_keep] - t0, u_values[u_keep], where='post', label='u_ref (bag)')
+    axes[3].step(times[keep] - t0, states[3, keep], where='pre', label='u applied (state)',
+                 alpha=0.6)
+    axes[3].axhline(summary.u_max, color='k', linestyle=':', linewidth=0.8)
+    axes[3].axhline(-summary.u_max, color='k', linestyle=':', linewidth=0.8)
+    axes[3].set_ylabel('u [m/s$^3$]')
+    axes[3].set_xlabel('time since plan start [s, simulated]')
+    axes[3].legend(loc='best')
+    axes[3].grid(True)
+    axes[0].set_title(f'{summary.depth_m:g} m mission: t_f = {summary.t_f_s:.1f} s, '
+                      f'{summary.method}')
+    figure.tight_layout()
+    figure.savefig(plot_path, dpi=100)
+    plt.close(figure)

@@ -1,0 +1,106 @@
+"""
+The launch-free mission runner: four node processes, one surfacing maneuver, a summary.
+
+``run_mission`` starts ``recorder``, ``planner``, ``controller`` and ``plant`` as separate
+processes (``python -c 'from subdive_ros.nodes.<name>_node import main; ...' --ros-args
+--params-file config/subdive.yaml -p use_sim_time:=true``), DDS kept on loopback
+(``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) in a domain of its own. Its own node (a
+private context) waits on events, never on fixed sleeps. The plant, the time source,
+starts last, once the others are in the graph: a clock running from the start would have
+the lockstep (or the plant's free run) take the two cores while the others import and
+discover (it made start-up take 4-5 s). Then it waits for the planner and the plant
+matched on ``initial_depth``, the plant's lockstep ``on`` (the controller answers its
+ticks), the planner's ``clock: running`` and the recorder ``ready`` on ``/diagnostics``
+(each node reports these at once), publishes the initial depth, takes the plan, follows
+simulated time (the stamps of those reports) until it passes ``plan start + t_f +
+settle_s``, stops the nodes (plant first, so the streams end; then controller and planner
+together; the recorder last, once its counts stop moving; SIGINT, then SIGTERM, then
+SIGKILL), reads the bag back and returns a ``MissionSummary``.
+
+Every process is stopped in every outcome (``try``/``finally``). The runner subscribes
+to every recorded topic with ``raw=True`` (the streams without a callback: read out of
+their DDS queues as it waits): what it received over DDS from the plan on
+(the maneuver; before it, a publisher may not yet have matched the recorder's
+subscriptions even though the recorder sees the publisher) must be, byte for byte, in
+the bag (``lost_messages``).
+"""
+
+import math
+from pathlib import Path
+import shutil
+import tempfile
+import time
+
+from .plot import plot_mission
+from .processes import NODES, pick_domain_id, start_node, stop_nodes, write_params_file
+from .summary import summarize
+from .witness import MissionError, MissionWitness, STARTUP_TIMEOUT_S
+from ..core.model import DEEPEST_OCEAN_M
+from ..core.plan import METHODS
+
+DEFAULT_REAL_TIME_FACTOR = 200.0
+DEFAULT_TIMEOUT_S = 300.0
+
+
+def run_mission(depth_m=100.0, bag_dir=None, plot_path=None,
+                real_time_factor=DEFAULT_REAL_TIME_FACTOR, domain_id=None, method='fitted',
+                timeout_s=DEFAULT_TIMEOUT_S, settle_s=1.0, log_dir=None):
+    """
+    Fly one surfacing maneuver from ``depth_m`` [m] in the four-node pipeline.
+
+    ``bag_dir``: the bag directory to create (default: a temporary one, removed after);
+    ``plot_path``: a PNG of depth, velocity, acceleration and u against time, from the
+    bag; ``real_time_factor``: the plant's pacing (0: as fast as the handshake allows);
+    ``domain_id``: default ``pick_domain_id()``; ``timeout_s``: wall bound for the whole
+    run; ``log_dir``: where the nodes' output goes (default: temporary). Raises
+    ``MissionError`` if the mission does not complete; every process is stopped anyway.
+    """
+    _check_depth(depth_m)
+    if method not in METHODS:
+        raise ValueError(f'method must be one of {", ".join(METHODS)}, not {method!r}')
+    wall_start = time.monotonic()
+    domain_id = pick_domain_id() if domain_id is None else int(domain_id)
+    scratch = Path(tempfile.mkdtemp(prefix='subdive_mission_'))
+    bag_path = Path(bag_dir) if bag_dir is not None else scratch / 'bag'
+    if bag_path.exists():
+        raise ValueError(f'bag directory {bag_path} exists already')
+    log_path = Path(log_dir) if log_dir is not None else scratch / 'logs'
+    log_path.mkdir(parents=True, exist_ok=True)
+    params_file = write_params_file(scratch / 'mission.yaml', {
+        'plant': {'real_time_factor': float(real_time_factor),
+                  'initial_depth_m': float(depth_m)},
+        'planner': {'method': method},
+        'recorder': {'bag_path': str(bag_path), 'status_period_s': 0.1}})
+    processes = {}
+    try:
+        with MissionWitness(domain_id) as runner:
+            runner.processes = processes
+            startup = wall_start + min(STARTUP_TIMEOUT_S, timeout_s)
+            for name in NODES:
+                if name == 'plant':
+                    runner.wait_nodes_up(startup)
+                processes[name] = start_node(name, params_file, domain_id, log_path)
+            outcome = runner.fly(depth_m, timeout_s, settle_s, wall_start)
+            stop_nodes(processes, runner.finish)
+        summary = summarize(outcome, bag_path, depth_m, real_time_factor, wall_start)
+        summary.node_pids = {name: process.pid for name, process in processes.items()}
+        if bag_dir is not None:
+            summary.bag_path = str(bag_path)
+        if plot_path is not None:
+            plot_mission(bag_path, plot_path, summary)
+            summary.plot_path = str(plot_path)
+        return summary
+    except MissionError as error:
+        error.node_pids = {name: process.pid for name, process in processes.items()}
+        raise
+    finally:
+        stop_nodes(processes)
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
+def _check_depth(depth_m):
+    """Raise ``ValueError`` unless ``0 < depth_m <= DEEPEST_OCEAN_M`` and finite."""
+    if not (isinstance(depth_m, (int, float)) and math.isfinite(depth_m)
+            and 0.0 < depth_m <= DEEPEST_OCEAN_M):
+        raise ValueError(f'depth must be a finite number in (0, {DEEPEST_OCEAN_M:g}] m, '
+                         f'not {depth_m!r}')
