@@ -101,6 +101,13 @@ def test_every_node_process_is_stopped_when_the_mission_fails(tmp_path):
     assert_gone(failure.value.node_pids)
 
 
+def test_a_depth_the_planner_refuses_fails_at_once_with_its_reason():
+    with pytest.raises(MissionError, match='planner refused the initial depth: .*1500') as failure:
+        run_mission(5000.0, real_time_factor=0.0, domain_id=domain_id_for('test_mission_refused'),
+                    timeout_s=600.0)
+    assert_gone(failure.value.node_pids)
+
+
 @pytest.mark.parametrize('depth', [0.0, -5.0, math.nan, math.inf, 11000.5])
 def test_refuses_a_bad_depth_before_starting_anything(depth):
     with pytest.raises(ValueError, match='depth'):

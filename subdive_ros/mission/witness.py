@@ -249,8 +249,13 @@ class MissionWitness(SpunNode):
                    startup)
         self._wait('the witness matched to the streams', lambda: all(
             sub.get_publisher_count() > 0 for sub in self._witnessed.values()), startup)
+        refused_before = self._reported('planner', 'rejected_inputs')
         self.initial_depth_pub.publish(Float64(data=float(depth_m)))
-        self._wait('the plan', lambda: self.plan is not None, startup)
+        self._wait('the plan', lambda: self.plan is not None or self._reported(
+            'planner', 'rejected_inputs') != refused_before, startup)
+        if self.plan is None:  # the planner reports a refusal at once: say it, don't time out
+            raise MissionError('the planner refused the initial depth: '
+                               f'{self._reported("planner", "last_rejection")}')
         self.take_witnessed()
         with self._condition:  # the lost-message check covers the maneuver from here on
             self.ready_index = {topic: len(msgs) for topic, msgs in self.raw.items()}
