@@ -2,8 +2,10 @@
 How close the smooth min-time planner comes to the physical limit, and how fast it plans.
 
 Prints the ratio to the time-optimal bound at 100 m and 1000 m with the default rate
-limit, the median planning time, the gap against the rate limit, and the comparison
-with the paper and the exponential family. Run: ``.venv/bin/python bench/bench_min_time.py``.
+limit, the median planning time (goal: under 50 ms) from varied starts and on the grid of
+switch states (``studies.switch_grid``, with its ratios to the bound), the time of the
+bound itself, the gap against the rate limit, and the comparison with the paper and the
+exponential family. Run: ``.venv/bin/python bench/bench_min_time.py``.
 """
 
 import os
@@ -14,6 +16,7 @@ from subdive_ros.core.min_time import DEFAULT_RATE_LIMIT_PER_S, plan_min_time, t
 from subdive_ros.core.search import ManeuverRequest
 from subdive_ros.studies.planner_comparison import (compare_planners, format_comparison,
                                                     rate_limit_sweep)
+from subdive_ros.studies.switch_grid import GOAL_RATIO, grid_rows
 
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
@@ -46,6 +49,32 @@ def print_planning_time():
           f'max {1e3 * np.max(durations):.1f} ms')
 
 
+def print_bound_time():
+    """Print the median time of the bang-bang bound from a moving start."""
+    request = ManeuverRequest(start_depth_m=300.0, start_velocity_mps=0.05)
+    durations = []
+    for _ in range(9):
+        started = time.perf_counter()
+        time_optimal_bound(request)
+        durations.append(time.perf_counter() - started)
+    print(f'bound from 300 m at 0.05 m/s: median {1e3 * np.median(durations):.1f} ms')
+
+
+def print_grid():
+    """Print min-time / bound over the grid of switch states, and the planning times."""
+    rows = grid_rows()
+    ratios = np.array([np.inf if r['ratio'] is None else r['ratio'] for r in rows])
+    times = np.array([r['plan_ms'] for r in rows])
+    print(f'switch grid: {len(rows)} cases, {np.sum(ratios <= GOAL_RATIO)} within '
+          f'{GOAL_RATIO}x the bound, {np.sum(ratios <= 1.10)} within 1.10x, worst '
+          f'{np.max(ratios):.4f}; planning median {np.median(times):.1f} ms, '
+          f'max {np.max(times):.1f} ms')
+    for row, ratio in zip(rows, ratios):
+        if ratio > GOAL_RATIO:
+            print(f'  {row["label"]:>26}: bound {row["bound_s"]:7.1f} s, '
+                  f'min-time {row["min_time_s"] or float("nan"):7.1f} s, ratio {ratio:.4f}')
+
+
 def print_sweep(depth_m=100.0):
     """Print the gap to the bound for several rate limits."""
     print(f'rate-limit sweep at {depth_m:g} m:')
@@ -58,6 +87,8 @@ def main():
     """Run the benchmark and print its report."""
     print_ratios()
     print_planning_time()
+    print_bound_time()
+    print_grid()
     print_sweep()
     print('comparison (surfacing from rest):')
     print(format_comparison(compare_planners()))

@@ -35,8 +35,10 @@ END_TOLERANCE = (1e-6, 1e-9, 1e-11)
 """How far from rest on the target a profile may end: depth m, velocity m/s, acc m/s^2."""
 RATE_SLACK = 1e-9
 """Relative round-off allowed on the rate limit when a profile is rebuilt from numbers."""
-_FALLBACK_LEVELS = (0.4, 1.0, 4.0)
-"""Uniform pulse levels, in units of the limit, tried when the bound's shape fails."""
+_FALLBACK_LEVELS = ((0.4, 0.4, 0.4), (1.0, 1.0, 1.0), (4.0, 4.0, 4.0), (16.0, 0.4, 0.4),
+                    (0.4, 16.0, 0.4), (0.4, 0.4, 16.0))
+"""Pulse levels, in units of the limit, tried when the bound's shape fails: uniform, then
+one long pulse (a start command against the bound's first pulse, a stop close by)."""
 _SCAN_SHAPE = np.geomspace(1e-2, 1e5, 181)
 """Total times scanned for the bound, in units of the start's own time scale."""
 _PHI_SERIES = [1.0 / np.array([float(math.factorial(n + order)) for n in range(18)])
@@ -88,24 +90,26 @@ def transitions(damping_per_s, durations_s):
     return np.moveaxis(np.array(rows), -1, 0)
 
 
-def _end_state(model, start_state, durations_s, jumps, order):
+def _end_state(model, start_state, durations_s, jumps, order, start_u=0.0):
     """
     Return the end state and its Jacobian with respect to ``durations_s``: ``(3,), (3, n)``.
 
-    The input is ``u(t) = sum_j jumps_j (t - t_j)_+^order`` (order 0: steps, 1: ramps),
-    with knot ``t_j`` at the start of interval ``j``, the end at the sum of the durations.
-    The response to each term is a column of the ramp transition, its derivative the
-    column before it, so the Jacobian is exact.
+    The input is ``u(t) = start_u + sum_j jumps_j (t - t_j)_+^order`` (order 0: steps,
+    1: ramps), with knot ``t_j`` at the start of interval ``j``, the end at the sum of the
+    durations. The response to each term is a column of the ramp transition, its
+    derivative the column before it, so the Jacobian is exact.
     """
     durations_s = np.asarray(durations_s, dtype=float)
     total = float(np.sum(durations_s))
     to_go = total - np.concatenate(((0.0,), np.cumsum(durations_s)[:-1]))
     matrices = transitions(model.damping_per_s, np.concatenate(((total,), to_go)))
-    free = matrices[0, :, :3] @ np.asarray(start_state, dtype=float)
+    unforced = matrices[0, :, :3] @ np.asarray(start_state, dtype=float)
+    free = unforced + start_u * matrices[0, :, 3]
     jumps = np.asarray(jumps, dtype=float)[:, np.newaxis]
     response = matrices[1:, :, 3 + order] * jumps
     slope = matrices[1:, :, 2 + order] * jumps
-    jacobian = (model.a_matrix @ free)[:, np.newaxis] + np.cumsum(slope, axis=0).T
+    drift = model.a_matrix @ unforced + start_u * matrices[0, :, 2]
+    jacobian = drift[:, np.newaxis] + np.cumsum(slope, axis=0).T
     return free + response.sum(axis=0), jacobian
 
 
@@ -314,8 +318,8 @@ class RateLimitedProfile:
             raise ValueError('need at least two knots, each with a time and a u')
         if times[0] != 0.0 or np.any(np.diff(times) <= 0.0):
             raise ValueError('knot times must start at 0 s and increase strictly')
-        if u[0] != 0.0 or u[-1] != 0.0:
-            raise ValueError('the command must be 0 at both ends')
+        if u[-1] != 0.0:
+            raise ValueError('the command must end at 0')
         if not self.rate_limit_per_s > 0.0:
             raise ValueError(f'rate limit must be > 0, got {self.rate_limit_per_s!r}')
         allowed = (self.rate_limit_per_s * np.diff(times) * (1.0 + RATE_SLACK)
@@ -488,27 +492,44 @@ class RateLimitedProfile:
         return cls(times, u, *numbers, model=model)
 
 
-def _pulse_durations(levels, limit, rate_per_s):
+def _first_ramp(levels, sign, limit, start_u):
+    """Return the signed change [m/s^3] of the first ramp, from ``start_u`` to the first peak."""
+    return sign * min(float(levels[0]), limit) - start_u
+
+
+def _pulse_durations(levels, limit, rate_per_s, sign=1.0, start_u=0.0):
     """
     Return the 7 interval durations [s] of three pulses and their derivative ``(7, 3)``.
 
     Pulse ``i`` with parameter ``levels[i]`` [m/s^3] peaks at ``min(level, limit)`` and
     holds it for ``max(level - limit, 0) / rate`` seconds; ramps run at the full rate.
-    Intervals: ramp, hold, ramp, hold, ramp, hold, ramp.
+    Intervals: ramp, hold, ramp, hold, ramp, hold, ramp; the first ramp starts from
+    ``start_u`` (the command in force), the first pulse has the sign ``sign``.
     """
     levels = np.asarray(levels, dtype=float)
     peaks = np.minimum(levels, limit)
     holds = np.maximum(levels - limit, 0.0) / rate_per_s
     d_peak = (levels < limit).astype(float)
     d_hold = (levels > limit) / rate_per_s
-    ramp = np.array([[1, 0, 0], [1, 1, 0], [0, 1, 1], [0, 0, 1]], dtype=float) / rate_per_s
+    ramp = np.array([[0, 0, 0], [1, 1, 0], [0, 1, 1], [0, 0, 1]], dtype=float) / rate_per_s
     durations = np.empty(7)
     durations[0::2] = ramp @ peaks
     durations[1::2] = holds
     derivative = np.zeros((7, 3))
     derivative[0::2] = ramp * d_peak
     derivative[1::2] = np.diag(d_hold)
+    first = _first_ramp(levels, sign, limit, start_u)
+    durations[0] = abs(first) / rate_per_s
+    derivative[0, 0] = np.sign(first) * sign * d_peak[0] / rate_per_s
     return durations, derivative
+
+
+def _slope_jumps(levels, sign, limit, rate_per_s, start_u):
+    """Return the changes of ``du/dt`` [m/s^4] at the starts of the 7 intervals."""
+    first = _first_ramp(levels, sign, limit, start_u)
+    lead = (np.sign(first) or sign) * rate_per_s
+    rest = sign * rate_per_s * np.array([-1.0, 1.0, 1.0, -1.0, -1.0])
+    return np.concatenate(((lead, -lead), rest))
 
 
 def _pulse_guess(bound, limit, rate_per_s):
@@ -519,87 +540,111 @@ def _pulse_guess(bound, limit, rate_per_s):
                     limit + rate_per_s * (areas - full) / limit)
 
 
-def _knots(levels, sign, limit, rate_per_s):
+def _knots(levels, sign, limit, rate_per_s, start_u=0.0):
     """Return the knot times [s] and values [m/s^3] of the pulses, zero-length ones merged."""
-    durations, _ = _pulse_durations(levels, limit, rate_per_s)
+    durations, _ = _pulse_durations(levels, limit, rate_per_s, sign, start_u)
     peaks = sign * np.minimum(levels, limit) * np.array([1.0, -1.0, 1.0])
     times = np.concatenate(((0.0,), np.cumsum(durations)))
-    values = np.concatenate(((0.0,), np.repeat(peaks, 2), (0.0,)))
-    knot_t, knot_u = [0.0], [0.0]
+    values = np.concatenate(((start_u,), np.repeat(peaks, 2), (0.0,)))
+    knot_t, knot_u = [0.0], [start_u]
     for t, u in zip(times[1:], values[1:]):
         if t > knot_t[-1]:
             knot_t.append(t)
             knot_u.append(u)
-        else:
-            knot_u[-1] = u if len(knot_u) > 1 else 0.0
+        elif len(knot_u) > 1:
+            knot_u[-1] = u
     knot_u[-1] = 0.0
     return knot_t, knot_u
+
+
+def _start_u(request):
+    """Return the command the plan starts from [m/s^3]: ``request.start_u``, or 0."""
+    return 0.0 if request.start_u is None else float(request.start_u)
 
 
 def _solve_pulses(request, sign, guess, rate_per_s):
     """Return the pulse parameters [m/s^3] that stop on the target, or None."""
     start, limit, model = _relative_start(request), request.limit, request.model
-    jumps = sign * rate_per_s * np.array([1.0, -1.0, -1.0, 1.0, 1.0, -1.0, -1.0])
+    start_u = _start_u(request)
 
     def residual_and_jacobian(levels):
-        durations, derivative = _pulse_durations(levels, limit, rate_per_s)
-        end, jacobian = _end_state(model, start, durations, jumps, 1)
+        durations, derivative = _pulse_durations(levels, limit, rate_per_s, sign, start_u)
+        jumps = _slope_jumps(levels, sign, limit, rate_per_s, start_u)
+        end, jacobian = _end_state(model, start, durations, jumps, 1, start_u)
         return end, jacobian @ derivative
 
-    total = _pulse_durations(guess, limit, rate_per_s)[0].sum()
-    return _newton(residual_and_jacobian, guess, _residual_scale(start, total))
+    total = _pulse_durations(guess, limit, rate_per_s, sign, start_u)[0].sum()
+    return _newton(residual_and_jacobian, guess, _residual_scale(start, max(total, 1.0)))
 
 
-def _fastest_pulses(request, rate_per_s):
+def _profile(request, levels, sign, rate_per_s):
+    """Return the ``RateLimitedProfile`` of solved pulse levels."""
+    knot_t, knot_u = _knots(levels, sign, request.limit, rate_per_s, _start_u(request))
+    return RateLimitedProfile(knot_t, knot_u, request.start_depth_m,
+                              request.start_velocity_mps, request.start_acceleration_mps2,
+                              request.target_depth_m, rate_per_s, request.model)
+
+
+def _above_floor(request, profile):
+    """Return whether ``profile`` keeps to the request's depth floor."""
+    floor = request.depth_floor_m
+    return floor is None or profile.min_depth_m >= floor - DEPTH_TOLERANCE_M
+
+
+def _candidates(request, rate_per_s):
     """
-    Return the pulse levels [m/s^3] and first sign of the fastest stopping command found.
+    Yield ``(sign, levels)`` of stopping commands, the likeliest fastest first.
 
-    First from pulses of the bound's signs and areas (near the bound whenever it works).
-    When the bound's first pulse is too short to be ramped into (small moves from fast
-    starts), both signs are tried from uniform levels and the fastest solution is kept.
-    Raises ``NoAdmissibleProfile`` when none stops on the target.
+    First pulses of the bound's signs and areas (near the bound whenever it works); then
+    both signs from uniform levels, for starts whose bound pulse is too short to be
+    ramped into (small moves from fast starts, a start command against the first pulse).
     """
-    bound = time_optimal_bound(request)
-    sign = float(np.sign(bound.u_levels[0]))
-    guess = _pulse_guess(bound, request.limit, rate_per_s)
-    levels = _solve_pulses(request, sign, guess, rate_per_s)
-    if levels is not None:
-        return levels, sign
-    found = []
-    for attempt_sign in (sign, -sign):
-        for scale in _FALLBACK_LEVELS:
-            levels = _solve_pulses(request, attempt_sign, np.full(3, scale * request.limit),
-                                   rate_per_s)
-            if levels is not None:
-                duration = _pulse_durations(levels, request.limit, rate_per_s)[0].sum()
-                found.append((duration, attempt_sign, tuple(levels)))
-    if not found:
-        raise NoAdmissibleProfile('no rate-limited three-pulse command stops on the target')
-    _, sign, levels = min(found)
-    return np.array(levels), sign
+    try:
+        bound = time_optimal_bound(request)
+    except NoAdmissibleProfile:
+        bound = None
+    signs = (1.0, -1.0)
+    if bound is not None:
+        sign = float(np.sign(bound.u_levels[0]))
+        signs = (sign, -sign)
+        yield sign, _pulse_guess(bound, request.limit, rate_per_s)
+    for sign in signs:
+        for levels in _FALLBACK_LEVELS:
+            yield sign, np.array(levels) * request.limit
 
 
 def plan_min_time(request, rate_limit_per_s=DEFAULT_RATE_LIMIT_PER_S):
     """
     Plan a smooth near-time-optimal maneuver for a ``ManeuverRequest``: a ``RateLimitedProfile``.
 
-    Three pulses of the bound's signs, with ramps at ``rate_limit_per_s`` [m/s^3 per s] and
-    holds at ``+-request.limit``; their levels are solved by Newton's method on the exact
-    end state, starting from pulses of the bound's areas. Raises ``NoAdmissibleProfile``
-    when no such command stops on the target, when the reference would rise above
-    ``request.depth_floor_m``, or for a start command other than 0 (``u`` starts at 0).
+    Three pulses of alternating signs, with ramps at ``rate_limit_per_s`` [m/s^3 per s]
+    and holds at ``+-request.limit``, starting from ``request.start_u`` (0 if ``None``):
+    their levels are solved by Newton's method on the exact end state, first from pulses
+    of the bound's areas. When that solution is not admissible (it rises above
+    ``request.depth_floor_m``) or does not exist, every other start is solved too and the
+    fastest admissible solution wins. Raises ``NoAdmissibleProfile`` when none exists.
     """
-    if request.start_u not in (None, 0.0):
-        raise NoAdmissibleProfile(f'min-time plans start from u = 0, not {request.start_u!r}')
     if not (np.isfinite(rate_limit_per_s) and rate_limit_per_s > 0.0):
         raise ValueError(f'rate limit must be finite and > 0, got {rate_limit_per_s!r}')
-    levels, sign = _fastest_pulses(request, rate_limit_per_s)
-    knot_t, knot_u = _knots(levels, sign, request.limit, rate_limit_per_s)
-    profile = RateLimitedProfile(knot_t, knot_u, request.start_depth_m,
-                                 request.start_velocity_mps, request.start_acceleration_mps2,
-                                 request.target_depth_m, rate_limit_per_s, request.model)
-    floor = request.depth_floor_m
-    if floor is not None and profile.min_depth_m < floor - DEPTH_TOLERANCE_M:
-        raise NoAdmissibleProfile(f'the min-time reference rises to {profile.min_depth_m:.3f} m,'
-                                  f' above the depth floor {floor:g} m')
-    return profile
+    start_u = _start_u(request)
+    if np.all(np.abs(_relative_start(request)) <= 1e-3 * np.array(END_TOLERANCE)) and (
+            start_u == 0.0):
+        raise NoAdmissibleProfile('already at rest on the target: no maneuver to plan')
+    best, risen = None, None
+    for index, (sign, guess) in enumerate(_candidates(request, rate_limit_per_s)):
+        if index == 1 and best is not None:
+            break
+        levels = _solve_pulses(request, sign, guess, rate_limit_per_s)
+        if levels is None:
+            continue
+        profile = _profile(request, levels, sign, rate_limit_per_s)
+        if not _above_floor(request, profile):
+            risen = profile if risen is None else risen
+        elif best is None or profile.duration_s < best.duration_s:
+            best = profile
+    if best is not None:
+        return best
+    if risen is not None:
+        raise NoAdmissibleProfile(f'the min-time reference rises to {risen.min_depth_m:.3f} m,'
+                                  f' above the depth floor {request.depth_floor_m:g} m')
+    raise NoAdmissibleProfile('no rate-limited three-pulse command stops on the target')
