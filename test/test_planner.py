@@ -7,7 +7,7 @@ from subdive_ros.core.exponential_profile import ExponentialProfile
 from subdive_ros.core.fitted_laws import load_laws
 from subdive_ros.core.model import DepthModel
 from subdive_ros.core.plan import held_command, Plan, plan_from_fields
-from subdive_ros.core.planner import plan_maneuver, replan
+from subdive_ros.core.planner import plan_maneuver, plan_to_rest, plan_to_surface, replan
 from subdive_ros.core.search import ManeuverRequest, NoAdmissibleProfile
 
 LAWS = load_laws()
@@ -106,3 +106,58 @@ def test_a_replan_after_the_maneuver_starts_from_rest_at_its_target():
     result = replan(ACTIVE, ACTIVE.t_f_s + 30.0, 200.0)
     assert_allclose(result.plan.trajectory.states(0.0), [0.0, 0.0, 0.0], atol=1e-9)
     assert 'ended' in result.plan.note
+
+
+MIN_TIME_ACTIVE = plan_maneuver(ManeuverRequest(300.0), 'min-time').trajectory
+
+
+@settings(max_examples=25, deadline=None)
+@given(fraction=st.floats(0.0, 0.98), target=st.floats(0.0, 800.0),
+       exponential=st.booleans())
+def test_a_min_time_replan_is_continuous_at_once_and_ends_at_rest(fraction, target,
+                                                                  exponential):
+    active = ACTIVE if exponential else MIN_TIME_ACTIVE
+    switch_requested = fraction * active.duration_s
+    try:
+        result = replan(active, switch_requested, target, method='min-time')
+    except NoAdmissibleProfile:
+        return  # near the surface and rising fast: said so
+    new = result.plan.trajectory
+    assert result.plan.method == 'min-time' and new.family == 'min-time'
+    if result.switch_after_start_s == switch_requested:
+        assert result.command_jump == 0.0
+        assert float(new.u(0.0)) == float(active.u(switch_requested))
+    assert new.max_abs_u <= MODEL.u_max and new.min_depth_m >= -1e-9  # round-off
+    assert_allclose(new.states(new.duration_s), [target, 0.0, 0.0], atol=1e-8)
+    assert_allclose(new.states(0.0), active.states(result.switch_after_start_s), rtol=1e-9,
+                    atol=1e-10)
+
+
+def test_where_the_8_term_family_has_no_continuous_replan_min_time_has_one():
+    hard = 0.375 * ACTIVE.t_f_s
+    result = replan(ACTIVE, hard, 150.0, max_delay_s=0.0, method='min-time')
+    assert result.command_jump == 0.0 and result.switch_after_start_s == hard
+    assert 'continuous' in result.plan.note
+
+
+@pytest.mark.parametrize('method', ['search', 'min-time'])
+def test_hold_and_surface_plans_start_from_the_reference_with_the_command_in_force(method):
+    active = MIN_TIME_ACTIVE if method == 'min-time' else ACTIVE
+    since = 0.4 * active.duration_s
+    hold = plan_to_rest(active, since, method=method)
+    surface = plan_to_surface(active, since, method=method)
+    for result in (hold, surface):
+        new = result.plan.trajectory
+        assert result.plan.method == method and result.command_jump < 1e-15
+        assert_allclose(new.states(0.0), active.states(result.switch_after_start_s),
+                        rtol=1e-9, atol=1e-10)
+        assert_allclose(new.states(new.duration_s)[1:], [0.0, 0.0], atol=1e-8)
+        assert new.max_abs_u <= MODEL.u_max
+    assert surface.plan.trajectory.target_depth_m == 0.0
+    stop = hold.plan.trajectory.target_depth_m
+    assert 0.0 < stop < float(active.states(since)[0])  # rising: it stops shallower
+    if method == 'min-time':
+        assert hold.switch_after_start_s == since
+        for offset in (-1.0, 1.0):
+            nearby = replan(active, since, stop + offset, method='min-time')
+            assert nearby.plan.trajectory.duration_s > hold.plan.trajectory.duration_s

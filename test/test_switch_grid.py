@@ -37,7 +37,7 @@ def test_every_case_plans_from_its_state_and_command_and_lands_by_integration(ro
         u = profile.u(times)
         assert np.max(np.abs(u)) <= MODEL.u_max
         assert np.max(np.abs(np.diff(u) / np.diff(times))) <= RATE * (1 + 1e-6)
-        assert profile.min_depth_m >= 0.0
+        assert profile.min_depth_m >= -1e-9  # round-off at a surface target
         state = [request.start_depth_m, request.start_velocity_mps,
                  request.start_acceleration_mps2]
         for t0, t1 in zip(profile.knot_times_s[:-1], profile.knot_times_s[1:]):

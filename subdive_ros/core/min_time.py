@@ -16,7 +16,7 @@ Units: times s, depths m (positive down), velocity m/s, acceleration m/s^2, ``u`
 rate of change of ``u`` m/s^4 (named ``..._per_s``: limit on ``du/dt`` per second).
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 import math
 
@@ -648,3 +648,59 @@ def plan_min_time(request, rate_limit_per_s=DEFAULT_RATE_LIMIT_PER_S):
         raise NoAdmissibleProfile(f'the min-time reference rises to {risen.min_depth_m:.3f} m,'
                                   f' above the depth floor {request.depth_floor_m:g} m')
     raise NoAdmissibleProfile('no rate-limited three-pulse command stops on the target')
+
+
+
+def _solve_stop(request, sign, guess, rate_per_s):
+    """Return two pulse levels [m/s^3] that bring velocity and acceleration to 0, or None."""
+    start, limit, model = _relative_start(request), request.limit, request.model
+    start_u = _start_u(request)
+
+    def residual_and_jacobian(two_levels):
+        levels = np.append(two_levels, 0.0)
+        durations, derivative = _pulse_durations(levels, limit, rate_per_s, sign, start_u)
+        jumps = _slope_jumps(levels, sign, limit, rate_per_s, start_u)
+        end, jacobian = _end_state(model, start, durations, jumps, 1, start_u)
+        return end[1:], (jacobian @ derivative)[1:, :2]
+
+    total = _pulse_durations(np.append(guess, 0.0), limit, rate_per_s, sign, start_u)[0].sum()
+    return _newton(residual_and_jacobian, guess, _residual_scale(start, max(total, 1.0))[1:])
+
+
+def plan_stop(request, rate_limit_per_s=DEFAULT_RATE_LIMIT_PER_S):
+    """
+    Plan the fastest smooth stop from ``request``'s start: a ``RateLimitedProfile``.
+
+    The end depth is free (``request.target_depth_m`` is ignored): two pulses from
+    ``request.start_u`` with ramps at ``rate_limit_per_s`` bring velocity and acceleration
+    to zero; the profile's target is where that leaves the vehicle. Both first signs are
+    tried from several levels; the fastest one that keeps to the depth floor wins.
+    Raises ``NoAdmissibleProfile`` when none does (or the start is at rest with u = 0).
+    """
+    if not (np.isfinite(rate_limit_per_s) and rate_limit_per_s > 0.0):
+        raise ValueError(f'rate limit must be finite and > 0, got {rate_limit_per_s!r}')
+    start = _relative_start(request)
+    if np.all(np.abs(start[1:]) <= 1e-3 * np.array(END_TOLERANCE[1:])) and (
+            _start_u(request) == 0.0):
+        raise NoAdmissibleProfile('already at rest: no stop to plan')
+    best = None
+    for sign in (1.0, -1.0):
+        for levels in _FALLBACK_LEVELS[:4]:
+            two = _solve_stop(request, sign, np.array(levels[:2]) * request.limit,
+                              rate_limit_per_s)
+            if two is None:
+                continue
+            levels = np.append(two, 0.0)
+            durations, _ = _pulse_durations(levels, request.limit, rate_limit_per_s, sign,
+                                            _start_u(request))
+            jumps = _slope_jumps(levels, sign, request.limit, rate_limit_per_s,
+                                 _start_u(request))
+            end, _ = _end_state(request.model, start, durations, jumps, 1, _start_u(request))
+            stop = replace(request, target_depth_m=request.target_depth_m + float(end[0]))
+            profile = _profile(stop, levels, sign, rate_limit_per_s)
+            if _above_floor(stop, profile) and (best is None
+                                                or profile.duration_s < best.duration_s):
+                best = profile
+    if best is None:
+        raise NoAdmissibleProfile('no smooth stop from here keeps to the depth floor')
+    return best

@@ -7,13 +7,13 @@ target, a depth inside the fitted range) and falls back to the direct search els
 near-time-optimal planner. Every returned plan has passed the exact ``|u|`` check.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import time
 
 import numpy as np
 
 from .fitted_laws import plan_with_laws
-from .min_time import DEFAULT_RATE_LIMIT_PER_S, plan_min_time
+from .min_time import DEFAULT_RATE_LIMIT_PER_S, plan_min_time, plan_stop
 from .plan import METHODS, Plan
 from .search import ManeuverRequest, NoAdmissibleProfile, search_exponential
 
@@ -85,23 +85,61 @@ class Replan:
     command_jump: float
 
 
-def replan(active, since_start_s, target_depth_m, u_limit=None,
-           max_delay_s=REPLAN_MAX_DELAY_S, delay_step_s=REPLAN_DELAY_STEP_S):
+def _plan_from(request, method, rate_limit_per_s):
+    """Return the trajectory for a replan: min-time, or the exponential search otherwise."""
+    if method == 'min-time':
+        return plan_min_time(request, rate_limit_per_s)
+    return search_exponential(request).profile
+
+
+STOP_STRETCHES = (1.0, 1.25, 1.5, 2.0, 3.0)
+"""How much farther than the fastest smooth stop an exponential stop may end, tried in turn."""
+
+
+def _stop(request, family, rate_limit_per_s):
+    """
+    Return the fastest stop from ``request``'s start that ``family`` can fly (free end depth).
+
+    min-time: ``plan_stop``. The exponential family is slower than that stop and cannot end
+    where it does; it is sent to depths farther along the same way until one is admissible.
+    """
+    stop = plan_stop(request, rate_limit_per_s)
+    if family == 'min-time':
+        return stop
+    reach = stop.target_depth_m - request.start_depth_m
+    for stretch in STOP_STRETCHES:
+        target = request.start_depth_m + stretch * reach
+        try:
+            return search_exponential(replace(request, target_depth_m=target)).profile
+        except NoAdmissibleProfile:
+            continue
+    raise NoAdmissibleProfile('no exponential profile stops near the fastest stop')
+
+
+def replan(active, since_start_s, target_depth_m, u_limit=None, method='search',
+           max_delay_s=REPLAN_MAX_DELAY_S, delay_step_s=REPLAN_DELAY_STEP_S,
+           rate_limit_per_s=DEFAULT_RATE_LIMIT_PER_S):
     """
     Plan from the reference of ``active`` (a trajectory) at ``since_start_s`` to a new target.
 
     The new plan starts from the reference state there and prescribes ``u_ref(0)`` equal
-    to the old command (the 8-term profile), so the command has no step. From some states
-    (``u_ref`` near the limit) that family has no admissible member; the switch is then
-    tried later along the old plan, every ``delay_step_s`` up to ``max_delay_s``. If none
-    works, the same switches are tried without the continuity condition: the command
-    then steps, but stays within the limit, and ``command_jump`` says by how much. A
-    switch after the old plan's end starts from rest at its target. Raises
-    ``NoAdmissibleProfile`` when no switch works at all (the old plan should go on).
-    Always the exponential family (``search``): min-time plans start from ``u = 0``.
+    to the old command, so the command has no step: with ``method`` ``'min-time'`` the
+    rate-limited family ramps from it; otherwise (``'search'``, and ``'fitted'``, whose laws
+    only plan from rest) the 8-term exponential profile. From some states that family
+    has no admissible member; the switch is then tried later along the old plan, every
+    ``delay_step_s`` up to ``max_delay_s``. If none works, the same switches are tried
+    without the continuity condition: the command then steps, but stays within the limit,
+    and ``command_jump`` says by how much. A switch after the old plan's end starts from
+    rest at its target. ``target_depth_m`` ``None`` asks for the fastest stop instead (the
+    end depth is free: ``min_time.plan_stop``'s, or the nearest the exponential family
+    reaches beyond it, see ``_stop``).
+    Raises ``NoAdmissibleProfile`` when no switch works at all (the old plan should go on).
     """
+    if method not in METHODS:
+        raise ValueError(f'unknown method {method!r}; choose one of {", ".join(METHODS)}')
     model = active.model
     limit = model.u_max if u_limit is None else u_limit
+    family = 'min-time' if method == 'min-time' else 'search'
     started = time.perf_counter()
     switches = [s for s in since_start_s + np.arange(0.0, max_delay_s + delay_step_s / 2,
                                                      delay_step_s)
@@ -111,10 +149,14 @@ def replan(active, since_start_s, target_depth_m, u_limit=None,
             depth, velocity, acceleration = active.states(switch)
             old_u = float(active.u(switch))
             start_u = float(np.clip(old_u, -limit, limit)) if continuous else None
-            request = ManeuverRequest(float(depth), target_depth_m, float(velocity),
-                                      float(acceleration), start_u, model, limit)
+            request = ManeuverRequest(float(depth), 0.0, float(velocity), float(acceleration),
+                                      start_u, model, limit)
             try:
-                trajectory = search_exponential(request).profile
+                if target_depth_m is None:
+                    trajectory = _stop(request, family, rate_limit_per_s)
+                else:
+                    trajectory = _plan_from(replace(request, target_depth_m=target_depth_m),
+                                            family, rate_limit_per_s)
             except NoAdmissibleProfile:
                 continue
             jump = abs(float(trajectory.u(0.0)) - old_u)
@@ -125,12 +167,38 @@ def replan(active, since_start_s, target_depth_m, u_limit=None,
             else:
                 note = (f'no continuous replan from here: the command steps by {jump:.3g}, '
                         f'switch delayed {switch - since_start_s:g} s')
-            return Replan(_timed_plan(trajectory, limit, note, started), float(switch), jump)
-    raise NoAdmissibleProfile(f'no admissible maneuver to {target_depth_m:g} m from the '
+            return Replan(_timed_plan(trajectory, family, limit, note, started), float(switch),
+                          jump)
+    where = 'a stop' if target_depth_m is None else f'{target_depth_m:g} m'
+    raise NoAdmissibleProfile(f'no admissible maneuver to {where} from the '
                               'reference state within the delays tried; the plan in force '
                               'continues')
 
 
-def _timed_plan(trajectory, limit, note, started):
+def plan_to_rest(active, since_start_s, u_limit=None, method='search',
+                 rate_limit_per_s=DEFAULT_RATE_LIMIT_PER_S):
+    """
+    Bring the vehicle to rest as fast as the limit allows, from the reference of ``active``.
+
+    For a hold: ``replan`` with a free end depth, the command continuous. Returns a
+    ``Replan``; raises ``NoAdmissibleProfile`` when no admissible stop exists.
+    """
+    return replan(active, since_start_s, None, u_limit, method,
+                  rate_limit_per_s=rate_limit_per_s)
+
+
+def plan_to_surface(active, since_start_s, u_limit=None, method='search',
+                    rate_limit_per_s=DEFAULT_RATE_LIMIT_PER_S):
+    """
+    Plan the fastest admissible maneuver to the surface from the reference of ``active``.
+
+    ``replan`` to 0 m with ``method``. Returns a ``Replan``; raises ``NoAdmissibleProfile``
+    when none exists.
+    """
+    return replan(active, since_start_s, 0.0, u_limit, method,
+                  rate_limit_per_s=rate_limit_per_s)
+
+
+def _timed_plan(trajectory, method, limit, note, started):
     elapsed_ms = (time.perf_counter() - started) * 1e3
-    return Plan(trajectory, 'search', limit, f'{note}; planned in {elapsed_ms:.2f} ms')
+    return Plan(trajectory, method, limit, f'{note}; planned in {elapsed_ms:.2f} ms')

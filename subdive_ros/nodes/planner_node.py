@@ -9,7 +9,8 @@ The planner node: ``initial_depth`` / ``target_depth`` requests in, a latched ``
 - ``target_depth`` (m, 0 = the surface): with no maneuver in force, a plan from the last
   ``state`` received (read when planning and reporting, not at each of its messages;
   refused if there is none, or it is older than ``max_state_age_s``);
-  during a maneuver, a replan (``planner.replan``, always the exponential family) from
+  during a maneuver, a replan (``planner.replan`` with ``method``: min-time ramps from the
+  command in force, the other methods use the 8-term exponential family) from
   the reference of the plan in force at the switch, ``now + start_delay_s`` (never before
   that plan's start), stamped with its own start so that ``u_ref`` stays continuous.
 - Every plan keeps ``|u| <= (1 - margin) u_max``; the rest is left to feedback.
@@ -178,7 +179,8 @@ class PlannerNode(LeanNode):
             return now_ns + delay_ns, plan, 0.0
         if active is not None:
             since_start_s = max(0.0, (now_ns + delay_ns - active['start_ns']) * 1e-9)
-            switch = replan(active['plan'].trajectory, since_start_s, request.depth_m, limit)
+            switch = replan(active['plan'].trajectory, since_start_s, request.depth_m, limit,
+                            self._method)
             return (active['start_ns'] + round(switch.switch_after_start_s * 1e9), switch.plan,
                     switch.command_jump)
         self._read_state()
