@@ -143,7 +143,7 @@ def test_where_the_8_term_family_has_no_continuous_replan_min_time_has_one():
 @pytest.mark.parametrize('method', ['search', 'min-time'])
 def test_hold_and_surface_plans_start_from_the_reference_with_the_command_in_force(method):
     active = MIN_TIME_ACTIVE if method == 'min-time' else ACTIVE
-    since = 0.4 * active.duration_s
+    since = 0.2 * active.duration_s  # still speeding up (later, the plan is the fastest stop)
     hold = plan_to_rest(active, since, method=method)
     surface = plan_to_surface(active, since, method=method)
     for result in (hold, surface):
