@@ -154,3 +154,81 @@ def test_plan_plot_draws_the_reference(tmp_path):
     report = run_json('plan', '--depth', '100', '--method', 'min-time', '--plot', str(path))
     assert report['plot'] == str(path)
     assert path.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n' and path.stat().st_size > 20000
+
+
+SWITCH_STATE = ('--depth', '233.932', '--target-depth', '150', '--start-velocity', '-0.5598',
+                '--start-acceleration', '-2.1177e-03')
+
+
+def test_plan_min_time_from_a_switch_state_with_its_command_and_rebuild_from_fields():
+    import math
+    from subdive_ros.core.min_time import time_optimal_bound
+    from subdive_ros.core.model import DepthModel
+    from subdive_ros.core.plan import plan_from_fields
+    from subdive_ros.core.search import ManeuverRequest
+    report = run_json('plan', *SWITCH_STATE, '--start-u', '-2.5E-05', '--method', 'min-time')
+    fields = report['fields']
+    assert fields['knot_u_0'] == -2.5e-5 and fields['start_acceleration'] == -2.1177e-3
+    rebuilt = plan_from_fields({k: math.nan if v is None else v for k, v in fields.items()},
+                               DepthModel())
+    assert rebuilt.method == 'min-time'
+    assert rebuilt.to_fields() == fields
+    assert rebuilt.trajectory.duration_s == report['t_f']
+    bound = time_optimal_bound(ManeuverRequest(233.932, 150.0, -0.5598, -2.1177e-3))
+    assert report['t_f'] <= 1.10 * bound.total_time_s  # u0 = -u_max against a + first pulse
+
+
+def test_plan_fields_of_the_exponential_family_rebuild_too():
+    import math
+    from subdive_ros.core.model import DepthModel
+    from subdive_ros.core.plan import plan_from_fields
+    for extra in ((), ('--start-u', '1.54e-8')):
+        report = run_json('plan', *SWITCH_STATE, *extra, '--method', 'search')
+        fields = report['fields']
+        rebuilt = plan_from_fields({k: math.nan if v is None else v for k, v in fields.items()},
+                                   DepthModel())
+        again = {k: None if math.isnan(v) else v for k, v in rebuilt.to_fields().items()}
+        assert again == fields
+        assert rebuilt.trajectory.duration_s == report['t_f']
+
+
+@pytest.mark.parametrize('start_u', ['2.6e-5', '-2.6e-05', '-3E-5'])
+def test_a_start_command_beyond_the_limit_gets_one_line_and_exit_code_2(start_u):
+    completed = run('plan', '--depth', '100', '--start-u', start_u, '--method', 'min-time')
+    assert completed.returncode == 2, completed.stderr
+    assert completed.stderr.strip().splitlines() == [
+        f'subdive plan: error: start u {float(start_u)!r} is beyond the limit 2.5e-05']
+
+
+def test_a_min_time_start_with_no_admissible_maneuver_gets_one_line_and_exit_code_1():
+    completed = run('plan', '--depth', '2', '--start-velocity', '-1e+0', '--start-u',
+                    '-2.5e-5', '--method', 'min-time')
+    assert completed.returncode == 1
+    assert len(completed.stderr.strip().splitlines()) == 1
+    assert 'no admissible maneuver' in completed.stderr
+
+
+@pytest.mark.parametrize('arguments, value', [
+    (('plan', '--depth', '100', '--start-acceleration', '-2.1e-03'), -2.1e-3),
+    (('search', '--depth', '100', '--start-velocity', '-1.5E-2'), -1.5e-2),
+    (('simulate', '--depth', '100', '--start-acceleration', '-2e-4'), -2e-4),
+    (('bound', '--depth', '100', '--start-u', '-1.0e-05'), -1e-5),
+])
+def test_negative_numbers_in_scientific_notation_are_values(arguments, value):
+    from subdive_ros.cli.commands import build_parser
+    args = build_parser().parse_args(list(arguments))
+    assert value in (args.start_acceleration, args.start_velocity, args.start_u)
+
+
+@pytest.mark.parametrize('arguments, reason', [
+    (('fit', '--depths', '-1e2'), 'depth -100 m is not in'),
+    (('montecarlo', '--min-depth', '-1.0e+2'), 'depth -100 m is not in'),
+    (('replan', '--new-target', '-5e1'), 'target depth -50 m is not in'),
+    (('compare', '--rate-limit', '-2.5e-6'), '-2.5e-06 is not > 0'),
+    (('mission', '--depth', '-1e2'), 'depth -100 m is not in'),
+])
+def test_every_subcommand_reads_a_negative_number_as_a_value_and_says_what_is_wrong(
+        arguments, reason):
+    completed = run(*arguments)
+    assert completed.returncode == 2
+    assert reason in completed.stderr and 'expected one argument' not in completed.stderr

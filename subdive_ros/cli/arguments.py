@@ -7,12 +7,26 @@ line on stderr and exit code 2, never a traceback.
 
 import argparse
 import math
+import re
 
 from ..core.model import DEEPEST_OCEAN_M
 
 
+NEGATIVE_NUMBER = re.compile(r'^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$')
+"""What a negative number looks like, scientific notation included (``-2.1e-03``)."""
+
+
 class OneLineParser(argparse.ArgumentParser):
-    """An argument parser whose errors are one line and exit code 2."""
+    """
+    An argument parser whose errors are one line and exit code 2.
+
+    It also takes ``-2.1e-03`` as a value: argparse's own ``_negative_number_matcher``
+    knows only ``-2`` and ``-2.1``, and treats anything else after a dash as an option.
+    """
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = NEGATIVE_NUMBER
 
     def error(self, message):
         """Print ``prog: error: message`` alone and exit with status 2."""

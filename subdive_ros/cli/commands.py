@@ -29,6 +29,10 @@ def _add_request_arguments(parser):
                         help='start velocity [m/s, positive down] (default 0)')
     parser.add_argument('--start-acceleration', type=finite_arg, default=0.0,
                         help='start acceleration [m/s^2] (default 0)')
+    parser.add_argument('--start-u', type=finite_arg, default=None,
+                        help='command in force at the start [m/s^3], |U| <= the limit: the '
+                             'plan starts from it (min-time ramps from it; the search adds '
+                             'the 8th term); default: not prescribed (min-time from 0)')
     parser.add_argument('--margin', type=fraction_arg, default=0.0,
                         help='share of u_max left unused by the plan, for feedback (0..1)')
     parser.add_argument('--json', action='store_true', help='print one JSON object')
@@ -37,7 +41,7 @@ def _add_request_arguments(parser):
 def _request(args):
     model = DepthModel()
     return ManeuverRequest(args.depth, args.target_depth, args.start_velocity,
-                           args.start_acceleration, model=model,
+                           args.start_acceleration, args.start_u, model=model,
                            u_limit=model.u_max * (1.0 - args.margin))
 
 
@@ -50,6 +54,8 @@ def _plan_report(plan):
               'min_depth': trajectory.min_depth_m}
     if trajectory.family == 'exponential' and trajectory.k_per_s != 0.0:
         report['coefficients'] = [float(c) for c in trajectory.paper_coefficients()]
+    report['fields'] = {name: value if math.isfinite(value) else None
+                        for name, value in plan.to_fields().items()}
     return report
 
 
@@ -82,7 +88,13 @@ def _plan_lines(report):
 
 
 def cmd_plan(args):
-    """Plan one maneuver with the chosen method."""
+    """
+    Plan one maneuver with the chosen method.
+
+    The JSON report's ``fields`` are the plan message's named numbers, as the planner node
+    publishes them (``Plan.to_fields``), NaN written as ``null``: ``plan_from_fields``
+    rebuilds and checks the plan from them.
+    """
     from ..core.fitted_laws import load_laws
     from ..core.planner import plan_maneuver
     laws = load_laws(args.laws) if args.method == 'fitted' else None

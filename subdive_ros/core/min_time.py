@@ -650,7 +650,6 @@ def plan_min_time(request, rate_limit_per_s=DEFAULT_RATE_LIMIT_PER_S):
     raise NoAdmissibleProfile('no rate-limited three-pulse command stops on the target')
 
 
-
 def _solve_stop(request, sign, guess, rate_per_s):
     """Return two pulse levels [m/s^3] that bring velocity and acceleration to 0, or None."""
     start, limit, model = _relative_start(request), request.limit, request.model
