@@ -266,19 +266,37 @@ def _robustness(args):
 
 def cmd_replan(args):
     """Fly a maneuver, switch to a new target in flight, and show the spliced command."""
-    from ..studies.replan_demo import plot_replan, replan_demo
-    demo = replan_demo(args.depth, args.target_depth, args.new_target, args.switch_fraction,
-                       first_share=1.0 - args.margin)
-    report = {'switch_time': demo.switch_time_s, 'command_jump': demo.command_jump_mps3,
-              'first_t_f': demo.first.duration_s, 'second_t_f': demo.second.duration_s,
+    from ..studies.replan_demo import plot_replan, replan_demo, replan_sweep
+    other = 'search' if args.method == 'min-time' else 'min-time'
+    demos = {method: replan_demo(args.depth, args.target_depth, args.new_target,
+                                 args.switch_fraction, first_share=1.0 - args.margin,
+                                 method=method) for method in (args.method, other)}
+    demo = demos[args.method]
+    report = {'method': args.method, 'switch_time': demo.switch_time_s,
+              'command_jump': demo.command_jump_mps3, 'first_t_f': demo.first.duration_s,
+              'second_t_f': demo.second.duration_s, f'{other}_second_t_f':
+              demos[other].second.duration_s,
               'max_abs_u': float(max(demo.first.max_abs_u, demo.second.max_abs_u))}
     lines = [f'first plan   {args.depth:g} m -> {args.target_depth:g} m, '
              f't_f {demo.first.duration_s:.1f} s',
              f'switch at    {demo.switch_time_s:.1f} s to {args.new_target:g} m, '
-             f't_f {demo.second.duration_s:.1f} s',
+             f't_f {demo.second.duration_s:.1f} s ({args.method}; {other}: '
+             f'{demos[other].second.duration_s:.1f} s)',
              f'u_ref step   {demo.command_jump_mps3:.3g} m/s^3 at the switch',
              f'max |u|      {report["max_abs_u"]:.6g} m/s^3']
-    return _report(args, report, lines, lambda path: plot_replan(demo, path))
+    sweep = None
+    if args.plot or args.sweep:
+        sweep = replan_sweep(args.depth, args.target_depth, args.new_target,
+                             first_share=1.0 - args.margin)
+        report['sweep'] = sweep
+        lines.append('switch s   bound s   8-term s (ratio)      min-time s (ratio)')
+        lines += [f'{r["switch_s"]:8.1f}  {r["bound_s"]:8.1f}  ' + '  '.join(
+            '       -  (   -  )' if r[f'{m}_s'] is None else
+            f'{r[f"{m}_s"]:8.1f}  ({r[f"{m}_ratio"]:6.3f})' for m in ('search', 'min_time'))
+            for r in sweep]
+    return _report(args, report, lines, lambda path: plot_replan(
+        demo, path, title=f'{args.depth:g} m -> {args.new_target:g} m in flight: replan '
+                          f'{args.method} (and {other})', sweep=sweep, compare=demos[other]))
 
 
 def cmd_bound(args):
@@ -398,7 +416,13 @@ def build_parser():
                         help='when the new target arrives, as a share of the first t_f')
     replan.add_argument('--margin', type=fraction_arg, default=0.2,
                         help='share of u_max the first plan leaves unused')
-    replan.add_argument('--plot', metavar='FILE.png', help='depth, velocity, acceleration, u')
+    replan.add_argument('--method', choices=('search', 'min-time'), default='min-time',
+                        help='family of the replan (the other is drawn beside it): the 8-term '
+                             'exponential (search) or min-time (default)')
+    replan.add_argument('--sweep', action='store_true',
+                        help='also replan at 24 switch times and print t_f / bound for both')
+    replan.add_argument('--plot', metavar='FILE.png', help='depth, velocity, acceleration, u, '
+                                                           'and t_f / bound over switch times')
     replan.add_argument('--json', action='store_true', help='print one JSON object')
     replan.set_defaults(handler=cmd_replan)
 
