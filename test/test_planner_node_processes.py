@@ -1,0 +1,67 @@
+"""
+The planner node as a process in the pipeline, with ``method: min-time``: replans in flight.
+
+The plant, controller and planner run as separate processes
+(``subdive_ros.mission.start_nodes``), unpaced (real-time factor 0: the plant steps in
+lockstep with the controller, waiting up to ``command_wait_s`` = 10 s wall for each
+answer, so that a controller descheduled on a loaded machine does not make the plant
+free-run and coast: seen with the default 0.5 s, 12 m off); the test is an outsider: its own node publishes ``initial_depth`` and, mid-maneuver, ``target_depth``,
+and checks what comes over DDS. No fixed sleeps, no retries; DDS on loopback, in a
+domain of the test's own.
+"""
+
+from mission_helpers import Pipeline
+import numpy as np
+import pytest
+from std_msgs.msg import Float64
+from subdive_ros.core.model import DepthModel
+from subdive_ros.core.plan import plan_from_fields
+from subdive_ros.nodes import interfaces as ifc
+
+pytestmark = pytest.mark.ros
+START_M = 30.0
+NEW_TARGET_M = 45.0
+"""Deeper than the start: the replan turns a rising vehicle around."""
+INTO_MANEUVER_S = 60.0
+START_DELAY_S = 30.0
+"""Simulated time from the request to the switch: unpaced, planning takes several seconds
+of it, and a replan that arrives after its own start is flown late (centimetres off)."""
+
+
+def test_a_mid_maneuver_target_depth_gives_a_continuous_min_time_replan_flown_to_rest(
+        tmp_path):
+    overrides = {'plant': {'initial_depth_m': START_M, 'real_time_factor': 0.0,
+                           'command_wait_s': 10.0},
+                 'planner': {'method': 'min-time', 'start_delay_s': START_DELAY_S}}
+    with Pipeline(tmp_path, 'planner_process_min_time_replan', overrides) as run:
+        run.wait_ready()
+        first_fields, first_start_ns = run.fly(START_M)
+        first = plan_from_fields(first_fields, DepthModel())
+        assert first.method == 'min-time'
+        run.wait_sim('the maneuver under way',
+                     first_start_ns + round(INTO_MANEUVER_S * 1e9))
+        target = run.probe.publisher(Float64, ifc.TARGET_DEPTH_TOPIC, ifc.COMMAND_QOS)
+        run.wait('the planner subscribed to target_depth',
+                 lambda: run.probe.matched(ifc.TARGET_DEPTH_TOPIC) >= 1)
+        target.publish(Float64(data=NEW_TARGET_M))
+        run.wait('the replan', lambda: len(run.probe.plans) >= 2)
+        _, fields, start_ns = run.probe.plans[-1]
+        second = plan_from_fields(fields, DepthModel())
+        switch_s = (start_ns - first_start_ns) * 1e-9
+        assert INTO_MANEUVER_S + START_DELAY_S <= switch_s < first.trajectory.duration_s
+        assert second.method == 'min-time' and second.trajectory.family == 'min-time'
+        assert second.trajectory.u(0.0) == pytest.approx(float(first.trajectory.u(switch_s)),
+                                                         rel=0.0, abs=1e-15)
+        np.testing.assert_allclose(second.trajectory.states(0.0),
+                                   first.trajectory.states(switch_s), rtol=1e-9, atol=1e-9)
+        end_ns = start_ns + round(second.trajectory.duration_s * 1e9)
+        run.wait_sim('the end of the replanned maneuver', end_ns + 2_000_000_000,
+                     timeout=600.0)
+        with run.probe.condition:
+            u_refs = np.array([u for _, u in run.probe.u_refs])
+            final_depth_m = run.probe.states[-1][3]
+            diagnostics = run.probe.status('planner', lambda v: v.get('plan_method')
+                                           == 'min-time' and 'continuous' in v['plan_note'])
+    assert abs(final_depth_m - NEW_TARGET_M) < 1e-3
+    assert np.all(np.abs(u_refs) <= DepthModel().u_max)
+    assert diagnostics is not None and float(diagnostics[5]['plan_command_jump']) == 0.0
