@@ -169,12 +169,14 @@ def test_target_depth_during_a_maneuver_replans_with_a_continuous_command(method
         rig.set_clock(200.0)  # 99.5 s into the maneuver
         rig.request(ifc.TARGET_DEPTH_TOPIC, 200.0)
         fields, start_ns, new = rig.plan(2)
-        assert start_ns >= 200.5e9 and new.method == 'search'  # replans: exponential family
+        replan_method = 'min-time' if method == 'min-time' else 'search'  # fitted: search
+        assert start_ns >= 200.5e9 and new.method == replan_method
         switch_s = (start_ns - old_start_ns) * 1e-9
         np.testing.assert_allclose(new.trajectory.states(0.0), old.trajectory.states(switch_s),
                                    rtol=1e-12, atol=1e-12)
         assert abs(float(new.trajectory.u(0.0)) - float(old.trajectory.u(switch_s))) <= 1e-12
-        assert fields['start_u'] == pytest.approx(float(old.trajectory.u(switch_s)), abs=1e-15)
+        start_u = fields['knot_u_0' if method == 'min-time' else 'start_u']
+        assert start_u == pytest.approx(float(old.trajectory.u(switch_s)), abs=1e-15)
         assert new.trajectory.max_abs_u <= U_MAX and new.trajectory.min_depth_m >= -1e-9
         np.testing.assert_allclose(new.trajectory.states(new.trajectory.duration_s),
                                    [200.0, 0.0, 0.0], atol=1e-9)
