@@ -280,14 +280,17 @@ def test_tampered_fields_are_refused():
 @settings(max_examples=30, deadline=None)
 @given(start_m=strategies.floats(0.0, 1000.0), target_m=strategies.floats(0.0, 1000.0),
        velocity=strategies.floats(-0.1, 0.1), acceleration=strategies.floats(-1e-3, 1e-3),
-       rate=strategies.sampled_from([2.5e-6, 1e-5, 5e-5]))
-def test_random_starts_and_targets(start_m, target_m, velocity, acceleration, rate):
+       rate=strategies.sampled_from([2.5e-6, 1e-5, 5e-5]),
+       start_u=strategies.floats(-MODEL.u_max, MODEL.u_max))
+def test_random_starts_and_targets(start_m, target_m, velocity, acceleration, rate, start_u):
     request = ManeuverRequest(start_depth_m=start_m, target_depth_m=target_m,
                               start_velocity_mps=velocity,
-                              start_acceleration_mps2=acceleration, depth_floor_m=None)
+                              start_acceleration_mps2=acceleration, start_u=start_u,
+                              depth_floor_m=None)
     assume(abs(start_m - target_m) > 1e-6 or abs(velocity) > 1e-9 or abs(acceleration) > 1e-11)
     bound = time_optimal_bound(request)
     profile = plan_min_time(request, rate)
+    assert profile.u(0.0) == start_u
     assert profile.duration_s >= bound.total_time_s * (1 - 1e-9)
     assert_at_rest(profile.states(profile.duration_s), target_m, 1e-6)
     knots_u, knots_t = profile.knot_u, profile.knot_times_s
