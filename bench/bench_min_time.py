@@ -37,16 +37,18 @@ def print_ratios():
 def print_planning_time():
     """Print the median and worst time to plan from varied starts."""
     rng = np.random.default_rng(6)
-    durations = []
+    durations, cpu = [], []
     for _ in range(N_PLANS):
         request = ManeuverRequest(start_depth_m=rng.uniform(100.0, 1000.0),
                                   target_depth_m=rng.uniform(0.0, 50.0),
                                   start_velocity_mps=rng.uniform(-0.1, 0.1))
-        started = time.perf_counter()
+        started, started_cpu = time.perf_counter(), time.process_time()
         plan_min_time(request)
         durations.append(time.perf_counter() - started)
+        cpu.append(time.process_time() - started_cpu)
     print(f'planning time over {N_PLANS} plans: median {1e3 * np.median(durations):.1f} ms, '
-          f'max {1e3 * np.max(durations):.1f} ms')
+          f'max {1e3 * np.max(durations):.1f} ms (CPU time: median '
+          f'{1e3 * np.median(cpu):.1f} ms, max {1e3 * np.max(cpu):.1f} ms; goal < 50 ms)')
 
 
 def print_bound_time():

@@ -222,6 +222,17 @@ def test_at_rest_on_the_target_with_a_command_in_force_it_still_plans_the_ramp_d
         plan_min_time(ManeuverRequest(150.0, 150.0, 0.0, 0.0, 0.0))
 
 
+@pytest.mark.parametrize('kwargs', [{'start_depth_m': 100.0},
+                                    {'start_depth_m': 5.0, 'start_velocity_mps': -0.05},
+                                    {'start_depth_m': 40.0, 'target_depth_m': 2.0,
+                                     'start_velocity_mps': -0.2, 'start_u': -MODEL.u_max}])
+def test_the_floor_certificate_agrees_with_the_exact_minimum(kwargs):
+    profile = plan_min_time(ManeuverRequest(depth_floor_m=None, **kwargs))
+    lowest = profile.min_depth_m
+    for floor in (lowest - 1.0, lowest - 1e-6, lowest + 1e-6, lowest + 1.0):
+        assert profile.never_above(floor, 0.0) == (lowest >= floor)
+
+
 def test_u_integral_matches_quadrature():
     profile = plan_min_time(request_at(150.0, start_velocity_mps=0.05))
     for t0, t1 in [(0.0, profile.duration_s), (3.0, 17.5), (-10.0, 40.0),

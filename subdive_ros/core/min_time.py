@@ -426,6 +426,30 @@ class RateLimitedProfile:
                 candidates.append(self._state_on(segment, t)[0, 0])
         return float(min(candidates))
 
+    def never_above(self, floor_m, tolerance_m=DEPTH_TOLERANCE_M, n_samples=513):
+        """
+        Return whether the depth never rises above ``floor_m`` (less ``tolerance_m``) [m].
+
+        First a cheap certificate: on a grid of ``n_samples`` times ``h`` apart, the depth
+        between two samples is at least their minimum less ``h / 2`` times a bound on
+        ``|velocity|`` there: the larger sampled speed plus ``h / 2`` times a bound on
+        ``|acceleration|``, which follows from ``x3' = -a x3 + u`` and ``|u| <= max_abs_u``.
+        Only when that does not settle it, the exact ``min_depth_m``.
+        """
+        times = np.linspace(0.0, self.duration_s, n_samples)
+        half = 0.5 * (times[1] - times[0])
+        shrink = 1.0 - half * self.model.damping_per_s
+        if shrink > 0.0:
+            depth, velocity, acceleration = self.states(times)
+            acc_bound = (np.maximum(np.abs(acceleration[:-1]), np.abs(acceleration[1:]))
+                         + half * self.max_abs_u) / shrink
+            speed_bound = np.maximum(np.abs(velocity[:-1]), np.abs(velocity[1:])) + (
+                half * acc_bound)
+            lowest = np.minimum(depth[:-1], depth[1:]) - half * speed_bound
+            if np.min(lowest) >= floor_m - tolerance_m:
+                return True
+        return self.min_depth_m >= floor_m - tolerance_m
+
     def _jerk_zero(self, segment, duration_s):
         """Return the interior zeros of ``x3'`` on a segment (0 or 1 of them) [s]."""
         a, rate = self.model.damping_per_s, self._rates[segment]
@@ -588,7 +612,7 @@ def _profile(request, levels, sign, rate_per_s):
 def _above_floor(request, profile):
     """Return whether ``profile`` keeps to the request's depth floor."""
     floor = request.depth_floor_m
-    return floor is None or profile.min_depth_m >= floor - DEPTH_TOLERANCE_M
+    return floor is None or profile.never_above(floor)
 
 
 def _candidates(request, rate_per_s):
