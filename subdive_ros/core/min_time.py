@@ -7,10 +7,12 @@ time to stop at a target is reached by a bang-bang command with at most two swit
 (the eigenvalues 0, 0, -a are real); ``time_optimal_bound`` computes it exactly. A real
 actuator cannot jump between +U and -U, so ``plan_min_time`` plans the same three pulses
 with ramps at a bounded rate (trapezoids, or triangles when a pulse is too short to
-reach the limit) and solves their lengths so the vehicle ends exactly at rest on the
-target. ``RateLimitedProfile`` evaluates that command exactly, segment by segment, with
-the model's ramp transition in closed form, and is exchanged in plans like the
-exponential one.
+reach the limit), starting from the command in force (``u(0) = u0``, so replans are
+continuous), and solves their lengths so the vehicle ends exactly at rest on the target;
+``plan_stop`` does the same with two pulses and a free end depth (the fastest stop).
+``RateLimitedProfile`` evaluates that command exactly, segment by segment, with the
+model's ramp transition in closed form, and is exchanged in plans like the exponential
+one.
 
 Units: times s, depths m (positive down), velocity m/s, acceleration m/s^2, ``u`` m/s^3,
 rate of change of ``u`` m/s^4 (named ``..._per_s``: limit on ``du/dt`` per second).
@@ -281,8 +283,8 @@ class RateLimitedProfile:
     """
     A continuous piecewise-linear command and the maneuver it drives, evaluated exactly.
 
-    ``knot_times_s`` (strictly increasing, from 0) and ``knot_u`` [m/s^3] (0 at both ends)
-    define ``u``; ``|du/dt| <= rate_limit_per_s``. On each segment the state follows from
+    ``knot_times_s`` (strictly increasing, from 0) and ``knot_u`` [m/s^3] (the command in
+    force at the start, 0 at the end) define ``u``; ``|du/dt| <= rate_limit_per_s``. On each segment the state follows from
     the segment's start state by the ramp transition (``transitions``). Raises
     ``ValueError`` with the reason when the knots break these rules or the command does
     not end at rest on the target.
