@@ -284,10 +284,10 @@ class RateLimitedProfile:
     A continuous piecewise-linear command and the maneuver it drives, evaluated exactly.
 
     ``knot_times_s`` (strictly increasing, from 0) and ``knot_u`` [m/s^3] (the command in
-    force at the start, 0 at the end) define ``u``; ``|du/dt| <= rate_limit_per_s``. On each segment the state follows from
-    the segment's start state by the ramp transition (``transitions``). Raises
-    ``ValueError`` with the reason when the knots break these rules or the command does
-    not end at rest on the target.
+    force at the start, 0 at the end) define ``u``; ``|du/dt| <= rate_limit_per_s``. On
+    each segment the state follows from the segment's start state by the ramp transition
+    (``transitions``). Raises ``ValueError`` with the reason when the knots break these
+    rules or the command does not end at rest on the target.
     """
 
     family = 'min-time'
