@@ -6,18 +6,20 @@ from pathlib import Path
 import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / 'subdive_ros'
-LAYERS = ('core', 'control', 'nodes', 'studies', 'mission', 'cli')
+LAYERS = ('core', 'control', 'bag', 'nodes', 'studies', 'mission', 'cli')
 MAY_IMPORT = {
     'core': set(),
     'control': {'core'},
-    'nodes': {'core', 'control'},
+    'bag': {'core'},
+    'nodes': {'core', 'control', 'bag'},
     'studies': {'core', 'control'},
-    'mission': {'core', 'nodes', 'studies'},
-    'cli': {'core', 'control', 'studies', 'mission'},
+    'mission': {'core', 'bag', 'nodes', 'studies'},
+    'cli': {'core', 'control', 'bag', 'studies', 'mission'},
 }
 """Which other layers each layer may import (its own always)."""
 NO_RCLPY = ('core', 'control', 'studies')
-NO_MATPLOTLIB = ('core', 'control', 'nodes')
+NO_MATPLOTLIB = ('core', 'control', 'bag', 'nodes')
+ROS_MODULES = {'rclpy', 'std_msgs', 'sensor_msgs', 'diagnostic_msgs', 'trajectory_msgs'}
 
 
 def imports_of(path):
@@ -68,7 +70,13 @@ def test_imports_only_go_down(layer):
 def test_no_rclpy_below_the_nodes(layer):
     for path in modules_of(layer):
         _, modules = imports_of(path)
-        assert not modules & {'rclpy', 'std_msgs', 'sensor_msgs', 'rosbags'}, path.name
+        assert not modules & (ROS_MODULES | {'rosbags'}), path.name
+
+
+def test_bags_without_rclpy():
+    for path in modules_of('bag'):
+        _, modules = imports_of(path)
+        assert not modules & ROS_MODULES, path.name
 
 
 @pytest.mark.parametrize('layer', NO_MATPLOTLIB)

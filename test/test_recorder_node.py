@@ -16,10 +16,10 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy
 from rclpy.time import Time
-from rosbags.rosbag2 import Reader
 from rosbags.typesys import get_typestore, Stores
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
+from subdive_ros.bag import read_bag
 from subdive_ros.nodes.interfaces import LATCHED_QOS, plan_to_msg, state_to_msg, STREAM_QOS
 from subdive_ros.nodes.recorder_node import RecorderNode, STATUS_NAME
 from trajectory_msgs.msg import JointTrajectory
@@ -114,30 +114,19 @@ def publish_plan(pubs):
                                      Time(seconds=12)))
 
 
-def read_bag(bag_path):
-    """Return ``{topic: (type, [messages])}`` read back with rosbags."""
-    typestore = get_typestore(Stores.ROS2_JAZZY)
-    topics = {}
-    with Reader(bag_path) as reader:
-        for connection, _, raw in reader.messages():
-            msg = typestore.deserialize_cdr(raw, connection.msgtype)
-            topics.setdefault(connection.topic, (connection.msgtype, []))[1].append(msg)
-    return topics
-
-
 @pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
 def test_records_every_message_and_the_latched_plan(ros_context, tmp_path, storage):
     bag_path = tmp_path / 'bag'
     counts = record(ros_context, bag_path, publish_streams, storage, before=publish_plan)
     assert counts == {'/depth': N_MESSAGES, '/state': N_MESSAGES, '/plan': 1}
     topics = read_bag(bag_path)
-    assert topics['/depth'][0] == 'std_msgs/msg/Float64'
-    assert topics['/state'][0] == 'trajectory_msgs/msg/JointTrajectory'
-    assert topics['/plan'][0] == 'sensor_msgs/msg/JointState'
-    assert [m.data for m in topics['/depth'][1]] == [float(i) for i in range(N_MESSAGES)]
-    assert [m.points[0].positions[0] for m in topics['/state'][1]] == list(
+    assert topics['/depth'].msgtype == 'std_msgs/msg/Float64'
+    assert topics['/state'].msgtype == 'trajectory_msgs/msg/JointTrajectory'
+    assert topics['/plan'].msgtype == 'sensor_msgs/msg/JointState'
+    assert [m.data for _, _, m in topics['/depth']] == [float(i) for i in range(N_MESSAGES)]
+    assert [m.points[0].positions[0] for _, _, m in topics['/state']] == list(
         map(float, range(N_MESSAGES)))
-    plan = topics['/plan'][1][0]
+    plan = topics['/plan'][0][2]
     assert list(plan.name) == ['t_f_s', 'k_per_s']
     assert list(plan.position) == [580.0, 0.01]
     assert plan.header.stamp.sec == 12

@@ -3,15 +3,16 @@ The launch-free mission runner: the four nodes as processes, one maneuver, a sum
 
 ``run_mission`` flies it; ``processes`` starts and stops node processes, ``witness``
 watches the mission over DDS, ``summary`` reads the bag back, ``plot`` draws it.
-Imports ``core``, ``nodes`` and ``studies``.
+Imports ``core``, ``bag``, ``nodes`` and ``studies`` (``read_bag`` is the bag layer's).
 """
 
 from .plot import plot_mission
 from .processes import (config_file, dds_environment, NODES, pick_domain_id, rss_kib, start_node,
                         start_nodes, stop_node, stop_nodes, write_params_file)
 from .runner import DEFAULT_REAL_TIME_FACTOR, DEFAULT_TIMEOUT_S, run_mission
-from .summary import MissionSummary, read_bag, state_series
+from .summary import MissionSummary, state_series
 from .witness import MissionError, SpunNode
+from ..bag import read_bag
 
 __all__ = [
     'DEFAULT_REAL_TIME_FACTOR', 'DEFAULT_TIMEOUT_S', 'MissionError', 'MissionSummary',

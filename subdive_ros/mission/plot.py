@@ -1,6 +1,7 @@
 """The mission plot: depth, velocity, acceleration and u against time, from the bag."""
 
-from .summary import read_bag, state_series
+from .summary import state_series
+from ..bag import read_bag
 
 
 def plot_mission(bag_path, plot_path, summary):

@@ -1,5 +1,5 @@
 """
-What a mission did, read back from its bag: ``MissionSummary`` and the bag readers.
+What a mission did, read back from its bag (``bag.read_bag``): ``MissionSummary``.
 
 The lost-message check compares, as multisets of raw CDR bytes, what the runner received
 over DDS from the plan on with what the bag holds.
@@ -11,6 +11,7 @@ import math
 import time
 
 from .witness import STREAM_TOPICS
+from ..bag import read_bag
 from ..core.plan import METHODS
 
 
@@ -84,25 +85,6 @@ def _json_safe(value):
     if isinstance(value, float) and not math.isfinite(value):
         return None
     return value
-
-
-def read_bag(bag_path, decode=None):
-    """
-    Return ``{topic: [(bag timestamp ns, raw bytes, message)]}`` read with rosbags.
-
-    ``decode``: the topics whose messages are deserialized (default all; the others get
-    ``None``, which halves the read of a mission's bag).
-    """
-    from rosbags.rosbag2 import Reader
-    from rosbags.typesys import get_typestore, Stores
-    typestore = get_typestore(Stores.ROS2_JAZZY)
-    topics = {}
-    with Reader(bag_path) as reader:
-        for connection, timestamp, raw in reader.messages():
-            message = (typestore.deserialize_cdr(raw, connection.msgtype)
-                       if decode is None or connection.topic in decode else None)
-            topics.setdefault(connection.topic, []).append((timestamp, bytes(raw), message))
-    return topics
 
 
 def _missing(received, recorded):

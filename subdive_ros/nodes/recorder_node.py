@@ -1,5 +1,10 @@
 """
-Record chosen topics to a rosbag2 bag (MCAP or sqlite3) with the ``rosbags`` library.
+Record chosen topics to a rosbag2 bag (MCAP, or sqlite3 with the ``rosbags`` library).
+
+Writing is the ``bag`` layer's (``RecordingThread`` around ``BagWriter``): an MCAP chunk
+is written and fsynced at least every ``flush_period_s`` and every ``chunk_size_bytes``,
+so a SIGKILL loses at most the last period (``subdive bag reindex`` restores the rest),
+and ``max_bag_size_bytes`` / ``max_bag_duration_s`` split the bag into files.
 
 The node subscribes with ``raw=True`` and stores the serialized CDR bytes unchanged, so
 ``ros2 bag info`` / ``ros2 bag play`` on a full Jazzy install read the bag: each
@@ -18,17 +23,18 @@ the RIHS01 type hash of the rosbags Jazzy typestore, and the QoS the publishers 
 - Timestamps: the node clock at reception, i.e. simulated time under ``use_sim_time``
   (what ``ros2 bag record --use-sim-time`` does) and wall time otherwise.
 - Health on ``/diagnostics``: status ``recorder``, with the bag path, the count per
-  topic and ``ready = true`` once every topic is subscribed and matched to a publisher.
+  topic, ``flushed`` (messages on disk), ``files`` and ``ready = true`` once every topic
+  is subscribed and matched to a publisher.
+- A write error (disk full, the bag's directory removed) stops the writing: the status
+  turns ERROR with the reason at once (a guard condition wakes the executor), and the
+  node stays up, reporting it, until it is stopped; the other nodes never wait on it.
 - SIGINT / SIGTERM close the bag (``metadata.yaml`` written), so it is always readable.
 """
 
-from concurrent.futures import Future
 from datetime import datetime
 import importlib
 from pathlib import Path
-import queue
 import sys
-import threading
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
@@ -36,16 +42,16 @@ from rclpy.exceptions import InvalidTopicNameException
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
                                 QosReliability, QosTime)
-from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
+from rosbags.rosbag2 import WriterError
 from rosbags.typesys import get_typestore, Stores
 
 from .interfaces import (DEPTH_TOPIC, DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, PLAN_IN_FORCE_TOPIC,
                          PLAN_TOPIC, REFERENCE_TOPIC, STATE_TOPIC, U_REF_TOPIC)
 from .node_runtime import declare, LeanNode, run_node
+from ..bag import DEFAULT_CHUNK_SIZE_BYTES, open_bag, RecordingThread, STORAGES
 
 DEFAULT_TOPICS = [DEPTH_TOPIC, STATE_TOPIC, U_REF_TOPIC, REFERENCE_TOPIC, PLAN_TOPIC,
                   PLAN_IN_FORCE_TOPIC, DIAGNOSTICS_TOPIC]
-STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
 STATUS_NAME = 'recorder'
 
 
@@ -79,59 +85,6 @@ def subscription_qos(offered, queue_depth):
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
 
-class BagWriterThread:
-    """
-    Own a rosbags ``Writer`` in a thread of its own; take writes through a queue.
-
-    One thread opens, writes and closes the bag (sqlite3 connections may not change
-    threads), and the executor never waits on the disk.
-    """
-
-    def __init__(self, path, storage_plugin):
-        self._queue = queue.SimpleQueue()
-        opened = Future()
-        self._thread = threading.Thread(target=self._run, args=(path, storage_plugin, opened),
-                                        name='bag-writer', daemon=True)
-        self._thread.start()
-        opened.result()
-
-    def _run(self, path, storage_plugin, opened):
-        try:
-            writer = Writer(path, version=9, storage_plugin=storage_plugin)
-            writer.open()
-        except Exception as error:  # noqa: B902 -- handed to the constructor's caller
-            opened.set_exception(error)
-            return
-        opened.set_result(None)
-        try:
-            while (item := self._queue.get()) is not None:
-                if len(item) == 3:
-                    writer.write(*item)
-                else:
-                    call, result = item
-                    try:
-                        result.set_result(call(writer))
-                    except Exception as error:  # noqa: B902 -- handed to the caller
-                        result.set_exception(error)
-        finally:
-            writer.close()
-
-    def add_connection(self, *args, **kwargs):
-        """Add a connection (``Writer.add_connection``) and return it."""
-        result = Future()
-        self._queue.put((lambda writer: writer.add_connection(*args, **kwargs), result))
-        return result.result()
-
-    def write(self, connection, timestamp_ns, data):
-        """Queue one serialized message (a 3-tuple; a call is a 2-tuple)."""
-        self._queue.put((connection, timestamp_ns, data))
-
-    def close(self):
-        """Write what is queued, close the bag and wait for it."""
-        self._queue.put(None)
-        self._thread.join()
-
-
 class RecorderNode(LeanNode):
     """Subscribe to the chosen topics as they appear and write every message to a bag."""
 
@@ -153,6 +106,19 @@ class RecorderNode(LeanNode):
         status_period_s = declare(self, 'status_period_s', 1.0,
                                   'period of the /diagnostics status [s, wall]', 0.05, 60.0,
                                   read_only=True)
+        flush_period_s = declare(self, 'flush_period_s', 1.0,
+                                 'MCAP: write and fsync a chunk at least this often: a crash '
+                                 'loses at most this much [s, wall]', 0.01, 3600.0,
+                                 read_only=True)
+        chunk_size_bytes = declare(self, 'chunk_size_bytes', DEFAULT_CHUNK_SIZE_BYTES,
+                                   'MCAP: write and fsync a chunk once its messages reach '
+                                   'this size [bytes]', 1, 2**31, read_only=True)
+        max_bag_size_bytes = declare(self, 'max_bag_size_bytes', 0,
+                                     'MCAP: start a new file before one would exceed this '
+                                     'size [bytes]; 0 = never', 0, 2**62, read_only=True)
+        max_bag_duration_s = declare(self, 'max_bag_duration_s', 0.0,
+                                     'MCAP: start a new file when one spans this long [s, '
+                                     'bag timestamps]; 0 = never', 0.0, 1e9, read_only=True)
         if storage not in STORAGES:
             raise ValueError(f"storage must be one of {', '.join(STORAGES)}, not {storage!r}")
         if not topics or any(not t for t in topics):
@@ -164,7 +130,13 @@ class RecorderNode(LeanNode):
         self._unsupported = set()
         self.counts = dict.fromkeys(self._waiting, 0)
         self._recorded = {}
-        self._writer = BagWriterThread(self.bag_path, STORAGES[storage])
+        options = {} if storage == 'sqlite3' else {
+            'chunk_size_bytes': chunk_size_bytes, 'max_bag_size_bytes': max_bag_size_bytes,
+            'max_bag_duration_s': max_bag_duration_s}
+        self._error_guard = self.create_guard_condition(self._on_write_error)
+        self._recording = RecordingThread(lambda: open_bag(self.bag_path, storage, **options),
+                                          flush_period_s, lambda _: self._error_guard.trigger())
+        self._writer = self._recording
         try:
             steady = Clock(clock_type=ClockType.STEADY_TIME)
             self._discovery_timer = self.create_timer(period_s, self._discover, clock=steady)
@@ -193,8 +165,7 @@ class RecorderNode(LeanNode):
                 continue
             offered = [info for info in offered if info.topic_type == type_name]
             connection = self._writer.add_connection(
-                topic, type_name, typestore=self._typestore,
-                offered_qos_profiles=[bag_qos(info.qos_profile) for info in offered])
+                topic, type_name, [bag_qos(info.qos_profile) for info in offered])
             self._recorded[topic] = self.create_subscription(
                 message_class(type_name), topic, self._writer_callback(topic, connection),
                 subscription_qos([info.qos_profile for info in offered], self._queue_depth),
@@ -218,14 +189,28 @@ class RecorderNode(LeanNode):
         return not self._waiting and all(
             s.get_publisher_count() > 0 for s in self._recorded.values())
 
+    def _on_write_error(self):
+        """Report a write error at once (woken by the writer thread's guard condition)."""
+        self.get_logger().error(f'{self.bag_path}: {self._recording.error}; recording '
+                                'stopped (run subdive bag reindex on a copy)')
+        self._publish_status()
+
     def _publish_status(self):
         status = DiagnosticStatus(name=STATUS_NAME, hardware_id=self.get_fully_qualified_name())
-        status.level = DiagnosticStatus.OK if self.ready else DiagnosticStatus.WARN
-        status.message = (f'recording {len(self._recorded)}/{len(self.counts)} topics'
-                          + (f', waiting for {", ".join(self._waiting)}'
-                             if self._waiting else ''))
+        error = self._recording.error
+        if error is not None:
+            status.level = DiagnosticStatus.ERROR
+            status.message = f'write failed, recording stopped: {error}'
+        else:
+            status.level = DiagnosticStatus.OK if self.ready else DiagnosticStatus.WARN
+            status.message = (f'recording {len(self._recorded)}/{len(self.counts)} topics'
+                              + (f', waiting for {", ".join(self._waiting)}'
+                                 if self._waiting else ''))
         status.values = [KeyValue(key='bag', value=str(self.bag_path)),
-                         KeyValue(key='ready', value=str(self.ready).lower())]
+                         KeyValue(key='ready', value=str(self.ready).lower()),
+                         KeyValue(key='flushed', value=str(self._recording.flushed_count)),
+                         KeyValue(key='files', value=str(self._recording.file_count)),
+                         KeyValue(key='error', value='' if error is None else str(error))]
         status.values += [KeyValue(key=topic, value=str(count))
                           for topic, count in self.counts.items()]
         msg = DiagnosticArray(status=[status])
