@@ -24,6 +24,8 @@ class TopicMessages(list):
 
 
 def _open(bag_path):
+    if not Path(bag_path).is_dir():
+        raise BagError(f'{bag_path}: not a bag directory')
     try:
         reader = Reader(bag_path)
         reader.open()
@@ -106,8 +108,9 @@ def format_info(info):
              f'Messages:          {info["message_count"]}',
              f'Topic information: {len(info["topics"])} topics']
     for topic in info['topics']:
-        qos = '; '.join(f'{q["reliability"]}, {q["durability"]}, {q["history"]} {q["depth"]}'
-                        for q in topic['offered_qos_profiles']) or 'none recorded'
+        qos = '; '.join(f'{q["reliability"]}, {q["durability"]}' + (
+            '' if q['history'] == 'unknown' else f', {q["history"]} {q["depth"]}')
+            for q in topic['offered_qos_profiles']) or 'none recorded'
         lines.append(f'  Topic: {topic["topic"]} | Type: {topic["type"]} | Count: '
                      f'{topic["count"]} | Serialization Format: '
                      f'{topic["serialization_format"]} | QoS: {qos}')

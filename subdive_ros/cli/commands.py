@@ -395,6 +395,10 @@ def build_parser():
         'mission', help='fly a maneuver in the ROS 2 pipeline: plant, controller, planner '
                         'and recorder as separate processes'))
 
+    from .bag_command import add_bag_arguments
+    add_bag_arguments(commands.add_parser(
+        'bag', help='bag tools: reindex a bag cut off by a crash, info, plot'))
+
     bound = commands.add_parser('bound', help='the time-optimal (bang-bang) bound: no '
                                               'command within u_max surfaces faster')
     _add_request_arguments(bound)

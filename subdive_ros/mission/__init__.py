@@ -6,7 +6,7 @@ watches the mission over DDS, ``summary`` reads the bag back, ``plot`` draws it.
 Imports ``core``, ``bag``, ``nodes`` and ``studies`` (``read_bag`` is the bag layer's).
 """
 
-from .plot import plot_mission
+from .plot import plot_bag, plot_mission
 from .processes import (config_file, dds_environment, NODES, pick_domain_id, rss_kib, start_node,
                         start_nodes, stop_node, stop_nodes, write_params_file)
 from .runner import DEFAULT_REAL_TIME_FACTOR, DEFAULT_TIMEOUT_S, run_mission
@@ -16,6 +16,7 @@ from ..bag import read_bag
 
 __all__ = [
     'DEFAULT_REAL_TIME_FACTOR', 'DEFAULT_TIMEOUT_S', 'MissionError', 'MissionSummary',
-    'NODES', 'SpunNode', 'config_file', 'dds_environment', 'pick_domain_id', 'plot_mission',
+    'NODES', 'SpunNode', 'config_file', 'dds_environment', 'pick_domain_id', 'plot_bag',
+    'plot_mission',
     'read_bag', 'rss_kib', 'run_mission', 'start_node', 'start_nodes', 'state_series',
     'stop_node', 'stop_nodes', 'write_params_file']

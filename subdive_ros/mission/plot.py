@@ -37,3 +37,43 @@ def plot_mission(bag_path, plot_path, summary):
     figure.tight_layout()
     figure.savefig(plot_path, dpi=100)
     plt.close(figure)
+
+
+def vehicles_of(bag):
+    """Return the namespaces (``/``, ``/sub1/``, ...) that have a ``state`` topic in a bag."""
+    return sorted(topic[:-len('state')] for topic in bag if topic.endswith('/state'))
+
+
+def plot_bag(bag_path, plot_path):
+    """
+    Plot depth, velocity, acceleration and u of every vehicle of a bag; return them.
+
+    Time is counted from each vehicle's first plan (``<ns>plan`` stamp) if it has one,
+    else from its first state. Raises ``ValueError`` if the bag has no ``state`` topic.
+    """
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    bag = read_bag(bag_path)
+    vehicles = vehicles_of(bag)
+    if not vehicles:
+        raise ValueError(f'{bag_path}: no .../state topic to plot')
+    figure, axes = plt.subplots(4, 1, sharex=True, figsize=(8, 9))
+    labels = ('depth [m]', 'velocity [m/s]', 'acceleration [m/s$^2$]', 'u applied [m/s$^3$]')
+    for namespace in vehicles:
+        times, states = state_series({'/state': bag[f'{namespace}state']})
+        plans = bag.get(f'{namespace}plan', [])
+        stamp = plans[0][2].header.stamp if plans else None
+        t0 = stamp.sec + stamp.nanosec * 1e-9 if stamp is not None else times[0]
+        for axis, values in zip(axes, states):
+            axis.plot(times - t0, values, label=namespace.rstrip('/') or '/')
+    for axis, label in zip(axes, labels):
+        axis.set_ylabel(label)
+        axis.grid(True)
+    axes[0].legend(loc='best')
+    axes[3].set_xlabel('time since plan start [s, bag clock]')
+    axes[0].set_title(f'{bag_path}: {len(vehicles)} vehicle(s)')
+    figure.tight_layout()
+    figure.savefig(plot_path, dpi=100)
+    plt.close(figure)
+    return [namespace.rstrip('/') or '/' for namespace in vehicles]

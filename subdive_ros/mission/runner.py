@@ -60,19 +60,19 @@ def run_mission(depth_m=100.0, bag_dir=None, plot_path=None,
         raise ValueError(f'method must be one of {", ".join(METHODS)}, not {method!r}')
     wall_start = time.monotonic()
     domain_id = pick_domain_id() if domain_id is None else int(domain_id)
+    if bag_dir is not None and Path(bag_dir).exists():
+        raise ValueError(f'bag directory {bag_dir} exists already')
     scratch = Path(tempfile.mkdtemp(prefix='subdive_mission_'))
-    bag_path = Path(bag_dir) if bag_dir is not None else scratch / 'bag'
-    if bag_path.exists():
-        raise ValueError(f'bag directory {bag_path} exists already')
-    log_path = Path(log_dir) if log_dir is not None else scratch / 'logs'
-    log_path.mkdir(parents=True, exist_ok=True)
-    params_file = write_params_file(scratch / 'mission.yaml', {
-        'plant': {'real_time_factor': float(real_time_factor),
-                  'initial_depth_m': float(depth_m)},
-        'planner': {'method': method},
-        'recorder': {'bag_path': str(bag_path), 'status_period_s': 0.1}})
     processes = {}
-    try:
+    try:  # from here on, every outcome removes the scratch directory
+        bag_path = Path(bag_dir) if bag_dir is not None else scratch / 'bag'
+        log_path = Path(log_dir) if log_dir is not None else scratch / 'logs'
+        log_path.mkdir(parents=True, exist_ok=True)
+        params_file = write_params_file(scratch / 'mission.yaml', {
+            'plant': {'real_time_factor': float(real_time_factor),
+                      'initial_depth_m': float(depth_m)},
+            'planner': {'method': method},
+            'recorder': {'bag_path': str(bag_path), 'status_period_s': 0.1}})
         with MissionWitness(domain_id) as runner:
             runner.processes = processes
             startup = wall_start + min(STARTUP_TIMEOUT_S, timeout_s)
