@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import os
 from pathlib import Path
 import re
+import struct
 
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
@@ -29,6 +30,8 @@ from .metadata import FileInfo, TopicInfo, write_metadata
 from .writer import LIBRARY
 
 MCAP_MAGIC = b'\x89MCAP0\r\n'
+TRUNCATED = (McapError, ValueError, struct.error)
+"""What the ``mcap`` readers raise at a truncated or corrupt record (CRC errors included)."""
 
 
 @dataclass
@@ -99,7 +102,7 @@ def _summarized(path, topics, typestore):
     try:
         with open(path, 'rb') as stream:
             summary = make_reader(stream).get_summary()
-    except (McapError, ValueError, OSError):
+    except (OSError, *TRUNCATED):
         return None, True
     if summary is None or summary.statistics is None:
         return None, True
@@ -127,7 +130,7 @@ def _rewrite(path, topics, typestore):
             writer.start(profile=_profile(source), library=LIBRARY)
             source.seek(0)
             schemas, channels = {}, {}
-            with contextlib.suppress(McapError, ValueError):
+            with contextlib.suppress(*TRUNCATED):
                 for record in StreamReader(source, validate_crcs=True).records:
                     if isinstance(record, Schema):
                         schemas[record.id] = (record, writer.register_schema(
@@ -156,7 +159,7 @@ def _rewrite(path, topics, typestore):
 
 def _profile(source):
     """Return the profile of the file's header record (``ros2`` for rosbag2)."""
-    with contextlib.suppress(McapError, ValueError, StopIteration):
+    with contextlib.suppress(StopIteration, *TRUNCATED):
         header = next(StreamReader(source).records)
         return header.profile
     return 'ros2'

@@ -29,6 +29,10 @@ DEFAULT_CHUNK_SIZE_BYTES = 1024 * 1024
 LIBRARY = 'subdive_ros'
 MESSAGE_RECORD_OVERHEAD_BYTES = 31
 """Opcode, length, channel id, sequence and two timestamps of an MCAP message record."""
+INDEX_ENTRY_BYTES = 16
+"""A message's entry in its chunk's message index (time, offset)."""
+CHUNK_OVERHEAD_BYTES = 64
+"""A chunk record's header, and a channel's message-index header, with room to spare."""
 
 
 def channel_metadata(topic_info):
@@ -49,6 +53,7 @@ class McapFile:
         self._writer.start(profile='ros2', library=LIBRARY)
         self._schemas, self._channels = {}, {}
         self.pending_bytes = 0
+        self._pending_overhead_bytes = 0
         for topic_info in topics:
             self.add(topic_info)
         self.flush()
@@ -58,26 +63,32 @@ class McapFile:
         if topic_info.msgtype not in self._schemas:
             self._schemas[topic_info.msgtype] = self._writer.register_schema(
                 topic_info.msgtype, 'ros2msg', topic_info.msgdef.encode())
+            self._pending_overhead_bytes += len(topic_info.msgdef) + CHUNK_OVERHEAD_BYTES
+        metadata = channel_metadata(topic_info)
         self._channels[topic_info.topic] = self._writer.register_channel(
             topic_info.topic, topic_info.serialization_format,
-            self._schemas[topic_info.msgtype], channel_metadata(topic_info))
+            self._schemas[topic_info.msgtype], metadata)
+        self._pending_overhead_bytes += CHUNK_OVERHEAD_BYTES + sum(
+            len(key) + len(value) + 8 for key, value in metadata.items())
 
     def write(self, topic, timestamp_ns, data):
         """Add one message to the chunk in memory."""
         self._writer.add_message(self._channels[topic], timestamp_ns, data, timestamp_ns)
         self.info.add(topic, timestamp_ns)
         self.pending_bytes += len(data) + MESSAGE_RECORD_OVERHEAD_BYTES
+        self._pending_overhead_bytes += INDEX_ENTRY_BYTES
 
-    @property
-    def size_bytes(self):
-        """Return the file's size once the pending chunk is written [bytes]."""
-        return self._stream.tell() + self.pending_bytes
+    def size_bytes(self, data=b''):
+        """Return the file's size once the pending chunk (and ``data``) is written [bytes]."""
+        extra = len(data) + MESSAGE_RECORD_OVERHEAD_BYTES + INDEX_ENTRY_BYTES if data else 0
+        return (self._stream.tell() + self.pending_bytes + self._pending_overhead_bytes
+                + extra + CHUNK_OVERHEAD_BYTES * (1 + len(self._channels)))
 
     def flush(self):
         """Write the pending chunk, hand it to the disk, and check the file is still there."""
         self._writer.flush()
         os.fsync(self._stream.fileno())
-        self.pending_bytes = 0
+        self.pending_bytes = self._pending_overhead_bytes = 0
         try:
             same = os.stat(self.path).st_ino == os.fstat(self._stream.fileno()).st_ino
         except FileNotFoundError:
@@ -145,8 +156,7 @@ class BagWriter:
         """Write one serialized message of ``topic`` (split, then flush by size, as due)."""
         current = self._file.info
         if current.message_count and (
-                (self._max_size_bytes and self._file.size_bytes + len(data)
-                 + MESSAGE_RECORD_OVERHEAD_BYTES > self._max_size_bytes)
+                (self._max_size_bytes and self._file.size_bytes(data) > self._max_size_bytes)
                 or (self._max_duration_ns
                     and timestamp_ns - current.start_ns >= self._max_duration_ns)):
             self._split()
