@@ -5,8 +5,9 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from mission_helpers import domain_id_for, ros_environment
 import pytest
 import rclpy
@@ -36,6 +37,8 @@ class StatusWatcher:
     def __init__(self, node):
         self._condition = threading.Condition()
         self.values = {}
+        self.level = None
+        self.message = ''
         node.create_subscription(DiagnosticArray, '/diagnostics', self._on_status, 10)
 
     def _on_status(self, msg):
@@ -43,6 +46,7 @@ class StatusWatcher:
             if status.name == STATUS_NAME:
                 with self._condition:
                     self.values = {kv.key: kv.value for kv in status.values}
+                    self.level, self.message = status.level, status.message
                     self._condition.notify_all()
 
     def wait_for(self, predicate, timeout_s=TIMEOUT_S):
@@ -206,3 +210,222 @@ def test_latched_qos_is_kept_for_late_subscribers():
         DurabilityPolicy.TRANSIENT_LOCAL)
     assert subscription_qos([LATCHED_QOS, STREAM_QOS], 1000).durability == (
         DurabilityPolicy.VOLATILE)
+
+
+FLOAT64_RECORD_BYTES = 43
+"""A ``Float64`` message's MCAP record: 12 bytes of CDR and 31 of record header."""
+PER_CHUNK = 10
+
+
+class RecorderRig:
+    """
+    The recorder as its own process (``python -m subdive_ros.nodes.recorder_node``).
+
+    Beside it, the test's own node in a private context: a publisher of ``seq``
+    (``Float64`` counting up), an independent subscriber that keeps ``(value, arrival
+    time)`` of every message, and a ``StatusWatcher`` of ``/diagnostics``.
+    """
+
+    def __init__(self, request, tmp_path, bag_path, **params):
+        from ros_helpers import MatchedPublisher
+        domain_id = domain_id_for(request.node.name)
+        params = {'topics': '[seq]', 'status_period_s': 0.05, **params}
+        command = [sys.executable, '-m', 'subdive_ros.nodes.recorder_node', '--ros-args',
+                   '-p', f'bag_path:={bag_path}']
+        for name, value in params.items():
+            command += ['-p', f'{name}:={value}']
+        self.log_path = tmp_path / 'recorder.log'
+        with open(self.log_path, 'w', encoding='utf-8') as log:
+            self.process = subprocess.Popen(command, env=ros_environment(domain_id),
+                                            stdout=log, stderr=subprocess.STDOUT)
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = Node('source', context=self.context)
+        self.publisher = MatchedPublisher(self.node, Float64, 'seq', STREAM_QOS)
+        self.received = []
+        self._received_condition = threading.Condition()
+        self.node.create_subscription(Float64, 'seq', self._on_message, STREAM_QOS)
+        self.watcher = StatusWatcher(self.node)
+        self.sent = 0
+        self._executor = SingleThreadedExecutor(context=self.context)
+        self._executor.add_node(self.node)
+        self._thread = threading.Thread(target=self._executor.spin, daemon=True)
+        self._thread.start()
+
+    def _on_message(self, msg):
+        with self._received_condition:
+            self.received.append((msg.data, time.monotonic()))
+            self._received_condition.notify_all()
+
+    def wait_ready(self):
+        """Wait until the recorder and the witness are both matched to the publisher."""
+        assert self.watcher.wait_for(lambda v: v.get('ready') == 'true'), self.output()
+        assert self.publisher.wait_matched(2, TIMEOUT_S)
+
+    def publish(self, count):
+        """Publish the next ``count`` values; wait until the witness has them all."""
+        for _ in range(count):
+            self.publisher.publish(Float64(data=float(self.sent)))
+            self.sent += 1
+        with self._received_condition:
+            assert self._received_condition.wait_for(
+                lambda: len(self.received) >= self.sent, TIMEOUT_S)
+
+    def wait_status(self, **values):
+        """Wait until the recorder's status has the given key/values (``seq`` for /seq)."""
+        expected = {('/' + k if k == 'seq' else k): str(v) for k, v in values.items()}
+        assert self.watcher.wait_for(lambda v: all(
+            v.get(k) == e for k, e in expected.items())), (expected, self.watcher.values)
+
+    def output(self):
+        """Return what the recorder printed."""
+        return self.log_path.read_text(encoding='utf-8', errors='replace')
+
+    def close(self):
+        """Kill the recorder if still running, tear the test's node down."""
+        if self.process.poll() is None:
+            self.process.kill()
+        self.process.wait()
+        self._executor.shutdown()
+        self._thread.join(TIMEOUT_S)
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.context)
+
+
+@pytest.fixture
+def rig_factory(request, tmp_path):
+    """Yield ``make(bag_path, **params)`` for ``RecorderRig``s, closed in every outcome."""
+    rigs = []
+
+    def make(bag_path, **params):
+        rigs.append(RecorderRig(request, tmp_path, bag_path, **params))
+        return rigs[-1]
+
+    yield make
+    for rig in rigs:
+        rig.close()
+
+
+def recovered_values(bag_path):
+    """Reindex ``bag_path``; return its ``seq`` values as rosbags and the mcap reader see them."""
+    from bag_helpers import bag_values, mcap_values
+    from subdive_ros.bag import reindex
+    reindex(bag_path)
+    values = bag_values(read_bag(bag_path), '/seq')
+    assert [v for f in sorted(bag_path.glob('*.mcap')) for v in mcap_values(f)] == values
+    return values
+
+
+@pytest.mark.parametrize('moment, published, flushed', [
+    ('before the first chunk', PER_CHUNK // 2, 0),
+    ('mid-chunk', 2 * PER_CHUNK + PER_CHUNK // 2, 2 * PER_CHUNK),
+    ('between chunks', 3 * PER_CHUNK, 3 * PER_CHUNK)])
+def test_sigkill_loses_exactly_what_was_not_flushed(rig_factory, tmp_path, moment, published,
+                                                    flushed):
+    bag_path = tmp_path / 'bag'
+    rig = rig_factory(bag_path, flush_period_s=3600.0,
+                      chunk_size_bytes=PER_CHUNK * FLOAT64_RECORD_BYTES)
+    rig.wait_ready()
+    rig.publish(published)
+    rig.wait_status(seq=published, flushed=flushed)
+    rig.process.send_signal(signal.SIGKILL)
+    rig.process.wait()
+    assert not (bag_path / 'metadata.yaml').exists()
+    assert recovered_values(bag_path) == [v for v, _ in rig.received[:flushed]], moment
+
+
+def test_sigkill_while_streaming_loses_at_most_the_last_flush_period(rig_factory, tmp_path):
+    bag_path = tmp_path / 'bag'
+    flush_period_s, margin_s = 0.2, 1.0  # margin: the recorder's own scheduling on a busy box
+    rig = rig_factory(bag_path, flush_period_s=flush_period_s)
+    rig.wait_ready()
+    started = time.monotonic()
+    while time.monotonic() - started < 3 * (flush_period_s + margin_s):
+        rig.publish(20)  # as fast as the witness takes them
+    rig.process.send_signal(signal.SIGKILL)
+    killed = time.monotonic()
+    rig.process.wait()
+    values = recovered_values(bag_path)
+    older = [v for v, at in rig.received if at < killed - flush_period_s - margin_s]
+    assert values == [v for v, _ in rig.received[:len(values)]]  # in order, nothing made up
+    assert len(values) >= len(older) > 0, (len(values), len(older), len(rig.received))
+    assert len(values) >= int(rig.watcher.values['flushed'])
+
+
+def test_split_by_size_reads_back_whole(rig_factory, tmp_path):
+    bag_path = tmp_path / 'bag'
+    rig = rig_factory(bag_path, max_bag_size_bytes=1500)
+    rig.wait_ready()
+    rig.publish(300)
+    rig.wait_status(seq=300)
+    rig.process.send_signal(signal.SIGINT)
+    assert rig.process.wait(TIMEOUT_S) == 0, rig.output()
+    with open(bag_path / 'metadata.yaml', encoding='utf-8') as stream:
+        files = yaml.safe_load(stream)['rosbag2_bagfile_information']['relative_file_paths']
+    assert len(files) > 3 and all((bag_path / f).stat().st_size < 3000 for f in files)
+    assert [m.data for _, _, m in read_bag(bag_path)['/seq']] == [float(i) for i in range(300)]
+
+
+@pytest.fixture
+def small_tmpfs(tmp_path):
+    """Yield a 64 KiB tmpfs mounted for the test (root only), unmounted in every outcome."""
+    if os.geteuid() != 0:
+        pytest.skip('mounting a tmpfs needs root')
+    mount_point = tmp_path / 'small_disk'
+    mount_point.mkdir()
+    subprocess.run(['mount', '-t', 'tmpfs', '-o', 'size=64k', 'tmpfs', str(mount_point)],
+                   check=True)
+    try:
+        yield mount_point
+    finally:
+        if subprocess.run(['umount', str(mount_point)]).returncode != 0:
+            subprocess.run(['umount', '-l', str(mount_point)], check=True)
+
+
+def assert_error_reported_and_survived(rig, reason):
+    """ERROR with ``reason`` at once; the recorder stays up; others unaffected; clean stop."""
+    def errored(values):
+        return reason in values.get('error', '')
+    while not rig.watcher.wait_for(errored, 0.0):
+        rig.publish(20)
+        assert rig.sent < 100_000 and rig.process.poll() is None, rig.output()
+    seen = time.time()
+    values = dict(rig.watcher.values)
+    assert rig.watcher.level == DiagnosticStatus.ERROR, rig.watcher.message
+    assert reason in rig.watcher.message
+    assert seen - float(values['error_since']) < 1.0
+    before = len(rig.received)
+    rig.publish(200)  # the publisher is not held up, the witness still gets everything
+    assert len(rig.received) == before + 200
+    assert rig.process.poll() is None
+    rig.process.send_signal(signal.SIGINT)
+    assert rig.process.wait(TIMEOUT_S) == 0, rig.output()
+    assert 'Traceback' not in rig.output()
+    return int(values['flushed'])
+
+
+def test_disk_full_is_an_error_on_diagnostics_and_what_was_written_survives(
+        rig_factory, tmp_path, small_tmpfs):
+    import shutil
+    bag_path = small_tmpfs / 'bag'
+    rig = rig_factory(bag_path, flush_period_s=0.1, status_period_s=60.0,
+                      chunk_size_bytes=PER_CHUNK * FLOAT64_RECORD_BYTES)
+    assert rig.watcher.wait_for(lambda v: 'flushed' in v), rig.output()
+    rig.wait_ready()
+    flushed = assert_error_reported_and_survived(rig, 'No space left on device')
+    copy = tmp_path / 'copy'
+    shutil.copytree(bag_path, copy)  # off the full disk
+    values = recovered_values(copy)
+    assert len(values) >= flushed > 0
+    assert values == [v for v, _ in rig.received[:len(values)]]
+
+
+def test_a_removed_directory_is_an_error_on_diagnostics(rig_factory, tmp_path):
+    import shutil
+    bag_path = tmp_path / 'bag'
+    rig = rig_factory(bag_path, flush_period_s=0.2)
+    rig.wait_ready()
+    rig.publish(50)
+    rig.wait_status(seq=50, flushed=50)
+    shutil.rmtree(bag_path)
+    assert_error_reported_and_survived(rig, 'removed')

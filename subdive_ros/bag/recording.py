@@ -80,6 +80,8 @@ class RecordingThread:
         self._flush_period_s = float(flush_period_s)
         self._on_error = on_error
         self.error = None
+        self.error_wall_time = None
+        """When ``error`` happened [s since the epoch, wall]."""
         self.dropped_count = 0
         self._writer = None
         opened = Future()
@@ -139,6 +141,7 @@ class RecordingThread:
         try:
             call(*args)
         except OSError as error:
+            self.error_wall_time = time.time()
             self.error = error
             self._writer.abort()
             if self._on_error is not None:

@@ -210,7 +210,9 @@ class RecorderNode(LeanNode):
                          KeyValue(key='ready', value=str(self.ready).lower()),
                          KeyValue(key='flushed', value=str(self._recording.flushed_count)),
                          KeyValue(key='files', value=str(self._recording.file_count)),
-                         KeyValue(key='error', value='' if error is None else str(error))]
+                         KeyValue(key='error', value='' if error is None else str(error)),
+                         KeyValue(key='error_since', value=repr(
+                             self._recording.error_wall_time or 0.0))]
         status.values += [KeyValue(key=topic, value=str(count))
                           for topic, count in self.counts.items()]
         msg = DiagnosticArray(status=[status])
