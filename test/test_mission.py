@@ -8,6 +8,7 @@ DDS. DDS stays on loopback, in a domain of this test's own.
 
 import math
 import os
+import tempfile
 
 from mission_helpers import domain_id_for
 import numpy as np
@@ -31,7 +32,16 @@ def assert_gone(pids):
 
 
 @pytest.fixture(scope='module')
-def mission(tmp_path_factory):
+def mission_tempdir(tmp_path_factory):
+    """Yield the system temp dir the module's missions see: a directory of the test's own."""
+    root = tmp_path_factory.mktemp('tempdir')
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(tempfile, 'tempdir', str(root))
+        yield root
+
+
+@pytest.fixture(scope='module')
+def mission(tmp_path_factory, mission_tempdir):
     """Fly the 100 m mission once for the whole module; keep its bag."""
     bag = tmp_path_factory.mktemp('mission') / 'bag'
     summary = run_mission(100.0, bag_dir=bag, real_time_factor=0.0,
@@ -92,13 +102,27 @@ def test_every_node_process_is_stopped(mission):
     assert_gone(summary.node_pids)
 
 
-def test_every_node_process_is_stopped_when_the_mission_fails(tmp_path):
+def test_the_scratch_directory_is_removed_after_a_mission(mission, mission_tempdir):
+    assert not list(mission_tempdir.iterdir())
+
+
+def test_every_node_process_is_stopped_when_the_mission_fails(tmp_path, monkeypatch):
+    monkeypatch.setattr(tempfile, 'tempdir', str(tmp_path))
     with pytest.raises(MissionError) as failure:
         run_mission(100.0, bag_dir=tmp_path / 'bag', real_time_factor=0.0,
                     domain_id=domain_id_for('test_mission_fails'), timeout_s=2.0)
     started = set(failure.value.node_pids)  # the plant starts last: maybe not within 2 s
     assert {'controller', 'planner', 'recorder'} <= started <= set(NODES)
     assert_gone(failure.value.node_pids)
+    assert not list(tmp_path.glob('subdive_mission_*'))
+
+
+def test_a_bag_directory_that_exists_is_refused_and_leaves_nothing(tmp_path, monkeypatch):
+    monkeypatch.setattr(tempfile, 'tempdir', str(tmp_path))
+    (tmp_path / 'bag').mkdir()
+    with pytest.raises(ValueError, match='exists already'):
+        run_mission(100.0, bag_dir=tmp_path / 'bag')
+    assert not list(tmp_path.glob('subdive_mission_*'))
 
 
 @pytest.mark.parametrize('depth', [0.0, -5.0, math.nan, math.inf, 11000.5])
