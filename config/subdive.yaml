@@ -58,3 +58,10 @@ recorder:
     # bag_path is left to -p bag_path:=DIR (an entry here would win over -p);
     # without it the bag is subdive_<YYYYmmdd_HHMMSS> in the working directory.
     storage: mcap
+    # A chunk is written and fsynced at least this often and at this size: a crash loses
+    # at most the last period (subdive bag reindex restores the rest).
+    flush_period_s: 1.0
+    chunk_size_bytes: 1048576
+    # Split the bag into files (0 = off), as rosbag2 does.
+    max_bag_size_bytes: 0
+    max_bag_duration_s: 0.0

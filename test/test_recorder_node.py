@@ -212,6 +212,15 @@ def test_latched_qos_is_kept_for_late_subscribers():
         DurabilityPolicy.VOLATILE)
 
 
+def test_reliable_topics_are_recorded_keep_all():
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from subdive_ros.nodes.recorder_node import subscription_qos
+    assert subscription_qos([STREAM_QOS], 1000).history == HistoryPolicy.KEEP_ALL
+    best_effort = QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT)
+    qos = subscription_qos([STREAM_QOS, best_effort], 123)
+    assert (qos.history, qos.depth) == (HistoryPolicy.KEEP_LAST, 123)
+
+
 FLOAT64_RECORD_BYTES = 43
 """A ``Float64`` message's MCAP record: 12 bytes of CDR and 31 of record header."""
 PER_CHUNK = 10

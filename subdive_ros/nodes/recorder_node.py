@@ -18,8 +18,8 @@ the RIHS01 type hash of the rosbags Jazzy typestore, and the QoS the publishers 
   comes from that publisher.
 - QoS adapts to the publishers, as ``ros2 bag record`` does: reliable if they all are,
   transient local if they all are (so a ``plan`` published before the recorder
-  subscribed is still recorded), with a deep queue (``queue_depth``) so that a burst at a
-  high real-time factor loses nothing.
+  subscribed is still recorded); keep-all when reliable (``subscription_qos``), else a
+  queue of ``queue_depth``.
 - Timestamps: the node clock at reception, i.e. simulated time under ``use_sim_time``
   (what ``ros2 bag record --use-sim-time`` does) and wall time otherwise.
 - Health on ``/diagnostics``: status ``recorder``, with the bag path, the count per
@@ -76,11 +76,19 @@ def bag_qos(profile):
 
 
 def subscription_qos(offered, queue_depth):
-    """Return the QoS that matches every offered profile, with a queue of ``queue_depth``."""
+    """
+    Return the QoS that matches every offered profile: keep-all if reliable.
+
+    A reliable keep-all reader never overwrites a sample it has not taken: when the
+    recorder falls behind, its DDS queue (5000 samples, Fast DDS's default limit) fills,
+    then it stops acknowledging and the publishers' own history holds the rest. A
+    keep-last reader of ``queue_depth`` (best-effort publishers) drops the oldest instead.
+    """
     reliable = all(p.reliability == ReliabilityPolicy.RELIABLE for p in offered)
     latched = all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in offered)
     return QoSProfile(
-        depth=queue_depth, history=HistoryPolicy.KEEP_LAST,
+        depth=queue_depth,
+        history=HistoryPolicy.KEEP_ALL if reliable else HistoryPolicy.KEEP_LAST,
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
@@ -98,7 +106,8 @@ class RecorderNode(LeanNode):
         storage = declare(self, 'storage', 'mcap', "storage plugin: 'mcap' or 'sqlite3'",
                           read_only=True)
         self._queue_depth = declare(self, 'queue_depth', 1000,
-                                    'subscription queue per topic [messages]', 1, 100000,
+                                    'subscription queue per best-effort topic (reliable '
+                                    'ones are keep-all) [messages]', 1, 100000,
                                     read_only=True)
         period_s = declare(self, 'discovery_period_s', 0.1,
                            'graph polling period until every topic is found [s, wall]',
