@@ -125,7 +125,7 @@ def _rewrite(path, topics, typestore):
     temporary = path.with_name(path.name + '.reindex')
     info = FileInfo(path.name)
     try:
-        with open(path, 'rb') as source, open(temporary, 'xb') as target:
+        with open(path, 'rb') as source, open(temporary, 'wb') as target:  # a stale one: ours
             writer = Writer(target, compression=CompressionType.NONE)
             writer.start(profile=_profile(source), library=LIBRARY)
             source.seek(0)

@@ -235,6 +235,9 @@ class RecorderNode(LeanNode):
             writer.close()
             text = f'closed {self.bag_path}: ' + ', '.join(
                 f'{t} {c}' for t, c in self.counts.items())
+            if writer.error is not None:
+                text += (f'; writing failed ({writer.error}), {writer.flushed_count} messages '
+                         'on disk: run subdive bag reindex on a copy')
             if self.context.ok():
                 self.get_logger().info(text)
             else:  # after a signal: rosout is gone, the console is not
