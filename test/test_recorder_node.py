@@ -39,6 +39,8 @@ class StatusWatcher:
         self.values = {}
         self.level = None
         self.message = ''
+        self.history = []
+        """``(arrival time [s, monotonic], values)`` of every status, in arrival order."""
         node.create_subscription(DiagnosticArray, '/diagnostics', self._on_status, 10)
 
     def _on_status(self, msg):
@@ -47,6 +49,7 @@ class StatusWatcher:
                 with self._condition:
                     self.values = {kv.key: kv.value for kv in status.values}
                     self.level, self.message = status.level, status.message
+                    self.history.append((time.monotonic(), self.values))
                     self._condition.notify_all()
 
     def wait_for(self, predicate, timeout_s=TIMEOUT_S):
@@ -345,7 +348,7 @@ def test_sigkill_loses_exactly_what_was_not_flushed(rig_factory, tmp_path, momen
 
 def test_sigkill_while_streaming_loses_at_most_the_last_flush_period(rig_factory, tmp_path):
     bag_path = tmp_path / 'bag'
-    flush_period_s, margin_s = 0.2, 1.0  # margin: the recorder's own scheduling on a busy box
+    flush_period_s, margin_s = 0.2, 1.0  # margin: the writer thread's scheduling, busy box
     rig = rig_factory(bag_path, flush_period_s=flush_period_s)
     rig.wait_ready()
     started = time.monotonic()
@@ -355,9 +358,13 @@ def test_sigkill_while_streaming_loses_at_most_the_last_flush_period(rig_factory
     killed = time.monotonic()
     rig.process.wait()
     values = recovered_values(bag_path)
-    older = [v for v, at in rig.received if at < killed - flush_period_s - margin_s]
     assert values == [v for v, _ in rig.received[:len(values)]]  # in order, nothing made up
-    assert len(values) >= len(older) > 0, (len(values), len(older), len(rig.received))
+    # What the recorder said it had received longer than a flush period (and the margin)
+    # before the kill is all on disk; and at least what it said it had flushed.
+    old = [int(v['/seq']) for at, v in rig.watcher.history
+           if at < killed - flush_period_s - margin_s]
+    assert old and old[-1] > 0
+    assert len(values) >= old[-1], (len(values), old[-1], len(rig.received))
     assert len(values) >= int(rig.watcher.values['flushed'])
 
 
