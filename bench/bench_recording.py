@@ -48,7 +48,9 @@ def fly(missions, domain_id, scratch):
         gaps, states = grid_gaps(read_bag(bag_dir, decode=('/state',)))
         lost = sum(summary.lost_messages.values())
         results.append((lost, gaps, states, wall_s))
-        print(f'mission {index + 1:2d}: lost {lost}, /state grid gaps {gaps} '
+        where = {t: n for t, n in summary.lost_messages.items() if n}
+        print(f'mission {index + 1:2d}: lost {lost}{f" {where}" if where else ""}, '
+              f'/state grid gaps {gaps} '
               f'({states} states), final depth {summary.final_depth_m:+.2e} m, '
               f'wall {wall_s:.1f} s', flush=True)
         shutil.rmtree(bag_dir)
