@@ -15,7 +15,7 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
 from rosbags.typesys import get_typestore, Stores
 from sensor_msgs.msg import JointState
@@ -216,7 +216,6 @@ def test_latched_qos_is_kept_for_late_subscribers():
 
 
 def test_reliable_topics_are_recorded_keep_all():
-    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from subdive_ros.nodes.recorder_node import subscription_qos
     assert subscription_qos([STREAM_QOS], 1000).history == HistoryPolicy.KEEP_ALL
     best_effort = QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT)
@@ -227,6 +226,9 @@ def test_reliable_topics_are_recorded_keep_all():
 FLOAT64_RECORD_BYTES = 43
 """A ``Float64`` message's MCAP record: 12 bytes of CDR and 31 of record header."""
 PER_CHUNK = 10
+KEEP_ALL_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
+"""The rig's ``seq``: a keep-last writer drops what a recorder lagging on a busy box has not
+acknowledged (seen: one message at load average 18); these tests measure crash loss only."""
 
 
 class RecorderRig:
@@ -253,10 +255,10 @@ class RecorderRig:
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain_id)
         self.node = Node('source', context=self.context)
-        self.publisher = MatchedPublisher(self.node, Float64, 'seq', STREAM_QOS)
+        self.publisher = MatchedPublisher(self.node, Float64, 'seq', KEEP_ALL_QOS)
         self.received = []
         self._received_condition = threading.Condition()
-        self.node.create_subscription(Float64, 'seq', self._on_message, STREAM_QOS)
+        self.node.create_subscription(Float64, 'seq', self._on_message, KEEP_ALL_QOS)
         self.watcher = StatusWatcher(self.node)
         self.sent = 0
         self._executor = SingleThreadedExecutor(context=self.context)
@@ -348,11 +350,12 @@ def test_sigkill_loses_exactly_what_was_not_flushed(rig_factory, tmp_path, momen
 
 def test_sigkill_while_streaming_loses_at_most_the_last_flush_period(rig_factory, tmp_path):
     bag_path = tmp_path / 'bag'
-    flush_period_s, margin_s = 0.2, 1.0  # margin: the writer thread's scheduling, busy box
+    flush_period_s = 0.2
+    margin_s = 2.5  # the writer thread's scheduling: seen late by over 1 s at load average 18
     rig = rig_factory(bag_path, flush_period_s=flush_period_s)
     rig.wait_ready()
     started = time.monotonic()
-    while time.monotonic() - started < 3 * (flush_period_s + margin_s):
+    while time.monotonic() - started < flush_period_s + margin_s + 2.0:
         rig.publish(20)  # as fast as the witness takes them
     rig.process.send_signal(signal.SIGKILL)
     killed = time.monotonic()
@@ -363,7 +366,7 @@ def test_sigkill_while_streaming_loses_at_most_the_last_flush_period(rig_factory
     # before the kill is all on disk; and at least what it said it had flushed.
     old = [int(v['/seq']) for at, v in rig.watcher.history
            if at < killed - flush_period_s - margin_s]
-    assert old and old[-1] > 0
+    assert old and old[-1] > 0, (old[-3:], len(rig.received))
     assert len(values) >= old[-1], (len(values), old[-1], len(rig.received))
     assert len(values) >= int(rig.watcher.values['flushed'])
 
