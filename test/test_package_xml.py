@@ -7,7 +7,8 @@ import xml.etree.ElementTree as ElementTree
 
 REPO = Path(__file__).resolve().parents[1]
 PYTHON_KEYS = {'numpy': 'python3-numpy', 'scipy': 'python3-scipy', 'yaml': 'python3-yaml',
-               'matplotlib': 'python3-matplotlib', 'rosbags': 'python3-rosbags-pip'}
+               'matplotlib': 'python3-matplotlib', 'rosbags': 'python3-rosbags-pip',
+               'mcap': 'python3-mcap-pip'}
 """rosdep keys of the Python packages imported under another name."""
 
 
