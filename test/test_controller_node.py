@@ -269,7 +269,7 @@ def test_mode_and_depth_timeout_are_checked():
             result = rig.controller.set_parameters([parameter])[0]
             assert not result.successful and result.reason
         assert rig.controller.set_parameters([Parameter('depth_timeout_s',
-                                                        value=2.0)])[0].successful
+                                                        value=0.5)])[0].successful
     with pytest.raises(ValueError, match='mode'):
         with rh.ros_session() as session:
             session.add(ControllerNode, parameter_overrides=rh.overrides(mode='closed'))
@@ -353,4 +353,4 @@ def test_depth_timeout_wall_s_is_checked():
                                                               value=value)])[0]
             assert not result.successful and result.reason
         assert rig.controller.set_parameters([Parameter('depth_timeout_wall_s',
-                                                        value=5.0)])[0].successful
+                                                        value=1.0)])[0].successful

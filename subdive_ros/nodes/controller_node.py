@@ -41,11 +41,14 @@ from trajectory_msgs.msg import JointTrajectory
 from . import interfaces as ifc
 from .node_runtime import ChangeChecks, declare, LeanNode, run_node
 from ..control.control_loop import check_depth_timeout, ControlLoop, MODES
+from ..control.limits import LOWER
 from ..control.state_estimator import FilterNoise
 from ..core.model import DEFAULT_DAMPING_PER_S, DEFAULT_U_MAX, DepthModel
 
 THROTTLE_S = 5.0
 """Repeated warnings (a stale depth stream, refused readings) are logged this often [s]."""
+TIGHTEN_ONLY = ('u_max', 'depth_timeout_s', 'depth_timeout_wall_s')
+"""Safety limits that may only be lowered at run time (``limits``)."""
 
 
 class ControllerNode(LeanNode):
@@ -77,7 +80,7 @@ class ControllerNode(LeanNode):
                                  FilterNoise(gauge_noise_std_m=noise_m), wall_timeout_s)
         ChangeChecks(self, {name: _refusal(lambda value, name=name: check_depth_timeout(
             value, name)) for name in ('depth_timeout_s', 'depth_timeout_wall_s')},
-            self._apply_changes)
+            self._apply_changes, tighten_only=dict.fromkeys(TIGHTEN_ONLY, LOWER))
         self._u_pub = self.create_publisher(Float64, ifc.U_REF_TOPIC, ifc.STREAM_QOS)
         self._reference_pub = self.create_publisher(JointTrajectory, ifc.REFERENCE_TOPIC,
                                                     ifc.STREAM_QOS)

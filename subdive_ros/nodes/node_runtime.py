@@ -20,6 +20,8 @@ from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile
 from rclpy.signals import SignalHandlerOptions
 
+from ..control.limits import loosening, LOWER
+
 
 class LeanNode(Node):
     """
@@ -106,18 +108,35 @@ class ChangeChecks:
     Each check takes the new value and returns ``None`` (accept) or the reason to refuse.
     Parameters without a check (``use_sim_time``, another owner's) are left alone; range,
     type and read-only are already enforced by the descriptors before this runs.
+    ``tighten_only`` maps the safety limits to their safer direction (``limits.LOWER`` or
+    ``limits.HIGHER``): a change the other way is refused (``limits.loosening``), and the
+    descriptor says so (``additional_constraints``).
     """
 
-    def __init__(self, node, checks, on_accepted=None):
+    def __init__(self, node, checks, on_accepted=None, tighten_only=None):
+        self._node = node
         self._checks = checks
         self._on_accepted = on_accepted
+        self._tighten_only = dict(tighten_only or {})
+        for name, safer in self._tighten_only.items():
+            descriptor = node.describe_parameter(name)
+            verb = 'lowered' if safer == LOWER else 'raised'
+            descriptor.additional_constraints = ' '.join(filter(None, (
+                descriptor.additional_constraints,
+                f'safety limit: may only be {verb} (tightened) at run time')))
+            node.set_descriptor(name, descriptor)
         node.add_on_set_parameters_callback(self)
 
     def __call__(self, parameters):
-        """Refuse the whole change if any owned parameter fails its check."""
+        """Refuse the whole change if any owned parameter loosens a limit or fails its check."""
         for parameter in parameters:
             check = self._checks.get(parameter.name)
-            reason = check(parameter.value) if check is not None else None
+            reason = None
+            if parameter.name in self._tighten_only:
+                reason = loosening(parameter.name, self._node.get_parameter(parameter.name).value,
+                                   parameter.value, self._tighten_only[parameter.name])
+            if reason is None and check is not None:
+                reason = check(parameter.value)
             if reason is not None:
                 return SetParametersResult(successful=False,
                                            reason=f'{parameter.name}: {reason}')

@@ -40,6 +40,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from . import interfaces as ifc
 from .node_runtime import ChangeChecks, declare, LatestMessage, LeanNode, run_node
+from ..control.limits import HIGHER, LOWER
 from ..control.request_queue import INITIAL_DEPTH, RequestQueue, StartupGrace, TARGET_DEPTH
 from ..core.fitted_laws import load_laws
 from ..core.model import DEFAULT_DAMPING_PER_S, DEFAULT_U_MAX, DepthModel
@@ -49,6 +50,8 @@ from ..core.search import ManeuverRequest
 
 LOG_THROTTLE_S = 1.0
 """At most one refusal line per this many seconds in the log (all are counted)."""
+TIGHTEN_ONLY = {'max_operating_depth_m': LOWER, 'margin': HIGHER, 'max_state_age_s': LOWER}
+"""Safety limits and their safer direction: the other way is refused at run time."""
 
 
 class PlannerNode(LeanNode):
@@ -83,7 +86,7 @@ class PlannerNode(LeanNode):
         if self._check_method(self._method) is not None:
             raise ValueError(f'method: {self._check_method(self._method)}')
         ChangeChecks(self, {'method': self._check_method, 'laws_file': self._check_laws},
-                     self._apply_changes)
+                     self._apply_changes, tighten_only=TIGHTEN_ONLY)
         self._queue = RequestQueue()
         self._active = None  # the plan in force: dict of plan, fields, start_ns, end_ns, note
         self._own = collections.deque(maxlen=16)  # (start_ns, duration) of plans published

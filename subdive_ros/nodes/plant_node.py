@@ -48,6 +48,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from . import interfaces as ifc
 from .node_runtime import ChangeChecks, declare, LeanNode, run_node
+from ..control.limits import LOWER
 from ..control.lockstep import Lockstep
 from ..core.disturbances import WaterConditions, WaterPlant
 from ..core.model import DEFAULT_DAMPING_PER_S, DepthModel
@@ -78,7 +79,8 @@ class PlantNode(LeanNode):
         if drive_clock and self.get_parameter('use_sim_time').value:
             self.set_parameters([Parameter('use_sim_time', value=False)])
         ChangeChecks(self, {}, lambda values: self._p.update(
-            {name: value for name, value in values.items() if name in self._p}))
+            {name: value for name, value in values.items() if name in self._p}),
+            tighten_only={'command_timeout_s': LOWER})
         self._water = WaterPlant(water, DepthModel(damping), step_s, (depth, 0.0, 0.0),
                                  self.get_parameter('seed').value)
         self._step_ns = round(step_s * 1e9)
