@@ -29,6 +29,8 @@ pytestmark = pytest.mark.ros
 START_S = 1.0
 PERIOD_S = 0.1
 U_MAX = 2.5e-5
+PROBE = 'test_planner'
+"""The test's node, which publishes the plans: the controller's ``trusted_planner``."""
 
 
 def _since_start_s(t_s):
@@ -41,9 +43,9 @@ class Rig:
 
     def __init__(self, session, **params):
         self.session = session
-        self.controller = session.add(
-            ControllerNode, parameter_overrides=rh.overrides(use_sim_time=True, **params))
-        self.probe = probe = session.probe()
+        self.controller = session.add(ControllerNode, parameter_overrides=rh.overrides(
+            use_sim_time=True, trusted_planner=PROBE, **params))
+        self.probe = probe = session.probe(PROBE)
         self.depth = rh.MatchedPublisher(probe, Float64, ifc.DEPTH_TOPIC, ifc.STREAM_QOS)
         self.commands = rh.subscribe(probe, Float64, ifc.U_REF_TOPIC, ifc.COMMAND_QOS)
         self.references = rh.subscribe(probe, JointTrajectory, ifc.REFERENCE_TOPIC,
@@ -128,6 +130,29 @@ def test_tampered_plan_is_refused_and_the_plan_in_force_kept(tamper, reason):
         assert rig.tick(200.0) == pytest.approx(rig.expected(200.0), rel=1e-12)
 
 
+def test_a_plan_from_another_node_is_refused_reported_and_the_plan_in_force_kept():
+    with rh.ros_session() as session:
+        rig = Rig(session)
+        rig.send_plan(rig.plan.to_fields())
+        assert rig.tick(100.0) == pytest.approx(rig.expected(100.0), rel=1e-12)
+        stranger = rh.MatchedPublisher(session.probe('stranger'), JointState, ifc.PLAN_TOPIC,
+                                       ifc.LATCHED_QOS)
+        assert stranger.wait_matched()
+        other = plan_maneuver(ManeuverRequest(50.0), 'fitted', load_laws())  # valid, shorter
+        stranger.publish(ifc.plan_to_msg(other.to_fields(), Time(nanoseconds=round(
+            START_S * 1e9))))
+        assert rh.wait_status(rig.diagnostics, 'controller', lambda v: (
+            v['untrusted_plans'] == '1' and v['refused_plans'] == '1'
+            and v['last_refusal'].startswith('plan from /stranger refused')))
+        error = [s for s in rh.statuses(rig.diagnostics, 'controller')
+                 if ifc.diagnostic_values(s)['untrusted_plans'] == '1'][0]
+        assert error.level == ifc.LEVEL_ERROR and '/stranger' in error.message
+        assert rig.tick(200.0) == pytest.approx(rig.expected(200.0), rel=1e-12)
+        assert rh.wait_status(rig.diagnostics, 'controller', lambda v: (
+            v['second_commanders'] == '/plan: /stranger'
+            and float(v['t_f_s']) == rig.plan.trajectory.duration_s))
+
+
 def test_malformed_plan_message_is_refused():
     with rh.ros_session() as session:
         rig = Rig(session)
@@ -162,8 +187,8 @@ def _restart_controller(rig, **params):
     session.executor.remove_node(rig.controller)
     session.nodes.remove(rig.controller)
     rig.controller.destroy_node()
-    rig.controller = session.add(ControllerNode,
-                                 parameter_overrides=rh.overrides(use_sim_time=True, **params))
+    rig.controller = session.add(ControllerNode, parameter_overrides=rh.overrides(
+        use_sim_time=True, trusted_planner=PROBE, **params))
     rig.clock = rh.MatchedPublisher(rig.probe, Clock, ifc.CLOCK_TOPIC, ifc.CLOCK_QOS)
     assert rig.clock.wait_matched()
     assert rig.diagnostics.wait_for(lambda messages: any(

@@ -158,3 +158,16 @@ def test_the_timeout_report_says_the_safe_command_is_applied():
         first = next(s for s in rh.statuses(diagnostics, 'plant')
                      if 'timeout' in ifc.diagnostic_values(s)['command'])
         assert float(ifc.diagnostic_values(first)['u_applied']) == 0.0
+
+
+def test_a_second_commander_on_u_ref_is_reported_as_an_error():
+    with rh.ros_session() as session:
+        _, _, _, _, diagnostics = rh.plant_rig(session)
+        assert rh.wait_status(diagnostics, 'plant', lambda v: v['command'] == 'following u_ref'
+                              and v['second_commanders'] == '')
+        rh.Responder(session.probe('intruder'), command=-U)
+        assert rh.wait_status(diagnostics, 'plant', lambda v: v['second_commanders']
+                              == f'{ifc.U_REF_TOPIC}: /intruder, /probe')
+        error = [s for s in rh.statuses(diagnostics, 'plant')
+                 if ifc.diagnostic_values(s)['second_commanders']][-1]
+        assert error.level == ifc.LEVEL_ERROR and '/intruder, /probe' in error.message

@@ -61,7 +61,7 @@ def _mission_rig(session, plant_params, controller_params):
                                        ifc.DIAGNOSTICS_QOS),
            'plans': rh.MatchedPublisher(probe, JointState, ifc.PLAN_TOPIC, ifc.LATCHED_QOS)}
     out['controller'] = session.add(ControllerNode, parameter_overrides=rh.overrides(
-        use_sim_time=True, **controller_params))
+        use_sim_time=True, trusted_planner='probe', **controller_params))
     plant_params.setdefault('real_time_factor', 0.0)
     session.add(PlantNode, parameter_overrides=rh.overrides(plan_wait_s=0.0, **plant_params))
     assert out['plans'].wait_matched(2) and out['commands'].wait_for(lambda m: len(m) > 5)

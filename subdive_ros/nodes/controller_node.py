@@ -40,6 +40,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from . import interfaces as ifc
 from .node_runtime import ChangeChecks, declare, LeanNode, run_node
+from .trust import fully_qualified, other_publishers, TrustedSubscription
 from ..control.control_loop import check_depth_timeout, ControlLoop, MODES
 from ..control.limits import LOWER
 from ..control.state_estimator import FilterNoise
@@ -88,7 +89,12 @@ class ControllerNode(LeanNode):
                                                    ifc.LATCHED_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, ifc.DIAGNOSTICS_TOPIC,
                                                ifc.DIAGNOSTICS_QOS)
-        self.create_subscription(JointState, ifc.PLAN_TOPIC, self._on_plan, ifc.LATCHED_QOS)
+        self._plans = TrustedSubscription(
+            self, JointState, ifc.PLAN_TOPIC, ifc.LATCHED_QOS, declare(
+                self, 'trusted_planner', 'planner', 'Node whose plans are flown (relative: in '
+                'this namespace); a plan published by any other node is refused',
+                read_only=True), self._on_plan, self._on_untrusted_plan)
+        self._untrusted, self._commanders = 0, {}
         self.create_subscription(Float64, ifc.DEPTH_TOPIC, self._on_depth, ifc.STREAM_QOS)
         self._state, self._refused, self._last_refusal, self._last_u = 'idle', 0, '', 0.0
         self._last_event = ('info', '')
@@ -153,8 +159,41 @@ class ControllerNode(LeanNode):
 
     def _on_steady_timer(self):
         """Judge the depth age on the wall clock (sim time may have stopped); report."""
+        self._watch_commanders()
         if not self._report(self._loop.watch_wall(time.monotonic())):
             self._publish_diagnostics()
+
+    def _on_untrusted_plan(self, msg, source, reason):
+        """Refuse a plan that its trusted planner did not publish; keep the plan in force."""
+        self._refused, self._untrusted = self._refused + 1, self._untrusted + 1
+        self._last_refusal = f'plan from {source} refused: {reason}'
+        self.get_logger().error(f'{self._last_refusal} (keeping the plan in force)')
+        self._publish_diagnostics()
+
+    def _watch_commanders(self):
+        """Find (and log once per change) other nodes on ``plan`` or ``u_ref`` than ours."""
+        found = {self._plans.topic: other_publishers(self, self._plans.topic,
+                                                     {self._plans.trusted}),
+                 self._u_pub.topic_name: other_publishers(self, self._u_pub.topic_name, {
+                     fully_qualified(self.get_namespace(), self.get_name())})}
+        found = {topic: nodes for topic, nodes in found.items() if nodes}
+        if found != self._commanders:
+            self._commanders = found
+            for topic, nodes in found.items():
+                self.get_logger().error(f'a second commander on {topic}: {", ".join(nodes)}')
+
+    def _security_status(self, level, message, values):
+        """Add untrusted plans and second commanders (both ERROR) to a health report."""
+        values.update({'untrusted_plans': self._untrusted,
+                       'trusted_planner': self._plans.trusted,
+                       'second_commanders': '; '.join(
+                           f'{topic}: {", ".join(nodes)}'
+                           for topic, nodes in self._commanders.items())})
+        if self._commanders:
+            message += f'; second commander on {values["second_commanders"]}'
+        if self._commanders or self._last_refusal.startswith('plan from '):
+            level = ifc.LEVEL_ERROR
+        return level, message
 
     def _report(self, events):
         """Log the loop's events and publish diagnostics if there are any; return whether."""
@@ -193,6 +232,7 @@ class ControllerNode(LeanNode):
             message += f'; pending plan from t={loop.pending.start_ns * 1e-9:.3f} s'
         if self._last_refusal:
             message += f'; {self._last_refusal}'
+        level, message = self._security_status(level, message, values)
         self._diag_pub.publish(ifc.diagnostics_to_msg(self.get_clock().now(), self.get_name(),
                                                       level, message, values))
 
@@ -207,6 +247,11 @@ class ControllerNode(LeanNode):
             if active is not None and active.trajectory.max_abs_u > self._loop.u_max:
                 self.get_logger().warning('the plan in force exceeds the new u_max: '
                                           'its commands are clamped')
+
+    def destroy_node(self):
+        """Destroy the plan subscription, then the node."""
+        self._plans.destroy()
+        return super().destroy_node()
 
 
 def _refusal(check):

@@ -48,6 +48,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from . import interfaces as ifc
 from .node_runtime import ChangeChecks, declare, LeanNode, run_node
+from .trust import publisher_nodes
 from ..control.limits import LOWER
 from ..control.lockstep import Lockstep
 from ..core.disturbances import WaterConditions, WaterPlant
@@ -101,7 +102,8 @@ class PlantNode(LeanNode):
         self.create_subscription(Float64, ifc.INITIAL_DEPTH_TOPIC, self._on_initial_depth,
                                  ifc.COMMAND_QOS, event_callbacks=SubscriptionEventCallbacks())
         self.create_subscription(JointState, ifc.PLAN_TOPIC, self._on_plan, ifc.LATCHED_QOS)
-        self.create_timer(1.0, self._publish_diagnostics,
+        self._commanders = {}  # topic -> the nodes publishing it, when more than one
+        self.create_timer(1.0, self._on_steady_timer,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._stop, self._thread = threading.Event(), None
         if drive_clock:
@@ -238,6 +240,20 @@ class PlantNode(LeanNode):
         self.get_logger().error(reason)
         self._publish_diagnostics()
 
+    def _on_steady_timer(self):
+        """Look for a second commander (1 Hz, steady clock), then report."""
+        found = {}
+        for topic in (ifc.U_REF_TOPIC, ifc.PLAN_TOPIC):
+            nodes = publisher_nodes(self, self.resolve_topic_name(topic))
+            if len(nodes) > 1:
+                found[topic] = nodes
+        if found != self._commanders:
+            for topic, nodes in found.items():
+                self.get_logger().error(f'a second commander on {topic}: {", ".join(nodes)} '
+                                        'publish it')
+        self._commanders = found
+        self._publish_diagnostics()
+
     def _publish_diagnostics(self):
         """Report the simulated state, the command status and refused inputs."""
         with self._held_lock:
@@ -254,6 +270,11 @@ class PlantNode(LeanNode):
                   'missed_answers': self._sync.missed,
                   'plan_in_force_until_s': self._plan_end_ns * 1e-9,
                   'rejected_inputs': self._rejected, 'last_rejection': self._last_rejection}
+        commanders = '; '.join(f'{topic}: {", ".join(nodes)}'
+                               for topic, nodes in self._commanders.items())
+        values['second_commanders'] = commanders
+        if commanders:
+            level, status = ifc.LEVEL_ERROR, f'{status}; second commander on {commanders}'
         self._diag_pub.publish(ifc.diagnostics_to_msg(Time(nanoseconds=self._t_ns),
                                                       self.get_name(), level, status, values))
 
