@@ -301,3 +301,22 @@ def test_a_starting_planner_without_a_plan_in_force_plans_after_its_grace():
         assert rig.plan()[0]['start_depth'] == 100.0
         first = ifc.diagnostic_values(rh.statuses(rig.diagnostics, 'planner')[0])
         assert 'requests_received' in first
+
+
+def test_with_a_trusted_operator_requests_from_anyone_else_are_refused_as_errors():
+    with rh.ros_session() as session:
+        rig = Rig(session, trusted_operator='probe')
+        stranger = rh.MatchedPublisher(session.probe('stranger'), Float64,
+                                       ifc.INITIAL_DEPTH_TOPIC, ifc.COMMAND_QOS)
+        assert stranger.wait_matched()
+        rig.set_clock(1.0)
+        stranger.publish(Float64(data=300.0))
+        assert rig.refused('from /stranger: not from /probe')
+        error = [s for s in rh.statuses(rig.diagnostics, 'planner')
+                 if ifc.diagnostic_values(s)['untrusted_inputs'] == '1'][-1]
+        assert error.level == ifc.LEVEL_ERROR and 'initial_depth 300.0' in error.message
+        assert rig.plans.snapshot() == []
+        rig.request(ifc.INITIAL_DEPTH_TOPIC, 100.0)
+        fields, _, _ = rig.plan()
+        assert fields['start_depth'] == 100.0
+        assert rig.wait(lambda v: v['untrusted_inputs'] == '1' and v['requests_planned'] == '1')

@@ -40,7 +40,9 @@ from trajectory_msgs.msg import JointTrajectory
 
 from . import interfaces as ifc
 from .node_runtime import ChangeChecks, declare, LatestMessage, LeanNode, run_node
+from .trust import TrustedSubscription
 from ..control.limits import HIGHER, LOWER
+from ..control.request_queue import DepthRequest
 from ..control.request_queue import INITIAL_DEPTH, RequestQueue, StartupGrace, TARGET_DEPTH
 from ..core.fitted_laws import load_laws
 from ..core.model import DEFAULT_DAMPING_PER_S, DEFAULT_U_MAX, DepthModel
@@ -96,8 +98,15 @@ class PlannerNode(LeanNode):
         self._plan_pub = self.create_publisher(JointState, ifc.PLAN_TOPIC, ifc.LATCHED_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, ifc.DIAGNOSTICS_TOPIC,
                                                ifc.DIAGNOSTICS_QOS)
+        self._operator = declare(self, 'trusted_operator', '', 'Node whose initial_depth and '
+                                 'target_depth requests are taken (relative: in this '
+                                 'namespace); empty: from any node', read_only=True)
+        self._trusted_inputs, self._untrusted, self._last_untrusted = [], 0, None
         for kind, topic in ((INITIAL_DEPTH, ifc.INITIAL_DEPTH_TOPIC),
                             (TARGET_DEPTH, ifc.TARGET_DEPTH_TOPIC)):
+            if self._operator:
+                self._subscribe_trusted(kind, topic)
+                continue
             self.create_subscription(Float64, topic, lambda msg, kind=kind: self._on_request(
                 kind, msg.data), ifc.COMMAND_QOS, event_callbacks=SubscriptionEventCallbacks())
         self._state_reader = LatestMessage(self, JointTrajectory, ifc.STATE_TOPIC,
@@ -109,6 +118,18 @@ class PlannerNode(LeanNode):
         self._request_timer = self.create_timer(self._p['request_period_s'], self._process,
                                                 clock=self._steady)
         self.create_timer(1.0, self._publish_diagnostics, clock=self._steady)
+
+    def _subscribe_trusted(self, kind, topic):
+        """Take requests of ``kind`` only from ``trusted_operator``; refuse everyone else's."""
+        def refused(msg, source, reason):
+            self._untrusted += 1
+            self._last_untrusted = self._queue.refuse(DepthRequest(kind, msg.data),
+                                                      f'from {source}: {reason}')
+            self._log_refusal(self._last_untrusted)
+            self._dirty = True
+        self._trusted_inputs.append(TrustedSubscription(
+            self, Float64, topic, ifc.COMMAND_QOS, self._operator,
+            lambda msg: self._on_request(kind, msg.data), refused))
 
     def _on_request(self, kind, depth):
         """Check a request cheaply and keep it for the timer, or refuse it."""
@@ -258,6 +279,9 @@ class PlannerNode(LeanNode):
             values['state_age_s'] = (self.get_clock().now().nanoseconds
                                      - self._state[1]) * 1e-9
         level = ifc.LEVEL_WARN if queue.last_was_refused else ifc.LEVEL_OK
+        values.update({'untrusted_inputs': self._untrusted, 'trusted_operator': self._operator})
+        if queue.last_was_refused and queue.last_refusal == self._last_untrusted:
+            level = ifc.LEVEL_ERROR  # a stranger commanding: worse than a bad number
         message = queue.last_refusal if queue.last_was_refused else (
             f'plan in force: {values["plan_t_f_s"]:.3f} s ({values["plan_method"]})'
             if active else 'waiting for initial_depth or target_depth')
@@ -290,8 +314,10 @@ class PlannerNode(LeanNode):
                                                     clock=self._steady)
 
     def destroy_node(self):
-        """Destroy the state reader, then the node."""
+        """Destroy the state reader and the trusted inputs, then the node."""
         self._state_reader.destroy()
+        for subscription in self._trusted_inputs:
+            subscription.destroy()
         return super().destroy_node()
 
 
