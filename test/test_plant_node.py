@@ -167,7 +167,7 @@ def test_a_second_commander_on_u_ref_is_reported_as_an_error():
                               and v['second_commanders'] == '')
         rh.Responder(session.probe('intruder'), command=-U)
         assert rh.wait_status(diagnostics, 'plant', lambda v: v['second_commanders']
-                              == f'{ifc.U_REF_TOPIC}: /intruder, /probe')
+                              == '/u_ref: /intruder, /probe')
         error = [s for s in rh.statuses(diagnostics, 'plant')
                  if ifc.diagnostic_values(s)['second_commanders']][-1]
         assert error.level == ifc.LEVEL_ERROR and '/intruder, /probe' in error.message

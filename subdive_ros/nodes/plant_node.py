@@ -243,8 +243,9 @@ class PlantNode(LeanNode):
     def _on_steady_timer(self):
         """Look for a second commander (1 Hz, steady clock), then report."""
         found = {}
-        for topic in (ifc.U_REF_TOPIC, ifc.PLAN_TOPIC):
-            nodes = publisher_nodes(self, self.resolve_topic_name(topic))
+        for topic in (self.resolve_topic_name(ifc.U_REF_TOPIC),
+                      self.resolve_topic_name(ifc.PLAN_TOPIC)):
+            nodes = publisher_nodes(self, topic)
             if len(nodes) > 1:
                 found[topic] = nodes
         if found != self._commanders:
