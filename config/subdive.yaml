@@ -20,6 +20,8 @@ planner:
     max_state_age_s: 5.0          # a target_depth needs a vehicle state at most this old [s]
     startup_grace_s: 1.0          # wall s, read-only: at start, no plan and no report until the
                                   # plan in force is learnt (plan, plan_in_force) or this passed
+    trusted_operator: ''          # read-only: node whose initial_depth/target_depth are taken;
+                                  # '' = from any node (README, Security)
 
 controller:
   ros__parameters:
@@ -33,6 +35,7 @@ controller:
     depth_timeout_wall_s: 2.0     # wall s (steady clock) without a depth reading before it is
                                   # stale too: reports a dead plant, whose clock has stopped
     filter_gauge_noise_std_m: 0.05  # gauge noise the feedback filter assumes [m], read-only
+    trusted_planner: planner      # read-only: plans from any other node are refused
 
 plant:
   ros__parameters:

@@ -33,6 +33,7 @@ import ctypes
 from rclpy.clock import Clock, ClockType
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.serialization import deserialize_message
+from rclpy.type_support import check_is_valid_msg_type
 from rclpy.waitable import NumberOfEntities, Waitable
 
 IDENTIFY_POLL_S = 0.02
@@ -163,6 +164,7 @@ class TrustedSubscription(Waitable):
         self._on_message, self._on_refused = on_message, on_refused
         self._identify_timeout_ns = round(identify_timeout_s * 1e9)
         self._rcl = _Rcl.get()
+        check_is_valid_msg_type(msg_type)  # also imports the type support, as rclpy does
         with node.handle:
             self._handle = _rclpy.Subscription(node.handle, msg_type, topic,
                                                qos.get_c_qos_profile())

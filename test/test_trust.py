@@ -1,0 +1,115 @@
+"""Tests of trusted sources: messages judged by their publisher's gid against the graph."""
+
+import threading
+
+import pytest
+from std_msgs.msg import Float64
+
+import ros_helpers as rh  # noqa: I100 -- sets the DDS environment before rclpy starts
+from subdive_ros.nodes import interfaces as ifc
+from subdive_ros.nodes.node_runtime import LeanNode
+from subdive_ros.nodes.trust import (fully_qualified, other_publishers, publisher_nodes,
+                                     resolve_node, TrustedSubscription)
+
+pytestmark = pytest.mark.ros
+
+
+@pytest.mark.parametrize('namespace, name, expected', [
+    ('/', 'planner', '/planner'), ('/sub1', 'planner', '/sub1/planner'),
+    ('/sub1/', 'planner', '/sub1/planner')])
+def test_fully_qualified_names(namespace, name, expected):
+    assert fully_qualified(namespace, name) == expected
+
+
+class Judged:
+    """What a ``TrustedSubscription`` delivered and refused, with a waiter."""
+
+    def __init__(self):
+        self.delivered, self.refused = [], []
+        self.condition = threading.Condition()
+
+    def deliver(self, msg):
+        with self.condition:
+            self.delivered.append(msg.data)
+            self.condition.notify_all()
+
+    def refuse(self, msg, source, reason):
+        with self.condition:
+            self.refused.append((msg.data, source, reason))
+            self.condition.notify_all()
+
+    def wait(self, predicate):
+        with self.condition:
+            return self.condition.wait_for(predicate, rh.WAIT_S)
+
+
+def test_only_the_trusted_nodes_messages_are_delivered_in_order_others_refused_by_name():
+    with rh.ros_session() as session:
+        owner = session.add(LeanNode, node_name='owner', namespace='/sub1')
+        assert resolve_node(owner, 'alice') == '/sub1/alice'
+        assert resolve_node(owner, '/alice') == '/alice'
+        judged = Judged()
+        subscription = TrustedSubscription(owner, Float64, 'numbers', ifc.COMMAND_QOS,
+                                           'alice', judged.deliver, judged.refuse)
+        try:
+            assert subscription.topic == '/sub1/numbers'
+            publishers = {}
+            for name in ('alice', 'bob'):
+                node = rclpy_node(session, name)
+                publishers[name] = rh.MatchedPublisher(node, Float64, 'numbers',
+                                                       ifc.COMMAND_QOS)
+                assert publishers[name].wait_matched()
+            for value in (1.0, 2.0, 3.0):
+                publishers['alice'].publish(Float64(data=value))
+            publishers['bob'].publish(Float64(data=-1.0))
+            assert judged.wait(lambda: len(judged.delivered) == 3 and judged.refused)
+            assert judged.delivered == [1.0, 2.0, 3.0]
+            assert judged.refused == [(-1.0, '/sub1/bob', 'not from /sub1/alice')]
+            assert publisher_nodes(owner, '/sub1/numbers') == ['/sub1/alice', '/sub1/bob']
+            assert other_publishers(owner, '/sub1/numbers', {'/sub1/alice'}) == ['/sub1/bob']
+        finally:
+            subscription.destroy()
+
+
+def rclpy_node(session, name):
+    """Return a plain node ``name`` in the session's namespace ``/sub1``, spun."""
+    import rclpy
+    node = rclpy.create_node(name, namespace='/sub1', context=session.context)
+    session.nodes.append(node)
+    session.executor.add_node(node)
+    return node
+
+
+def test_a_publisher_the_graph_does_not_name_yet_is_waited_for_then_refused_in_time():
+    with rh.ros_session() as session:
+        owner = session.add(LeanNode, node_name='owner', namespace='/sub1')
+        real_graph = owner.get_publishers_info_by_topic
+        named, asked = threading.Event(), threading.Semaphore(0)
+
+        def graph(topic):  # the graph as discovery has it: alice unnamed until ``named``
+            asked.release()
+            return real_graph(topic) if named.is_set() else []
+        owner.get_publishers_info_by_topic = graph
+        judged, late = Judged(), Judged()
+        waits = TrustedSubscription(owner, Float64, 'numbers', ifc.COMMAND_QOS, 'alice',
+                                    judged.deliver, judged.refuse, identify_timeout_s=60.0)
+        gives_up = TrustedSubscription(owner, Float64, 'numbers', ifc.COMMAND_QOS, 'alice',
+                                       late.deliver, late.refuse, identify_timeout_s=0.3)
+        try:
+            alice = rh.MatchedPublisher(rclpy_node(session, 'alice'), Float64, 'numbers',
+                                        ifc.COMMAND_QOS)
+            assert alice.wait_matched(count=2)
+            alice.publish(Float64(data=1.0))
+            alice.publish(Float64(data=2.0))
+            assert late.wait(lambda: len(late.refused) == 2)
+            assert all(source != '/sub1/alice' and 'within 0.3 s' in reason
+                       for _, source, reason in late.refused)
+            for _ in range(4):  # asked again and again while unnamed: it waits, in order
+                assert asked.acquire(timeout=rh.WAIT_S)
+            assert judged.delivered == [] and judged.refused == []
+            named.set()
+            assert judged.wait(lambda: judged.delivered == [1.0, 2.0])
+            assert judged.refused == [] and late.delivered == []
+        finally:
+            waits.destroy()
+            gives_up.destroy()
