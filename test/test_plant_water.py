@@ -100,7 +100,8 @@ def test_controller_killed_mid_maneuver_safe_command_then_a_new_controller_resum
         assert rig['states'].wait_for(  # the safe u = 0 is applied, tick after tick
             lambda m: len(m) > 5 and all(ifc.msg_to_state(x)[1] == 0.0 for x in m[-5:]))
         seen = len(rig['diagnostics'].snapshot())
-        session.add(ControllerNode, parameter_overrides=rh.overrides(use_sim_time=True))
+        session.add(ControllerNode, parameter_overrides=rh.overrides(
+            use_sim_time=True, trusted_planner='probe'))
         assert rig['diagnostics'].wait_for(lambda messages: any(
             status.name == 'plant' and ifc.diagnostic_values(status)['command']
             == 'following u_ref' for array in messages[seen:] for status in array.status))
