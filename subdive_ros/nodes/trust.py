@@ -208,7 +208,11 @@ class TrustedSubscription(Waitable):
         """Judge the messages taken, in order, behind any still waiting for a name."""
         now_ns = self._steady.now().nanoseconds
         for data, gid in taken_data:
-            self._waiting.append((deserialize_message(data, self._msg_type), gid, now_ns))
+            try:
+                self._waiting.append((deserialize_message(data, self._msg_type), gid, now_ns))
+            except Exception as error:  # noqa: B902 -- bytes from the wire: never crash on them
+                self._node.get_logger().error(f'{self.topic}: an undecodable message from '
+                                              f'publisher {gid.hex()} dropped ({error})')
         while len(self._waiting) > MAX_WAITING:
             msg, gid, _ = self._waiting.popleft()
             self._on_refused(msg, gid.hex(), 'too many messages from unidentified publishers')
