@@ -147,6 +147,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.time import Time
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
+from subdive_ros.nodes import interfaces as ifc
 
 rclpy.init()
 node = rclpy.create_node('stranger')
