@@ -27,6 +27,12 @@ make the reference jump while the plan in force runs (one that does not start fr
 reference state at the new start, e.g. from a planner that lost track) is refused. The
 plan in force is re-latched on ``plan_in_force`` (same format as ``plan``) whenever it
 changes, a switch included: a restarted planner learns it there.
+
+Plans are taken only from ``trusted_planner`` (``trust.TrustedSubscription``: the publisher
+of each message must be an endpoint of that node); a plan from any other node is refused,
+counted and reported as ERROR naming it. Another node publishing ``plan`` or ``u_ref`` is
+reported as a second commander (ERROR). ``u_max`` and the depth timeouts may only be
+lowered at run time.
 """
 
 import time

@@ -24,6 +24,10 @@ has been learnt or ``startup_grace_s`` (steady clock) has passed, whichever is f
 first report and the first plan of a restarted planner know the maneuver under way. The
 first report with the clock running (``clock: running``; a request before that is refused)
 comes as soon as the clock runs, not at the next 1 Hz report: a runner waits on it.
+
+Sources and limits: with ``trusted_operator`` set, requests from any other node are refused
+(ERROR); ``max_operating_depth_m`` and ``max_state_age_s`` may only be lowered and
+``margin`` only raised at run time.
 """
 
 import collections

@@ -28,6 +28,9 @@ as ``damping_per_s``) and the ``seed`` of the noise. The disturbance is held ove
 like the command (exact ZOH); with all of it off the plant is exactly the ideal model.
 ``depth`` is the gauge (noisy); ``state`` is the TRUE state -- a simulator's ground truth,
 for recording and checking, never for control.
+
+More than one node publishing ``u_ref`` or ``plan`` is reported as a second commander
+(ERROR, checked every second); ``command_timeout_s`` may only be lowered at run time.
 """
 
 import math
