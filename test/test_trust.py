@@ -8,7 +8,7 @@ from std_msgs.msg import Float64
 import ros_helpers as rh  # noqa: I100 -- sets the DDS environment before rclpy starts
 from subdive_ros.nodes import interfaces as ifc
 from subdive_ros.nodes.node_runtime import LeanNode
-from subdive_ros.nodes.trust import (fully_qualified, other_publishers, publisher_nodes,
+from subdive_ros.nodes.trust import (fully_qualified, publisher_nodes, PublisherWatch,
                                      resolve_node, TrustedSubscription)
 
 pytestmark = pytest.mark.ros
@@ -66,7 +66,8 @@ def test_only_the_trusted_nodes_messages_are_delivered_in_order_others_refused_b
             assert judged.delivered == [1.0, 2.0, 3.0]
             assert judged.refused == [(-1.0, '/sub1/bob', 'not from /sub1/alice')]
             assert publisher_nodes(owner, '/sub1/numbers') == ['/sub1/alice', '/sub1/bob']
-            assert other_publishers(owner, '/sub1/numbers', {'/sub1/alice'}) == ['/sub1/bob']
+            watch = PublisherWatch(owner, '/sub1/numbers')
+            assert watch.others({'/sub1/alice'}) == ['/sub1/bob']
         finally:
             subscription.destroy()
 

@@ -46,7 +46,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from . import interfaces as ifc
 from .node_runtime import ChangeChecks, declare, LeanNode, run_node
-from .trust import fully_qualified, other_publishers, TrustedSubscription
+from .trust import fully_qualified, PublisherWatch, TrustedSubscription
 from ..control.control_loop import check_depth_timeout, ControlLoop, MODES
 from ..control.limits import LOWER
 from ..control.state_estimator import FilterNoise
@@ -101,6 +101,8 @@ class ControllerNode(LeanNode):
                 'this namespace); a plan published by any other node is refused',
                 read_only=True), self._on_plan, self._on_untrusted_plan)
         self._untrusted, self._commanders = 0, {}
+        self._watches = [PublisherWatch(self, self._plans.topic),
+                         PublisherWatch(self, self.resolve_topic_name(ifc.U_REF_TOPIC))]
         self.create_subscription(Float64, ifc.DEPTH_TOPIC, self._on_depth, ifc.STREAM_QOS)
         self._state, self._refused, self._last_refusal, self._last_u = 'idle', 0, '', 0.0
         self._last_event = ('info', '')
@@ -178,10 +180,10 @@ class ControllerNode(LeanNode):
 
     def _watch_commanders(self):
         """Find (and log once per change) other nodes on ``plan`` or ``u_ref`` than ours."""
-        found = {self._plans.topic: other_publishers(self, self._plans.topic,
-                                                     {self._plans.trusted}),
-                 self._u_pub.topic_name: other_publishers(self, self._u_pub.topic_name, {
-                     fully_qualified(self.get_namespace(), self.get_name())})}
+        plans, commands = self._watches
+        found = {plans.topic: plans.others({self._plans.trusted}),
+                 commands.topic: commands.others({fully_qualified(self.get_namespace(),
+                                                                  self.get_name())})}
         found = {topic: nodes for topic, nodes in found.items() if nodes}
         if found != self._commanders:
             self._commanders = found

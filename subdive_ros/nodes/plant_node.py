@@ -51,7 +51,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from . import interfaces as ifc
 from .node_runtime import ChangeChecks, declare, LeanNode, run_node
-from .trust import publisher_nodes
+from .trust import PublisherWatch
 from ..control.limits import LOWER
 from ..control.lockstep import Lockstep
 from ..core.disturbances import WaterConditions, WaterPlant
@@ -106,6 +106,8 @@ class PlantNode(LeanNode):
                                  ifc.COMMAND_QOS, event_callbacks=SubscriptionEventCallbacks())
         self.create_subscription(JointState, ifc.PLAN_TOPIC, self._on_plan, ifc.LATCHED_QOS)
         self._commanders = {}  # topic -> the nodes publishing it, when more than one
+        self._watches = [PublisherWatch(self, self.resolve_topic_name(topic))
+                         for topic in (ifc.U_REF_TOPIC, ifc.PLAN_TOPIC)]
         self.create_timer(1.0, self._on_steady_timer,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._stop, self._thread = threading.Event(), None
@@ -246,11 +248,10 @@ class PlantNode(LeanNode):
     def _on_steady_timer(self):
         """Look for a second commander (1 Hz, steady clock), then report."""
         found = {}
-        for topic in (self.resolve_topic_name(ifc.U_REF_TOPIC),
-                      self.resolve_topic_name(ifc.PLAN_TOPIC)):
-            nodes = publisher_nodes(self, topic)
+        for watch in self._watches:
+            nodes = watch.others(())
             if len(nodes) > 1:
-                found[topic] = nodes
+                found[watch.topic] = nodes
         if found != self._commanders:
             for topic, nodes in found.items():
                 self.get_logger().error(f'a second commander on {topic}: {", ".join(nodes)} '

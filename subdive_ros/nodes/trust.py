@@ -62,9 +62,27 @@ def publisher_nodes(node, topic):
                    for info in node.get_publishers_info_by_topic(topic)})
 
 
-def other_publishers(node, topic, allowed):
-    """Return the nodes publishing ``topic`` other than ``allowed`` (fully qualified names)."""
-    return [name for name in publisher_nodes(node, topic) if name not in allowed]
+class PublisherWatch:
+    """
+    The nodes publishing a topic, re-read from the graph only when their number changes.
+
+    ``count_publishers`` is a cheap count in the graph cache; the endpoint list behind
+    ``publisher_nodes`` builds a Python object per endpoint and was seen to take 2 ms on
+    average, 117 ms at worst, on a loaded machine: too much to ask every second of an
+    executor that also answers the lockstep. A publisher replaced by another within one
+    check goes unseen until the count changes again.
+    """
+
+    def __init__(self, node, topic):
+        self._node, self.topic = node, topic
+        self._count, self._nodes = -1, []
+
+    def others(self, allowed):
+        """Return the nodes publishing the topic other than ``allowed`` (fully qualified)."""
+        count = self._node.count_publishers(self.topic)
+        if count != self._count:
+            self._count, self._nodes = count, publisher_nodes(self._node, self.topic)
+        return [name for name in self._nodes if name not in allowed]
 
 
 class _Allocator(ctypes.Structure):
