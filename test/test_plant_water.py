@@ -61,7 +61,7 @@ def _mission_rig(session, plant_params, controller_params):
                                        ifc.DIAGNOSTICS_QOS),
            'plans': rh.MatchedPublisher(probe, JointState, ifc.PLAN_TOPIC, ifc.LATCHED_QOS)}
     out['controller'] = session.add(ControllerNode, parameter_overrides=rh.overrides(
-        use_sim_time=True, **controller_params))
+        use_sim_time=True, trusted_planner='probe', **controller_params))
     plant_params.setdefault('real_time_factor', 0.0)
     session.add(PlantNode, parameter_overrides=rh.overrides(plan_wait_s=0.0, **plant_params))
     assert out['plans'].wait_matched(2) and out['commands'].wait_for(lambda m: len(m) > 5)
@@ -100,7 +100,8 @@ def test_controller_killed_mid_maneuver_safe_command_then_a_new_controller_resum
         assert rig['states'].wait_for(  # the safe u = 0 is applied, tick after tick
             lambda m: len(m) > 5 and all(ifc.msg_to_state(x)[1] == 0.0 for x in m[-5:]))
         seen = len(rig['diagnostics'].snapshot())
-        session.add(ControllerNode, parameter_overrides=rh.overrides(use_sim_time=True))
+        session.add(ControllerNode, parameter_overrides=rh.overrides(
+            use_sim_time=True, trusted_planner='probe'))
         assert rig['diagnostics'].wait_for(lambda messages: any(
             status.name == 'plant' and ifc.diagnostic_values(status)['command']
             == 'following u_ref' for array in messages[seen:] for status in array.status))

@@ -28,6 +28,9 @@ as ``damping_per_s``) and the ``seed`` of the noise. The disturbance is held ove
 like the command (exact ZOH); with all of it off the plant is exactly the ideal model.
 ``depth`` is the gauge (noisy); ``state`` is the TRUE state -- a simulator's ground truth,
 for recording and checking, never for control.
+
+More than one node publishing ``u_ref`` or ``plan`` is reported as a second commander
+(ERROR, checked every second); ``command_timeout_s`` may only be lowered at run time.
 """
 
 import math
@@ -48,6 +51,8 @@ from trajectory_msgs.msg import JointTrajectory
 
 from . import interfaces as ifc
 from .node_runtime import ChangeChecks, declare, LeanNode, run_node
+from .trust import PublisherWatch
+from ..control.limits import LOWER
 from ..control.lockstep import Lockstep
 from ..core.disturbances import WaterConditions, WaterPlant
 from ..core.model import DEFAULT_DAMPING_PER_S, DepthModel
@@ -78,7 +83,8 @@ class PlantNode(LeanNode):
         if drive_clock and self.get_parameter('use_sim_time').value:
             self.set_parameters([Parameter('use_sim_time', value=False)])
         ChangeChecks(self, {}, lambda values: self._p.update(
-            {name: value for name, value in values.items() if name in self._p}))
+            {name: value for name, value in values.items() if name in self._p}),
+            tighten_only={'command_timeout_s': LOWER})
         self._water = WaterPlant(water, DepthModel(damping), step_s, (depth, 0.0, 0.0),
                                  self.get_parameter('seed').value)
         self._step_ns = round(step_s * 1e9)
@@ -99,7 +105,10 @@ class PlantNode(LeanNode):
         self.create_subscription(Float64, ifc.INITIAL_DEPTH_TOPIC, self._on_initial_depth,
                                  ifc.COMMAND_QOS, event_callbacks=SubscriptionEventCallbacks())
         self.create_subscription(JointState, ifc.PLAN_TOPIC, self._on_plan, ifc.LATCHED_QOS)
-        self.create_timer(1.0, self._publish_diagnostics,
+        self._commanders = {}  # topic -> the nodes publishing it, when more than one
+        self._watches = [PublisherWatch(self, self.resolve_topic_name(topic))
+                         for topic in (ifc.U_REF_TOPIC, ifc.PLAN_TOPIC)]
+        self.create_timer(1.0, self._on_steady_timer,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._stop, self._thread = threading.Event(), None
         if drive_clock:
@@ -236,6 +245,20 @@ class PlantNode(LeanNode):
         self.get_logger().error(reason)
         self._publish_diagnostics()
 
+    def _on_steady_timer(self):
+        """Look for a second commander (1 Hz, steady clock), then report."""
+        found = {}
+        for watch in self._watches:
+            nodes = watch.others(())
+            if len(nodes) > 1:
+                found[watch.topic] = nodes
+        if found != self._commanders:
+            for topic, nodes in found.items():
+                self.get_logger().error(f'a second commander on {topic}: {", ".join(nodes)} '
+                                        'publish it')
+        self._commanders = found
+        self._publish_diagnostics()
+
     def _publish_diagnostics(self):
         """Report the simulated state, the command status and refused inputs."""
         with self._held_lock:
@@ -252,6 +275,11 @@ class PlantNode(LeanNode):
                   'missed_answers': self._sync.missed,
                   'plan_in_force_until_s': self._plan_end_ns * 1e-9,
                   'rejected_inputs': self._rejected, 'last_rejection': self._last_rejection}
+        commanders = '; '.join(f'{topic}: {", ".join(nodes)}'
+                               for topic, nodes in self._commanders.items())
+        values['second_commanders'] = commanders
+        if commanders:
+            level, status = ifc.LEVEL_ERROR, f'{status}; second commander on {commanders}'
         self._diag_pub.publish(ifc.diagnostics_to_msg(Time(nanoseconds=self._t_ns),
                                                       self.get_name(), level, status, values))
 
