@@ -38,13 +38,12 @@ import time
 
 import numpy as np
 
-from ..control.state_estimator import DepthKalmanFilter, FilterNoise
-from ..control.tracking_controller import DEFAULT_MARGIN, feedback_law, lqr_gain, planning_limit
-from ..core.disturbances import (batch_zoh, disturbance_sequence, gauge_noise_sequence, step_batch,
-                                 WaterConditions)
+from .batch_planning import search_batch
+from ..control.state_estimator import FilterNoise
+from ..control.tracking_controller import (DEFAULT_FEEDBACK_RAMP_S, DEFAULT_MARGIN, lqr_gain,
+                                           planning_limit)
+from ..core.disturbances import WaterConditions
 from ..core.model import DepthModel
-from ..core.planner import plan_maneuver
-from ..core.search import ManeuverRequest
 
 MODES = ('open', 'closed')
 ERROR_NAMES = ('depth_error_m', 'velocity_error_mps', 'acceleration_error_mps2')
@@ -77,7 +76,10 @@ class RobustnessConfig:
     How the runs are flown: control period [s], margin and standoff [m], hold [s].
 
     ``filter_noise`` tunes the closed loop's Kalman filter; ``gain`` its LQR gain
-    (``None``: ``tracking_controller.lqr_gain``).
+    (``None``: ``tracking_controller.lqr_gain``); ``ramp_s`` its soft start
+    (``tracking_controller.feedback_weight``). ``batch_size`` runs make a chunk;
+    ``engine`` is ``'batch'`` (``batch_engine``) or ``'loop'`` (``loop_engine``, the
+    per-run reference). Neither changes the result: each run has its own generators.
     """
 
     n_runs: int = 200
@@ -91,7 +93,9 @@ class RobustnessConfig:
     filter_noise: FilterNoise = FilterNoise()
     gain: tuple = None
     keep_histories: bool = False
-    batch_size: int = 100
+    batch_size: int = 2000
+    engine: str = 'batch'
+    ramp_s: float = DEFAULT_FEEDBACK_RAMP_S
 
 
 @dataclass(frozen=True)
@@ -144,6 +148,8 @@ class RobustnessResult:
     open_loop: ModeOutcome
     closed_loop: ModeOutcome
     wall_time_s: float
+    searched_runs: int = 0
+    reflown_runs: int = 0
 
     def to_dict(self):
         """Return the JSON-ready summary (see ``robustness_to_dict``)."""
@@ -169,168 +175,37 @@ def draw_run(config, index):
     return RunDraw(np.array([depth, velocity, 0.0]), conditions, rng)
 
 
-def plan_both(config, start_state):
-    """Return the (open, closed) loop trajectories from ``start_state`` (module docstring)."""
-    depth, velocity, _ = start_state
+def water_seed(config, index):
+    """Return the seed of run ``index``'s water (gauge noise, slow disturbance), both modes'."""
+    return [config.seed, index, 1]
+
+
+def final_index(config, duration_s):
+    """Return the control-sample index of ``t_final = t_f + hold_s`` (array or number)."""
+    ticks = np.ceil((np.asarray(duration_s) + config.hold_s) / config.control_period_s - 1e-9)
+    return ticks.astype(int)
+
+
+def plan_runs(config, start_states):
+    """
+    Plan both modes of runs starting at ``start_states`` ``(3, n)`` (module docstring).
+
+    Returns ``(open, closed)`` ``batch_planning.ProfileBatch`` and the ``(2, n)`` mask of
+    runs that the reference search planned. A run's plans depend on that run alone.
+    """
     model = config.model
-    open_plan = plan_maneuver(ManeuverRequest(depth, 0.0, velocity, model=model), 'search')
-    closed_plan = plan_maneuver(ManeuverRequest(
-        depth, config.standoff_m, velocity, model=model,
-        u_limit=planning_limit(model, config.margin), depth_floor_m=config.standoff_m),
-        'search')
-    return open_plan.trajectory, closed_plan.trajectory
+    opened, open_searched = search_batch(start_states, 0.0, model, model.u_max, 0.0)
+    closed, closed_searched = search_batch(start_states, config.standoff_m, model,
+                                           planning_limit(model, config.margin),
+                                           config.standoff_m)
+    return (opened, closed), np.array([open_searched, closed_searched])
 
 
-def _final_index(config, trajectory):
-    """Return the control-sample index of ``t_final = t_f + hold_s``."""
-    return int(np.ceil((trajectory.duration_s + config.hold_s) / config.control_period_s
-                       - 1e-9))
-
-
-def _feedforward(trajectory, times_s):
-    """Return reference states ``(n + 1, 3)`` and held commands ``(n,)`` on ``times_s``."""
-    reference = trajectory.states(times_s)
-    damping = trajectory.model.damping_per_s
-    period = times_s[1] - times_s[0]
-    u_ff = (np.diff(reference[2]) + damping * np.diff(reference[1])) / period
-    return reference.T, u_ff
-
-
-def _padded(sequences, n_steps):
-    """Return per-run sequences as ``(n_steps, n_runs)``, zero after each run's own length."""
-    padded = np.zeros((n_steps, len(sequences)))
-    for i, sequence in enumerate(sequences):
-        padded[:sequence.size, i] = sequence
-    return padded
-
-
-class _Batch:
-    """The precomputed inputs of a batch of runs, time-major ``(n_steps, ..., n_runs)``."""
-
-    def __init__(self, config, draws):
-        plans = [plan_both(config, d.start_state) for d in draws]
-        self.durations = np.array([[p.duration_s for p in pair] for pair in plans]).T
-        self.final_index = np.array([[_final_index(config, p) for p in pair]
-                                     for pair in plans]).T
-        n_steps = int(self.final_index.max())
-        period = config.control_period_s
-        times = period * np.arange(n_steps + 1)
-        open_ff = [_feedforward(pair[0], times) for pair in plans]
-        closed_ff = [_feedforward(pair[1], times) for pair in plans]
-        self.u_open = np.array([f[1] for f in open_ff]).T
-        self.u_closed = np.array([f[1] for f in closed_ff]).T
-        self.reference = np.moveaxis(np.array([f[0] for f in closed_ff]), 0, -1)
-        self.targets = np.array([[p.states(p.duration_s) for p in pair] for pair in plans])
-        own = self.final_index.max(axis=0)
-        self.noise = _padded([gauge_noise_sequence(d.conditions, n + 1, d.rng)
-                              for d, n in zip(draws, own)], n_steps + 1)
-        self.disturbance = _padded([disturbance_sequence(d.conditions, n, period, d.rng)
-                                    for d, n in zip(draws, own)], n_steps)
-        models = [d.conditions.plant_model(config.model) for d in draws]
-        self.phi, self.gamma = batch_zoh(models, period)
-        self.start = np.array([d.start_state for d in draws]).T
-        self.times = times
-        self.n_steps = n_steps
-
-
-class _Tracker:
-    """Running per-run statistics of one mode over ``[0, t_final]``."""
-
-    def __init__(self, start, final_index, u_max, n_history):
-        n_runs = start.shape[1]
-        self.final_index = final_index
-        self.u_max = u_max
-        self.final = np.full((3, n_runs), np.nan)
-        self.min_depth = start[0].copy()
-        self.max_abs_u = np.zeros(n_runs)
-        self.saturated = np.zeros(n_runs)
-        self.history = tuple(np.full((n_history, n_runs), np.nan) for _ in range(2))
-
-    def record(self, k, u, state_after):
-        """Account for command ``u`` held over step ``k`` and the state at ``k + 1``."""
-        active = k < self.final_index
-        magnitude = np.where(active, np.abs(u), 0.0)
-        self.max_abs_u = np.maximum(self.max_abs_u, magnitude)
-        self.saturated += active & (magnitude >= self.u_max)
-        self.min_depth = np.minimum(self.min_depth, np.where(active, state_after[0], np.inf))
-        done = self.final_index == k + 1
-        if np.any(done):
-            self.final[:, done] = state_after[:, done]
-
-    def keep(self, row, k, u, state):
-        """Store depth and command at history ``row`` for the runs still flying at ``k``."""
-        active = k <= self.final_index
-        self.history[0][row] = np.where(active, state[0], np.nan)
-        self.history[1][row] = np.where(active, u, np.nan)
-
-
-def _simulate_batch(config, batch, gain):
-    """Fly both modes of a batch in lockstep; return the two ``_Tracker``."""
-    model, period = config.model, config.control_period_s
-    stride = max(int(round(HISTORY_PERIOD_S / period)), 1)
-    n_history = batch.n_steps // stride + 1 if config.keep_histories else 0
-    trackers = [_Tracker(batch.start, batch.final_index[i], model.u_max, n_history)
-                for i in range(2)]
-    estimator = DepthKalmanFilter(model, period, batch.start, config.filter_noise)
-    states = [batch.start.copy(), batch.start.copy()]
-    for k in range(batch.n_steps):
-        estimator.update(states[1][0] + batch.noise[k])
-        estimate = estimator.estimate
-        u_closed = feedback_law(batch.u_closed[k], batch.reference[k], estimate[:3],
-                                estimate[3], gain, model.u_max)
-        commands = (batch.u_open[k], u_closed)
-        if n_history and k % stride == 0:
-            for tracker, command, state in zip(trackers, commands, states):
-                tracker.keep(k // stride, k, command, state)
-        for i, command in enumerate(commands):
-            states[i] = step_batch(batch.phi, batch.gamma, states[i], command,
-                                   batch.disturbance[k])
-            trackers[i].record(k, command, states[i])
-        estimator.predict(u_closed)
-    return trackers
-
-
-def _outcome(config, batches, mode):
-    """Merge the per-batch trackers of ``mode`` (0 open, 1 closed) into a ``ModeOutcome``."""
-    durations = np.concatenate([b.durations[mode] for b, _ in batches])
-    targets = np.concatenate([b.targets[:, mode] for b, _ in batches])
-    final = np.concatenate([t[mode].final for _, t in batches], axis=1)
-    histories = None
-    if config.keep_histories:
-        n_max = max(t[mode].history[0].shape[0] for _, t in batches)
-
-        def pad(array):
-            return np.vstack([array, np.full((n_max - array.shape[0], array.shape[1]),
-                                             np.nan)]).T
-
-        histories = {'times_s': HISTORY_PERIOD_S * np.arange(n_max),
-                     'depth_m': np.vstack([pad(t[mode].history[0]) for _, t in batches]),
-                     'u': np.vstack([pad(t[mode].history[1]) for _, t in batches])}
-    n_samples = np.concatenate([b.final_index[mode] for b, _ in batches])
-    return ModeOutcome(
-        durations, final - targets.T, final[0],
-        np.concatenate([t[mode].min_depth for _, t in batches]),
-        np.concatenate([t[mode].max_abs_u for _, t in batches]),
-        np.concatenate([t[mode].saturated for _, t in batches]) / n_samples, histories)
-
-
-def run_robustness(config=RobustnessConfig()):
-    """Run the robustness Monte Carlo of ``config``; return a ``RobustnessResult``."""
-    started = time.perf_counter()
-    gain = (lqr_gain(config.model, config.control_period_s) if config.gain is None
-            else np.asarray(config.gain, dtype=float))
-    draws = [draw_run(config, i) for i in range(config.n_runs)]
-    batches = []
-    for first in range(0, config.n_runs, config.batch_size):
-        batch = _Batch(config, draws[first:first + config.batch_size])
-        batches.append((batch, _simulate_batch(config, batch, gain)))
-    start_states = np.array([d.start_state for d in draws]).T
-    return RobustnessResult(
-        config, start_states,
-        np.array([d.conditions.plant_damping_per_s for d in draws]),
-        np.array([d.conditions.constant_disturbance_mps3 for d in draws]),
-        _outcome(config, batches, 0), _outcome(config, batches, 1),
-        time.perf_counter() - started)
+def feedback_gain(config):
+    """Return the closed loop's LQR gain ``(3,)`` (``config.gain`` or ``lqr_gain``)."""
+    if config.gain is None:
+        return lqr_gain(config.model, config.control_period_s)
+    return np.asarray(config.gain, dtype=float)
 
 
 def _statistics(values):

@@ -1,0 +1,281 @@
+"""
+Robustness campaigns: runs in chunks, on this process or a Dask cluster, saved and replayed.
+
+A campaign of ``n_runs`` is cut into chunks of ``batch_size`` consecutive run indexes.
+A chunk is planned (``robustness.plan_runs``) and flown by an engine (``batch_engine``,
+or ``loop_engine`` one run at a time), and its per-run outcomes come back as a
+``ChunkResult``. Every random number of a run comes from generators seeded by the
+campaign seed and that run's index (``robustness.draw_run``, ``robustness.water_seed``):
+a run's result is the same whatever the chunk size, the engine, the number of Dask
+workers, or which worker flew it (or flew it again after another died).
+
+``run_robustness`` flies the chunks here, one after another; ``run_on_dask`` sends them
+to a ``dask.distributed`` cluster (``Client.map``; a chunk whose worker dies is
+rescheduled by the scheduler). ``write_runs_csv`` saves every run's draws and outcomes
+(one row per run, ``RUN_COLUMNS``); ``replay_run`` flies one run again by the reference
+engine and keeps its histories, for a plot.
+"""
+
+import csv
+from dataclasses import dataclass
+import time
+
+import numpy as np
+
+from .batch_engine import fly_chunk, ModeRuns
+from .loop_engine import fly_run
+from .robustness import (draw_run, feedback_gain, final_index, ModeOutcome, plan_runs,
+                         RobustnessResult, water_seed)
+from ..core.exponential_profile import ExponentialProfile
+
+ENGINES = ('batch', 'loop')
+HISTORY_PERIOD_S = 1.0
+"""Spacing of kept histories [s]."""
+
+
+@dataclass(frozen=True, eq=False)
+class ChunkResult:
+    """
+    The runs ``first .. first + n - 1`` of a campaign: draws, plans, both modes' outcomes.
+
+    ``start_states`` ``(3, n)``; ``durations_s``, ``final_index`` and ``searched``
+    ``(2, n)`` per mode (open, closed); ``targets`` ``(2, 3)`` the target state per mode;
+    ``modes`` ``(open, closed)`` ``batch_engine.ModeRuns``; ``reflown`` how many runs the
+    batch engine handed back to the reference (a gated reading).
+    """
+
+    first: int
+    start_states: np.ndarray
+    plant_damping_per_s: np.ndarray
+    constant_disturbance_mps3: np.ndarray
+    durations_s: np.ndarray
+    final_index: np.ndarray
+    searched: np.ndarray
+    targets: np.ndarray
+    modes: tuple
+    reflown: int = 0
+
+
+def simulate_chunk(config, first, count, engine=None):
+    """Plan and fly runs ``first .. first + count - 1`` of ``config``; return a ``ChunkResult``."""
+    engine = config.engine if engine is None else engine
+    if engine not in ENGINES:
+        raise ValueError(f'engine must be one of {", ".join(ENGINES)}, got {engine!r}')
+    draws = [draw_run(config, first + i) for i in range(count)]
+    starts = np.array([d.start_state for d in draws]).T
+    damping = np.array([d.conditions.plant_damping_per_s for d in draws])
+    constant = np.array([d.conditions.constant_disturbance_mps3 for d in draws])
+    stride = (max(int(round(HISTORY_PERIOD_S / config.control_period_s)), 1)
+              if config.keep_histories else 0)
+    if engine == 'batch':
+        plans, searched = plan_runs(config, starts)
+        durations = np.array([p.t_f_s for p in plans])
+        ticks = final_index(config, durations)
+        rngs = [np.random.default_rng(water_seed(config, first + i)) for i in range(count)]
+        opened, closed, gated = fly_chunk(
+            plans, starts, damping, constant, rngs, draws[0].conditions, config.model,
+            config.control_period_s, ticks, feedback_gain(config), config.filter_noise,
+            config.ramp_s, stride)
+        modes = (opened, closed)
+        reflown = np.flatnonzero(gated)
+        for i in reflown:
+            single = _fly_one(config, first + int(i), draws[i], stride)
+            modes = tuple(_replaced(mode, i, single.modes[m]) for m, mode in enumerate(modes))
+    else:
+        singles = [_fly_one(config, first + i, draws[i], stride) for i in range(count)]
+        durations = np.hstack([s.durations_s for s in singles])
+        ticks = np.hstack([s.final_index for s in singles])
+        searched = np.hstack([s.searched for s in singles])
+        modes = tuple(_stacked([s.modes[m] for s in singles]) for m in range(2))
+        reflown = ()
+    targets = np.array([[0.0, 0.0, 0.0], [config.standoff_m, 0.0, 0.0]])
+    return ChunkResult(first, starts, damping, constant, durations, ticks, searched, targets,
+                       modes, len(reflown))
+
+
+def _fly_one(config, index, draw, stride):
+    """Plan and fly run ``index`` alone with the reference engine; return a ``ChunkResult``."""
+    start = draw.start_state[:, np.newaxis]
+    plans, searched = plan_runs(config, start)
+    trajectories = tuple(ExponentialProfile(float(p.t_f_s[0]), float(p.k_per_s[0]),
+                                            *draw.start_state, float(p.target_depth_m[0]),
+                                            model=config.model) for p in plans)
+    durations = np.array([[t.duration_s] for t in trajectories])
+    ticks = final_index(config, durations)
+    modes = fly_run(trajectories, draw.start_state, draw.conditions, water_seed(config, index),
+                    config.model, config.control_period_s, ticks[:, 0], feedback_gain(config),
+                    config.filter_noise, config.ramp_s, stride)
+    return ChunkResult(index, start, np.array([draw.conditions.plant_damping_per_s]),
+                       np.array([draw.conditions.constant_disturbance_mps3]), durations, ticks,
+                       searched, None, modes)
+
+
+def _stacked(runs):
+    """Return one ``ModeRuns`` of the single-run ``ModeRuns`` in ``runs`` (histories padded)."""
+    histories = None
+    if runs[0].histories is not None:
+        rows = max(r.histories[0].shape[0] for r in runs)
+        histories = tuple(np.hstack([np.vstack([r.histories[i], np.full(
+            (rows - r.histories[i].shape[0], 1), np.nan)]) for r in runs]) for i in range(2))
+    return ModeRuns(np.hstack([r.final_states for r in runs]),
+                    np.concatenate([r.min_depths_m for r in runs]),
+                    np.concatenate([r.max_abs_u for r in runs]),
+                    np.concatenate([r.saturated_samples for r in runs]), histories)
+
+
+def _replaced(mode, i, single):
+    """Return ``mode`` with run ``i``'s outcomes taken from the single-run ``single``."""
+    final_states = mode.final_states.copy()
+    final_states[:, i] = single.final_states[:, 0]
+    arrays = [a.copy() for a in (mode.min_depths_m, mode.max_abs_u, mode.saturated_samples)]
+    for array, value in zip(arrays, (single.min_depths_m, single.max_abs_u,
+                                     single.saturated_samples)):
+        array[i] = value[0]
+    return ModeRuns(final_states, *arrays, mode.histories)
+
+
+def chunk_bounds(config):
+    """Return ``[(first, count), ...]`` of the campaign's chunks."""
+    size = max(int(config.batch_size), 1)
+    return [(first, min(size, config.n_runs - first))
+            for first in range(0, config.n_runs, size)]
+
+
+def merge_chunks(config, chunks, wall_time_s):
+    """Return the ``RobustnessResult`` of a campaign's ``ChunkResult`` (any order)."""
+    chunks = sorted(chunks, key=lambda c: c.first)
+    targets = np.array([[0.0, 0.0, 0.0], [config.standoff_m, 0.0, 0.0]])
+    outcomes = []
+    for mode in range(2):
+        runs = [c.modes[mode] for c in chunks]
+        final_states = np.hstack([r.final_states for r in runs])
+        ticks = np.concatenate([c.final_index[mode] for c in chunks])
+        histories = None
+        if config.keep_histories:
+            histories = _merged_histories([r.histories for r in runs])
+        outcomes.append(ModeOutcome(
+            np.concatenate([c.durations_s[mode] for c in chunks]),
+            final_states - targets[mode][:, np.newaxis], final_states[0],
+            np.concatenate([r.min_depths_m for r in runs]),
+            np.concatenate([r.max_abs_u for r in runs]),
+            np.concatenate([r.saturated_samples for r in runs]) / ticks, histories))
+    return RobustnessResult(
+        config, np.hstack([c.start_states for c in chunks]),
+        np.concatenate([c.plant_damping_per_s for c in chunks]),
+        np.concatenate([c.constant_disturbance_mps3 for c in chunks]), *outcomes, wall_time_s,
+        int(sum(np.count_nonzero(c.searched) for c in chunks)),
+        int(sum(c.reflown for c in chunks)))
+
+
+def _merged_histories(parts):
+    """Return ``{'times_s', 'depth_m', 'u'}`` ``(n_runs, n)`` of the chunks' histories."""
+    rows = max(p[0].shape[0] for p in parts)
+
+    def pad(array):
+        return np.vstack([array, np.full((rows - array.shape[0], array.shape[1]), np.nan)]).T
+
+    return {'times_s': HISTORY_PERIOD_S * np.arange(rows),
+            'depth_m': np.vstack([pad(p[0]) for p in parts]),
+            'u': np.vstack([pad(p[1]) for p in parts])}
+
+
+def run_robustness(config, progress=None):
+    """
+    Fly the campaign of ``config`` here, chunk after chunk; return a ``RobustnessResult``.
+
+    ``progress`` (optional) is called with the number of runs each finished chunk adds.
+    """
+    started = time.perf_counter()
+    chunks = []
+    for first, count in chunk_bounds(config):
+        chunks.append(simulate_chunk(config, first, count))
+        if progress is not None:
+            progress(count)
+    return merge_chunks(config, chunks, time.perf_counter() - started)
+
+
+def run_on_dask(config, client, progress=None):
+    """
+    Fly the campaign's chunks on a ``dask.distributed.Client``; return a ``RobustnessResult``.
+
+    One task a chunk (``pure=False``: a rescheduled chunk is recomputed, with the same
+    result, since its runs carry their own seeds).
+    """
+    from dask.distributed import as_completed
+    started = time.perf_counter()
+    bounds = chunk_bounds(config)
+    futures = client.map(simulate_chunk, [config] * len(bounds), [b[0] for b in bounds],
+                         [b[1] for b in bounds], pure=False)
+    chunks = []
+    for future in as_completed(futures):
+        chunk = future.result()
+        chunks.append(chunk)
+        if progress is not None:
+            progress(chunk.start_states.shape[1])
+    return merge_chunks(config, chunks, time.perf_counter() - started)
+
+
+RUN_COLUMNS = ('run', 'seed', 'start_depth_m', 'start_velocity_mps', 'plant_damping_per_s',
+               'constant_disturbance_mps3')
+MODE_COLUMNS = ('t_f_s', 'depth_error_m', 'velocity_error_mps', 'acceleration_error_mps2',
+                'min_depth_m', 'max_abs_u_mps3', 'saturated_share', 'surfaced', 'broached')
+
+
+def run_rows(result):
+    """Yield one dict a run: ``RUN_COLUMNS`` then ``open_*`` and ``closed_*`` outcomes."""
+    config = result.config
+    for i in range(config.n_runs):
+        row = {'run': i, 'seed': config.seed,
+               'start_depth_m': result.start_states[0, i],
+               'start_velocity_mps': result.start_states[1, i],
+               'plant_damping_per_s': result.plant_damping_per_s[i],
+               'constant_disturbance_mps3': result.constant_disturbance_mps3[i]}
+        for name, outcome in (('open', result.open_loop), ('closed', result.closed_loop)):
+            values = (outcome.durations_s[i], *outcome.final_errors[:, i],
+                      outcome.min_depths_m[i], outcome.max_abs_u[i],
+                      outcome.saturated_share[i], bool(outcome.surfaced[i]),
+                      bool(outcome.broached[i]))
+            row.update({f'{name}_{column}': value for column, value in zip(MODE_COLUMNS,
+                                                                            values)})
+        yield row
+
+
+def write_runs_csv(result, path):
+    """Write every run's draws and outcomes to the CSV ``path`` (``run_rows``); return it."""
+    rows = run_rows(result)
+    with open(path, 'w', newline='', encoding='utf-8') as stream:
+        first = next(rows)
+        writer = csv.DictWriter(stream, fieldnames=list(first))
+        writer.writeheader()
+        writer.writerow({k: repr(v) if isinstance(v, float) else v for k, v in first.items()})
+        for row in rows:
+            writer.writerow({k: repr(v) if isinstance(v, float) else v for k, v in row.items()})
+    return path
+
+
+def read_run_row(path, run):
+    """Return the saved row of run ``run`` from a ``write_runs_csv`` file (``ValueError``)."""
+    with open(path, newline='', encoding='utf-8') as stream:
+        for row in csv.DictReader(stream):
+            if int(row['run']) == run:
+                return row
+    raise ValueError(f'run {run} is not in {path}')
+
+
+def replay_run(config, run):
+    """
+    Fly run ``run`` of ``config`` again, by the reference engine, with its histories.
+
+    Returns a one-run ``RobustnessResult`` (``histories`` every ``HISTORY_PERIOD_S``).
+    """
+    if not 0 <= run < config.n_runs:
+        raise ValueError(f'run {run} is not in this campaign (0..{config.n_runs - 1})')
+    from dataclasses import replace
+    single = replace(config, keep_histories=True)
+    started = time.perf_counter()
+    stride = max(int(round(HISTORY_PERIOD_S / config.control_period_s)), 1)
+    chunk = _fly_one(single, run, draw_run(single, run), stride)
+    chunk = ChunkResult(0, chunk.start_states, chunk.plant_damping_per_s,
+                        chunk.constant_disturbance_mps3, chunk.durations_s, chunk.final_index,
+                        chunk.searched, None, chunk.modes)
+    return merge_chunks(replace(single, n_runs=1), [chunk], time.perf_counter() - started)
