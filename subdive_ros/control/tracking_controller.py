@@ -45,8 +45,6 @@ DEFAULT_FEEDBACK_SHARE = 0.2
 """Share of ``u_max`` the LQR weighting expects the tracking feedback to use."""
 DEFAULT_TOLERATED_ERRORS = (0.05, 1.0e-2, 1.0e-3)
 """Bryson weights of the LQR: depth [m], velocity [m/s], acceleration [m/s^2] errors."""
-DEFAULT_FEEDBACK_RAMP_S = 0.0
-"""How long the feedback takes to come in fully after the filter starts [s]."""
 
 
 def planning_limit(model, margin=DEFAULT_MARGIN):
@@ -78,30 +76,16 @@ def lqr_gain(model=DepthModel(), period_s=0.1, tolerated_errors=DEFAULT_TOLERATE
     return feedback_u_mps3 * scaled_gain / scale
 
 
-def feedback_weight(since_filter_start_s, ramp_s=DEFAULT_FEEDBACK_RAMP_S):
+def feedback_law(u_ff, reference_state, state_estimate, bias_estimate, gain, u_max):
     """
-    Return the share of the feedback applied ``since_filter_start_s`` after the filter started.
-
-    RAMP_DOC
-    """
-    if ramp_s <= 0.0:
-        return 1.0
-    share = min(max(float(since_filter_start_s) / ramp_s, 0.0), 1.0)
-    return share
-
-
-def feedback_law(u_ff, reference_state, state_estimate, bias_estimate, gain, u_max,
-                 weight=1.0):
-    """
-    Return ``clip(u_ff + weight (K (x_ref - x_hat) - b_hat), -u_max, u_max)`` [m/s^3].
+    Return ``clip(u_ff + K (x_ref - x_hat) - b_hat, -u_max, u_max)`` [m/s^3].
 
     Works on one run (states ``(3,)``) or runs in lockstep (``(3, n)``, others ``(n,)``).
-    ``weight`` in [0, 1] is ``feedback_weight`` (the soft start). Where the sum is not
-    finite the clipped ``u_ff`` (or 0) is used instead.
+    Where the sum is not finite the clipped ``u_ff`` (or 0) is used instead.
     """
     error = np.asarray(reference_state, dtype=float) - state_estimate
     with np.errstate(invalid='ignore', over='ignore'):
-        u = u_ff + weight * (np.tensordot(gain, error, axes=1) - bias_estimate)
+        u = u_ff + np.dot(gain, error) - bias_estimate
     fallback = np.where(np.isfinite(u_ff), u_ff, 0.0)
     return np.clip(np.where(np.isfinite(u), u, fallback), -u_max, u_max)
 
@@ -158,7 +142,7 @@ class TrackingController:
     """
 
     def __init__(self, trajectory, period_s=0.1, gain=None, noise=FilterNoise(),
-                 feedback=True, start_state=None, ramp_s=DEFAULT_FEEDBACK_RAMP_S):
+                 feedback=True, start_state=None):
         self.model = trajectory.model
         self.period_s = float(period_s)
         self.trajectory = trajectory
@@ -168,9 +152,7 @@ class TrackingController:
         start = trajectory.states(0.0) if start_state is None else start_state
         self.estimator = (DepthKalmanFilter(self.model, self.period_s, start, noise)
                           if feedback else None)
-        self.ramp_s = float(ramp_s)
         self._offset_s = 0.0
-        self._first_time_s = None
         self._last_time_s = None
         self._last_u = 0.0
         self._last_reading_s = 0.0
@@ -193,8 +175,6 @@ class TrackingController:
                                        and time_s <= self._last_time_s):
             raise ValueError(f'tick time must be finite and increasing, got {time_s!r}')
         local_s = time_s - self._offset_s
-        if self._first_time_s is None:
-            self._first_time_s = time_s
         u_ff = held_command(self.trajectory, local_s, self.period_s)
         accepted, estimate = False, None
         reference, state, bias = np.zeros(3), np.zeros(3), 0.0
@@ -205,9 +185,7 @@ class TrackingController:
             accepted = self.estimator.update(float(reading))
             estimate = self.estimator.estimate
             reference, state, bias = self.trajectory.states(local_s), estimate[:3], estimate[3]
-        weight = feedback_weight(time_s - self._first_time_s, self.ramp_s)
-        u = float(feedback_law(u_ff, reference, state, bias, self.gain, self.model.u_max,
-                               weight))
+        u = float(feedback_law(u_ff, reference, state, bias, self.gain, self.model.u_max))
         if accepted or self._last_time_s is None:
             self._last_reading_s = time_s
         self._last_time_s, self._last_u = time_s, u

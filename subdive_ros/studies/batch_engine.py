@@ -14,8 +14,8 @@ same draws and plans, and gives the same outcomes to round-off (``test_batch_eng
   gain do not depend on the data and are shared. A run whose reading the gate refuses (an
   8-sigma innovation: never seen) would need a covariance of its own: it is reported in
   ``gated`` and the caller flies it again with the reference;
-- the command: ``tracking_controller.feedback_law`` with ``feedback_weight``, the very
-  functions the controller and the node call.
+- the command: ``tracking_controller.feedback_law``, the very function the controller and
+  the node call.
 
 The references and feedforward commands of a block are evaluated for all its ticks at
 once; only the filter, the feedback and the plant step tick by tick. Memory is
@@ -23,15 +23,16 @@ once; only the filter, the feedback and the plant step tick by tick. Memory is
 """
 
 from dataclasses import dataclass
+import math
 
 import numpy as np
-from scipy.linalg import expm
 from scipy.signal import lfilter
 
+from .simulation import reach_time_s
 from ..control.state_estimator import discretize, N_STATES
-from ..control.tracking_controller import feedback_law, feedback_weight
+from ..control.tracking_controller import feedback_law
 
-BLOCK_STEPS = 256
+BLOCK_STEPS = 512
 """Ticks evaluated together (references, noise, statistics) [ticks]."""
 
 
@@ -51,13 +52,33 @@ class ModeRuns:
     histories: tuple = None
 
 
-def batch_transitions(damping_per_s, period_s):
-    """Return per-run ZOH ``Phi`` ``(3, 3, n)`` and ``Gamma`` ``(3, n)`` for plant ``a`` ``(n,)``."""
-    augmented = np.zeros((damping_per_s.size, 5, 5))
-    augmented[:, 0, 1] = augmented[:, 1, 2] = augmented[:, 2, 3] = augmented[:, 3, 4] = 1.0
-    augmented[:, 2, 2] = -damping_per_s
-    transition = expm(augmented * period_s)[:, :3, :4]
-    return np.moveaxis(transition[:, :, :3], 0, -1), transition[:, :, 3].T
+def batch_transitions(damping_per_s, period_s, terms=24):
+    """
+    Return per-run ZOH ``Phi`` ``(3, 3, n)`` and ``Gamma`` ``(3, n)`` for plant ``a`` ``(n,)``.
+
+    The chain ``x1' = x2, x2' = x3, x3' = -a x3 + u`` has ``Phi = [[1, T, T^2 f2], [0, 1,
+    T f1], [0, 0, exp(-a T)]]`` and ``Gamma = (T^3 f3, T^2 f2, T f1)`` with ``f_j(x) = sum_n
+    (-x)^n / (n + j)!`` at ``x = a T``: the series, summed to round-off (``a T`` is about
+    5e-4), matches ``DepthModel.zoh_matrices`` (a matrix exponential per run, which
+    would cost more than the whole flight) to 1e-15.
+    """
+    x = np.asarray(damping_per_s, dtype=float) * period_s
+    series = {}
+    for j in (1, 2, 3):
+        total, term = np.zeros_like(x), np.full_like(x, 1.0 / math.factorial(j))
+        for n in range(terms):
+            total = total + term
+            term = term * (-x) / (n + j + 1)
+        series[j] = total
+    t = period_s
+    phi = np.zeros((3, 3, x.size))
+    phi[0, 0] = phi[1, 1] = 1.0
+    phi[0, 1] = t
+    phi[0, 2] = t ** 2 * series[2]
+    phi[1, 2] = t * series[1]
+    phi[2, 2] = np.exp(-x)
+    gamma = np.array([t ** 3 * series[3], t ** 2 * series[2], t * series[1]])
+    return phi, gamma
 
 
 def filter_gains(model, period_s, noise, n_steps):
@@ -116,58 +137,58 @@ class _Water:
 
 
 def fly_chunk(plans, start_states, plant_damping_per_s, constant_disturbance_mps3, rngs,
-              conditions, model, period_s, final_index, gain, noise, ramp_s,
-              history_stride=0):
+              conditions, model, period_s, final_index, gain, noise, history_stride=0):
     """
     Fly open and closed loop for one chunk; return ``(open ModeRuns, closed ModeRuns, gated)``.
 
     ``plans`` ``(open, closed)`` ``batch_planning.ProfileBatch``; ``start_states`` ``(3, n)``;
     ``final_index`` ``(2, n)`` the tick of ``t_final`` per mode; ``gain`` the LQR ``K``;
-    ``noise`` the ``FilterNoise``; ``ramp_s`` the feedback ramp (``feedback_weight``);
-    ``history_stride`` > 0 keeps depth and command every that many ticks.
+    ``noise`` the ``FilterNoise``; ``history_stride`` > 0 keeps depth and command every that many ticks. ``gated``
+    ``(n,)`` marks the runs whose filter would have refused a reading.
     """
     runs = start_states.shape[1]
     phi, gamma = batch_transitions(plant_damping_per_s, period_s)
     n_steps = int(final_index.max())
     gains, variances = filter_gains(model, period_s, noise, n_steps)
     transition, input_vector, _ = discretize(model, noise, period_s)
-    gate = None if noise.gate_sigmas is None else noise.gate_sigmas * np.sqrt(variances)
     water = _Water(rngs, conditions, period_s)
-    states = [start_states.copy(), start_states.copy()]
+    opened, closed = start_states.copy(), start_states.copy()
     estimate = np.vstack([start_states, np.zeros(runs)])
     stats = [_Statistics(start_states[0], final_index[i], model.u_max, n_steps,
                          history_stride) for i in range(2)]
     gated = np.zeros(runs, dtype=bool)
-    damping = model.damping_per_s
     for first in range(0, n_steps, BLOCK_STEPS):
         count = min(BLOCK_STEPS, n_steps - first)
         times = period_s * np.arange(first, first + count + 1)
-        references = [plan.states(times) for plan in plans]
-        u_ff = [(np.diff(r[2], axis=0) + damping * np.diff(r[1], axis=0)) / period_s
-                for r in references]
+        u_open = np.clip(np.diff(plans[0].held_integrand(times), axis=0) / period_s,
+                         -model.u_max, model.u_max)
+        reference = plans[1].states(times)
+        u_ff = np.diff(reference[2] + model.damping_per_s * reference[1], axis=0) / period_s
         gauge, slow = water.block(count)
         disturbance = constant_disturbance_mps3 + slow
         commands = np.empty((2, count, runs))
         depths = np.empty((2, count, runs))
+        innovations = np.empty((count, runs))
         for j in range(count):
             k = first + j
-            for mode in (0, 1):
-                stats[mode].keep(k, states[mode][0], None)
-            innovation = states[1][0] + gauge[j] - estimate[0]
-            if gate is not None:
-                gated |= np.abs(innovation) > gate[k]
+            stats[0].keep(k, opened[0], None)
+            stats[1].keep(k, closed[0], None)
+            innovation = closed[0] + gauge[j] - estimate[0]
+            innovations[j] = innovation
             estimate += np.multiply.outer(gains[k], innovation)
-            u_closed = feedback_law(u_ff[1][j], references[1][:, j], estimate[:3], estimate[3],
-                                    gain, model.u_max, feedback_weight(k * period_s, ramp_s))
-            u_open = np.clip(u_ff[0][j], -model.u_max, model.u_max)
-            for mode, u in ((0, u_open), (1, u_closed)):
-                x = states[mode]
-                states[mode] = (phi * x[np.newaxis]).sum(axis=1) + gamma * (u + disturbance[j])
-                commands[mode, j] = u
-                depths[mode, j] = states[mode][0]
-                stats[mode].keep(k, None, u)
-                stats[mode].final(k + 1, states[mode])
-            estimate = transition @ estimate + np.multiply.outer(input_vector, u_closed)
+            u = feedback_law(u_ff[j], reference[:, j], estimate[:3], estimate[3], gain,
+                             model.u_max)
+            closed = (phi * closed).sum(axis=1) + gamma * (u + disturbance[j])
+            opened = (phi * opened).sum(axis=1) + gamma * (u_open[j] + disturbance[j])
+            estimate = transition @ estimate + np.multiply.outer(input_vector, u)
+            commands[1, j], depths[0, j], depths[1, j] = u, opened[0], closed[0]
+            for mode, state, command in ((0, opened, u_open[j]), (1, closed, u)):
+                stats[mode].keep(k, None, command)
+                stats[mode].final(k + 1, state)
+        commands[0] = u_open
+        if noise.gate_sigmas is not None:
+            bound = noise.gate_sigmas * np.sqrt(variances[first:first + count])
+            gated |= np.any(np.abs(innovations) > bound[:, np.newaxis], axis=0)
         for mode in (0, 1):
             stats[mode].block(first, commands[mode], depths[mode])
     return stats[0].result(), stats[1].result(), gated
@@ -221,3 +242,37 @@ class _Statistics:
         """Return the ``ModeRuns``."""
         return ModeRuns(self.final_states, self.min_depth, self.max_abs_u, self.saturated,
                         self.history if self.stride else None)
+
+
+def fly_feedforward_batch(plans, model, period_s, tolerance_m):
+    """
+    Fly ``plans`` (a ``ProfileBatch``) open loop on the ideal ``model``, sampled at ``period_s``.
+
+    ``simulation.simulate_feedforward`` with ``hold='mean'`` for every run at once: the
+    held commands of all periods, then the exact ZOH recurrence split as
+    ``simulation.zoh_response`` splits it (one filter, two running sums), along time for
+    all runs. Returns final errors ``(3, n)``, reach times ``(n,)`` [s] and ``max |u|``
+    ``(n,)``; each run ends at its own ``ceil(t_f / period)``.
+    """
+    periods = np.maximum(np.ceil(plans.t_f_s / period_s - 1e-9).astype(int), 1)
+    n_max = int(periods.max())
+    times = period_s * np.arange(n_max + 1)
+    reference = plans.states(times)
+    u = np.diff(reference[2] + model.damping_per_s * reference[1], axis=0) / period_s
+    runs = np.arange(plans.t_f_s.size)
+    u[np.arange(n_max)[:, np.newaxis] >= periods] = 0.0
+    transition = model.zoh_matrices(period_s)
+    phi, gamma = transition[:, :3], transition[:, 3]
+    x1, x2, x3 = plans.start_states
+    acceleration = np.vstack([x3, lfilter([gamma[2]], [1.0, -phi[2, 2]], u, axis=0,
+                                          zi=(phi[2, 2] * x3)[np.newaxis])[0]])
+    velocity = x2 + np.vstack([np.zeros(runs.size), np.cumsum(
+        phi[1, 2] * acceleration[:-1] + gamma[1] * u, axis=0)])
+    depth = x1 + np.vstack([np.zeros(runs.size), np.cumsum(
+        phi[0, 1] * velocity[:-1] + phi[0, 2] * acceleration[:-1] + gamma[0] * u, axis=0)])
+    final = np.array([depth[periods, runs], velocity[periods, runs],
+                      acceleration[periods, runs]])
+    target = reference[:, periods, runs]
+    reach = np.array([reach_time_s(times[:n + 1], depth[:n + 1, i], target[0, i], tolerance_m)
+                      for i, n in enumerate(periods)])
+    return final - target, reach, np.max(np.abs(u), axis=0)

@@ -27,10 +27,12 @@ from ..core.exponential_profile import PAPER_TERMS
 from ..core.search import DEPTH_TOLERANCE_M, ManeuverRequest, search_exponential
 
 W_GRID = np.linspace(0.0, 1.0, 257)
-"""The sampled check's ``w`` grid (the reference search's)."""
-LAMBDA_GRID = np.array([-0.5, 0.0, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0])
+"""The sampled check's ``w`` grid (the reference search's), for the answer."""
+COARSE_W_GRID = W_GRID[::2]
+"""Every other point of it, while the shape is being chosen."""
+LAMBDA_GRID = np.array([-0.5, 0.0, 0.25, 0.5, 0.75, 1.0, 1.5])
 """Shapes scanned first; the robustness optima lie near 0.35-0.45 (measured)."""
-GOLDEN_ITERATIONS = 22
+GOLDEN_ITERATIONS = 18
 SECANT_ITERATIONS = 30
 SECANT_TOLERANCE = 1e-12
 """Converged when the step in ``log t_f`` is below this."""
@@ -107,27 +109,48 @@ class ProfileBatch:
         """Return the exact minimum reference depth per run [m]."""
         return extreme_batch(self.derivatives[:, 0], absolute=False) + self.target_depth_m
 
+    def _w(self, times_s):
+        """Return ``w`` ``(len(times), n)`` at ``times_s``, clipped to ``[0, t_f]``."""
+        times = np.asarray(times_s, dtype=float)[:, np.newaxis]
+        s = np.clip(times / self.t_f_s, 0.0, 1.0)
+        safe_eps = np.where(self.lam == 0.0, 1.0, self._eps)
+        return np.where(self.lam == 0.0, s, np.expm1(self.lam * s) / safe_eps)
+
     def states(self, times_s):
         """
         Return depth, velocity, acceleration ``(3, len(times), n)`` at ``times_s`` ``(m,)``.
 
         Times are clipped to ``[0, t_f]`` of each run (after ``t_f``: the target at rest).
         """
-        times = np.asarray(times_s, dtype=float)[:, np.newaxis]
-        s = np.clip(times / self.t_f_s, 0.0, 1.0)
-        safe_eps = np.where(self.lam == 0.0, 1.0, self._eps)
-        w = np.where(self.lam == 0.0, s, np.expm1(self.lam * s) / safe_eps)
+        w = self._w(times_s)
         t_f = self.t_f_s
         out = np.empty((3,) + w.shape)
         for row, scale in ((0, 1.0), (1, t_f), (2, t_f ** 2)):
-            coefficients = self.derivatives[:, row]
-            value = np.broadcast_to(coefficients[:, -1], w.shape).copy()
-            for c in coefficients[:, -2::-1].T:
-                value *= w
-                value += c
-            out[row] = value / scale
+            out[row] = _horner(self.derivatives[:, row] / scale[..., np.newaxis]
+                               if row else self.derivatives[:, row], w)
         out[0] += self.target_depth_m
         return out
+
+    def held_integrand(self, times_s):
+        """
+        Return ``x3 + a x2`` ``(len(times), n)`` at ``times_s`` [m/s^2].
+
+        Its difference over a period divided by the period is the held command
+        (``plan.held_command``), from one polynomial instead of two.
+        """
+        t_f = self.t_f_s[:, np.newaxis]
+        coefficients = (self.derivatives[:, 2] / t_f ** 2
+                        + self.model.damping_per_s * self.derivatives[:, 1] / t_f)
+        return _horner(coefficients, self._w(times_s))
+
+
+def _horner(coefficients, w):
+    """Evaluate each run's polynomial ``coefficients`` ``(n, m)`` at ``w`` ``(..., n)``."""
+    value = np.broadcast_to(coefficients[:, -1], w.shape).copy()
+    for c in coefficients[:, -2::-1].T:
+        value *= w
+        value += c
+    return value
 
 
 def extreme_batch(coefficients, absolute):
@@ -218,14 +241,14 @@ def plan_with_laws_batch(start_depths_m, laws, model, u_limit=None):
 
 
 class _Shapes:
-    """Unit profiles of per-run shapes ``lam`` sampled on ``W_GRID`` (a0 = 0 starts)."""
+    """Unit profiles of per-run shapes ``lam`` sampled on a ``w`` grid (a0 = 0 starts)."""
 
-    def __init__(self, lam, runs):
+    def __init__(self, lam, runs, grid=COARSE_W_GRID):
         lam = np.broadcast_to(np.asarray(lam, dtype=float), (runs,))
         unique = np.unique(lam)
         unit = unit_derivatives_batch(unique)
         index = np.searchsorted(unique, lam)
-        powers = W_GRID[np.newaxis, :] ** np.arange(PAPER_TERMS + 1)[:, np.newaxis]
+        powers = grid[np.newaxis, :] ** np.arange(PAPER_TERMS + 1)[:, np.newaxis]
         on_grid = np.swapaxes(unit[:, [0, 2, 3]][:, :, :, :2], -1, -2) @ powers
         self.depth, self.d2, self.d3 = (on_grid[index, r] for r in range(3))  # (n, 2, grid)
 
@@ -316,7 +339,7 @@ def search_batch(start_states, target_depth_m, model, u_limit, depth_floor_m):
                                         np.where(go_left, f_new, f_right),
                                         np.where(go_left, f_left, f_new))
     lam = np.where(f_left <= f_right, left, right)
-    t_f, sure = _shortest_t_f(_Shapes(lam, runs), *args, guess)
+    t_f, sure = _shortest_t_f(_Shapes(lam, runs, W_GRID), *args, guess)
     fallback |= ~sure
     t_f = np.where(fallback, 1.0, t_f)
     profile = ProfileBatch(t_f, lam / t_f, starts, target, model)

@@ -74,8 +74,7 @@ def simulate_chunk(config, first, count, engine=None):
         rngs = [np.random.default_rng(water_seed(config, first + i)) for i in range(count)]
         opened, closed, gated = fly_chunk(
             plans, starts, damping, constant, rngs, draws[0].conditions, config.model,
-            config.control_period_s, ticks, feedback_gain(config), config.filter_noise,
-            config.ramp_s, stride)
+            config.control_period_s, ticks, feedback_gain(config), config.filter_noise, stride)
         modes = (opened, closed)
         reflown = np.flatnonzero(gated)
         for i in reflown:
@@ -104,7 +103,7 @@ def _fly_one(config, index, draw, stride):
     ticks = final_index(config, durations)
     modes = fly_run(trajectories, draw.start_state, draw.conditions, water_seed(config, index),
                     config.model, config.control_period_s, ticks[:, 0], feedback_gain(config),
-                    config.filter_noise, config.ramp_s, stride)
+                    config.filter_noise, stride)
     return ChunkResult(index, start, np.array([draw.conditions.plant_damping_per_s]),
                        np.array([draw.conditions.constant_disturbance_mps3]), durations, ticks,
                        searched, None, modes)

@@ -16,7 +16,7 @@ from ..core.disturbances import WaterPlant
 
 
 def fly_run(trajectories, start_state, conditions, water_seed, model, period_s,
-            final_index, gain, noise, ramp_s, history_stride=0):
+            final_index, gain, noise, history_stride=0):
     """
     Fly one run's open and closed loop; return ``(open ModeRuns, closed ModeRuns)``, n = 1.
 
@@ -29,7 +29,7 @@ def fly_run(trajectories, start_state, conditions, water_seed, model, period_s,
         plant = WaterPlant(conditions, model, period_s, start_state,
                            np.random.default_rng(water_seed))
         controller = TrackingController(trajectory, period_s, gain, noise, feedback=mode == 1,
-                                        start_state=start_state, ramp_s=ramp_s)
+                                        start_state=start_state)
         n_final = int(final_index[mode])
         depths, commands = np.empty(n_final + 1), np.empty(n_final)
         depths[0] = plant.state[0]

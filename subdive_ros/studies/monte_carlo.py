@@ -14,7 +14,9 @@ import time
 
 import numpy as np
 
-from .simulation import simulate_feedforward
+from .batch_engine import fly_feedforward_batch
+from .batch_planning import plan_with_laws_batch
+from .simulation import DEFAULT_TOLERANCE_M, simulate_feedforward
 from ..core.fitted_laws import load_laws
 from ..core.model import DepthModel
 from ..core.planner import plan_maneuver
@@ -30,6 +32,8 @@ PAPER_REACH_TIMES_S = (580.0, 1359.0)
 ERROR_NAMES = tuple(PAPER_TABLE_1)
 HISTORY_PERIOD_S = 1.0
 """Spacing of the kept per-run histories [s] (decimated from the control period)."""
+BATCH_RUNS = 100
+"""Runs flown together by the batch engine (memory: about 1 MB a run)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -88,17 +92,25 @@ class MonteCarloResult:
 
 def run_monte_carlo(n_runs=1000, depth_range_m=(100.0, 1000.0), seed=0, method='fitted',
                     control_period_s=0.1, model=DepthModel(), laws=None,
-                    keep_histories=False):
+                    keep_histories=False, engine='loop'):
     """
     Plan and fly ``n_runs`` maneuvers from rest at uniform random depths to the surface.
 
     ``method`` goes to ``planner.plan_maneuver``; for ``'fitted'`` the laws default to
     ``fitted_laws.load_laws()``. Returns a ``MonteCarloResult`` (same seed, same runs).
+    ``engine='batch'`` plans (fitted laws) and flies all runs as arrays
+    (``batch_planning.plan_with_laws_batch``, ``batch_engine.fly_feedforward_batch``), in
+    chunks of ``BATCH_RUNS``: the same numbers as the per-run ``'loop'`` to round-off,
+    without histories.
     """
     started = time.perf_counter()
     if method == 'fitted' and laws is None:
         laws = load_laws()
     depths = np.random.default_rng(seed).uniform(*depth_range_m, size=n_runs)
+    if engine == 'batch':
+        return _batch_monte_carlo(depths, method, laws, model, control_period_s, seed, started)
+    if engine != 'loop':
+        raise ValueError(f'engine must be batch or loop, got {engine!r}')
     runs, methods, histories = [], [], []
     stride = max(int(round(HISTORY_PERIOD_S / control_period_s)), 1)
     for depth in depths:
@@ -114,3 +126,20 @@ def run_monte_carlo(n_runs=1000, depth_range_m=(100.0, 1000.0), seed=0, method='
                             np.array(max_u), tuple(methods), model.u_max, control_period_s,
                             seed, time.perf_counter() - started,
                             tuple(histories) if keep_histories else None)
+
+
+def _batch_monte_carlo(depths, method, laws, model, control_period_s, seed, started):
+    """Return the ``MonteCarloResult`` of ``run_monte_carlo(engine='batch')``."""
+    if method != 'fitted' or not all(laws.covers(d) for d in depths) or (
+            laws.model.damping_per_s != model.damping_per_s):
+        raise ValueError('the batch engine plans by the fitted laws, inside their range')
+    parts = []
+    for first in range(0, depths.size, BATCH_RUNS):
+        plans = plan_with_laws_batch(depths[first:first + BATCH_RUNS], laws, model)
+        errors, reach, max_u = fly_feedforward_batch(plans, model, control_period_s,
+                                                     DEFAULT_TOLERANCE_M)
+        parts.append((errors, plans.t_f_s, reach, max_u))
+    errors, durations, reach, max_u = (np.concatenate(p, axis=-1) for p in zip(*parts))
+    return MonteCarloResult(depths, errors, durations, reach, max_u,
+                            ('fitted',) * depths.size, model.u_max, control_period_s, seed,
+                            time.perf_counter() - started)

@@ -40,8 +40,7 @@ import numpy as np
 
 from .batch_planning import search_batch
 from ..control.state_estimator import FilterNoise
-from ..control.tracking_controller import (DEFAULT_FEEDBACK_RAMP_S, DEFAULT_MARGIN, lqr_gain,
-                                           planning_limit)
+from ..control.tracking_controller import DEFAULT_MARGIN, lqr_gain, planning_limit
 from ..core.disturbances import WaterConditions
 from ..core.model import DepthModel
 
@@ -76,8 +75,7 @@ class RobustnessConfig:
     How the runs are flown: control period [s], margin and standoff [m], hold [s].
 
     ``filter_noise`` tunes the closed loop's Kalman filter; ``gain`` its LQR gain
-    (``None``: ``tracking_controller.lqr_gain``); ``ramp_s`` its soft start
-    (``tracking_controller.feedback_weight``). ``batch_size`` runs make a chunk;
+    (``None``: ``tracking_controller.lqr_gain``). ``batch_size`` runs make a chunk;
     ``engine`` is ``'batch'`` (``batch_engine``) or ``'loop'`` (``loop_engine``, the
     per-run reference). Neither changes the result: each run has its own generators.
     """
@@ -95,7 +93,6 @@ class RobustnessConfig:
     keep_histories: bool = False
     batch_size: int = 2000
     engine: str = 'batch'
-    ramp_s: float = DEFAULT_FEEDBACK_RAMP_S
 
 
 @dataclass(frozen=True)
