@@ -6,8 +6,9 @@ import sys
 
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
+from subdive_ros.studies.campaign import run_robustness  # noqa: E402
 from subdive_ros.studies.robustness import (format_robustness_table,  # noqa: E402
-                                            RobustnessConfig, run_robustness, targets_met)
+                                            RobustnessConfig, targets_met)
 
 
 def bench(config, label):

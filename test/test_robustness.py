@@ -7,8 +7,9 @@ import pytest
 
 from subdive_ros.core.model import DepthModel
 from subdive_ros.studies.replan_demo import plot_replan, replan_demo
+from subdive_ros.studies.campaign import run_robustness
 from subdive_ros.studies.robustness import (format_robustness_table, plot_robustness,
-                                            RobustnessConfig, run_robustness, targets_met)
+                                            RobustnessConfig, targets_met)
 
 MODEL = DepthModel()
 

@@ -96,6 +96,24 @@ def run_count_arg(text):
     return value
 
 
+def worker_count_arg(text):
+    """Parse a number of Dask worker processes in [1, 256]."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'{text!r} is not a whole number') from None
+    if not 1 <= value <= 256:
+        raise argparse.ArgumentTypeError(f'{value} workers is not in [1, 256]')
+    return value
+
+
+def run_index_arg(text):
+    """Parse a run index (0-based, as in a ``--out`` file)."""
+    if not text.isdigit():
+        raise argparse.ArgumentTypeError(f'run {text!r} is not a whole number >= 0')
+    return int(text)
+
+
 def real_time_factor_arg(text):
     """Parse a real-time factor in [0, 1e5] (0: as fast as possible)."""
     value = _number(text)

@@ -11,7 +11,8 @@ import sys
 import time
 
 from .arguments import (depth_arg, finite_arg, fraction_arg, non_negative_arg, OneLineParser,
-                        positive_arg, rate_hz_arg, run_count_arg, target_depth_arg)
+                        positive_arg, rate_hz_arg, run_count_arg, run_index_arg,
+                        target_depth_arg, worker_count_arg)
 from .. import __version__
 from ..core.model import DepthModel
 from ..core.search import ManeuverRequest, NoAdmissibleProfile
@@ -207,15 +208,20 @@ def cmd_montecarlo(args):
     if args.min_depth >= args.max_depth:
         raise ValueError(f'--min-depth {args.min_depth:g} must be below '
                          f'--max-depth {args.max_depth:g}')
-    if args.robustness:
+    if args.robustness or args.replay is not None:
         return _robustness(args)
+    for flag in ('workers', 'scheduler', 'out'):
+        if getattr(args, flag) is not None:
+            raise ValueError(f'--{flag} is for --robustness campaigns')
+    engine = 'loop' if args.plot or args.method != 'fitted' else args.engine
     result = run_monte_carlo(args.runs, (args.min_depth, args.max_depth), args.seed,
                              args.method, _rate_period_s(args.rate) or 0.1,
-                             keep_histories=bool(args.plot))
+                             keep_histories=bool(args.plot), engine=engine)
     report = result.to_dict()
+    report['engine'] = engine
     lines = [f'{report["runs"]} runs, h0 uniform in [{args.min_depth:g}, {args.max_depth:g}] m, '
              f'seed {args.seed}, planned by {", ".join(report["methods"])}, '
-             f'{report["wall_time_s"]:.2f} s',
+             f'{report["wall_time_s"]:.2f} s ({engine} engine)',
              'final error             mean          min           max           '
              '(paper mean)']
     for name, unit in (('depth_error_m', 'm'), ('velocity_error_mps', 'm/s'),
@@ -236,20 +242,64 @@ def cmd_montecarlo(args):
 
 
 def _robustness(args):
-    """Fly open and closed loop side by side under dispersions (``robustness``)."""
+    """Fly open and closed loop side by side under dispersions (``robustness``, ``campaign``)."""
     from ..studies.robustness import (Dispersions, format_robustness_table, plot_robustness,
-                                      robustness_to_dict, RobustnessConfig, run_robustness)
+                                      robustness_to_dict, RobustnessConfig)
     dispersions = Dispersions(
         depth_range_m=(args.min_depth, args.max_depth),
         start_velocity_mps=args.velocity_spread, damping_fraction=args.damping_spread,
         gauge_noise_std_m=args.gauge_noise, constant_disturbance_fraction=args.disturbance)
     config = RobustnessConfig(n_runs=args.runs, seed=args.seed,
                               control_period_s=1.0 / args.rate, margin=args.margin,
-                              dispersions=dispersions, keep_histories=bool(args.plot))
-    result = run_robustness(config)
+                              dispersions=dispersions, keep_histories=bool(args.plot),
+                              batch_size=args.chunk_runs, engine=args.engine)
+    if args.replay is not None:
+        return _replay(args, config)
+    from .campaign_runner import run_campaign
+    result = run_campaign(config, args.workers, args.scheduler, args.scheduler_timeout,
+                          show_progress=not args.json and sys.stderr.isatty())
     report = robustness_to_dict(result)
-    return _report(args, report, [format_robustness_table(result)],
-                   lambda path: plot_robustness(result, path))
+    report.update({'engine': args.engine, 'searched_runs': result.searched_runs,
+                   'reflown_runs': result.reflown_runs})
+    lines = [format_robustness_table(result),
+             f'{args.engine} engine, {args.workers or 1} worker(s)'
+             f'{" at " + args.scheduler if args.scheduler else ""}, '
+             f'{result.wall_time_s:.1f} s']
+    if args.out:
+        from ..studies.campaign import write_runs_csv
+        write_runs_csv(result, args.out)
+        report['out'] = args.out
+        lines.append(f'runs written to {args.out}')
+    return _report(args, report, lines, lambda path: plot_robustness(result, path))
+
+
+def _replay(args, config):
+    """Fly one run of a robustness campaign again (``--replay RUN``) and plot it."""
+    from ..studies.campaign import read_run_row, replay_run
+    from ..studies.robustness import format_robustness_table, plot_robustness
+    result = replay_run(config, args.replay)
+    report = {'run': args.replay, 'seed': args.seed,
+              'start_depth_m': float(result.start_states[0, 0]),
+              'start_velocity_mps': float(result.start_states[1, 0]),
+              'plant_damping_per_s': float(result.plant_damping_per_s[0]),
+              'constant_disturbance_mps3': float(result.constant_disturbance_mps3[0]),
+              'closed_loop_final_depth_m': float(result.closed_loop.final_depths_m[0]),
+              'open_loop_final_depth_m': float(result.open_loop.final_depths_m[0])}
+    if args.replay_from:
+        row = read_run_row(args.replay_from, args.replay)
+        drawn = (report['start_depth_m'], report['start_velocity_mps'],
+                 report['plant_damping_per_s'], report['constant_disturbance_mps3'])
+        saved = tuple(float(row[name]) for name in ('start_depth_m', 'start_velocity_mps',
+                                                    'plant_damping_per_s',
+                                                    'constant_disturbance_mps3'))
+        if int(row['seed']) != args.seed or saved != drawn:
+            raise ValueError(f'run {args.replay} of {args.replay_from} was drawn with other '
+                             'settings (seed or dispersions): give the campaign\'s flags')
+        report['from'] = args.replay_from
+    lines = [f'run {args.replay} of seed {args.seed} flown again',
+             format_robustness_table(result)]
+    return _report(args, report, lines,
+                   lambda path: plot_robustness(result, path, f'Run {args.replay}'))
 
 
 def cmd_replan(args):
@@ -357,6 +407,9 @@ def build_parser():
     montecarlo.add_argument('--rate', type=positive_arg, default=10.0,
                             help='controller rate [Hz] (default 10)')
     montecarlo.add_argument('--plot', metavar='FILE.png', help='draw all runs overlaid')
+    montecarlo.add_argument('--engine', choices=('batch', 'loop'), default='batch',
+                            help='batch: all runs as arrays (default); loop: one run after '
+                                 'another, the reference (a --plot of Table 1 uses it)')
     robust = montecarlo.add_argument_group(
         'robustness', 'open and closed loop side by side under dispersions (defaults: the '
                       'target scenario, 200 runs advised)')
@@ -372,6 +425,22 @@ def build_parser():
                         help='constant disturbance, share of u_max (random sign)')
     robust.add_argument('--margin', type=fraction_arg, default=0.3,
                         help='share of u_max the closed-loop plan leaves to feedback')
+    robust.add_argument('--chunk-runs', type=run_count_arg, default=2000,
+                        help='runs flown together (memory: about 0.1 MB a run)')
+    robust.add_argument('--workers', type=worker_count_arg, default=None,
+                        help='fly the chunks on a local Dask cluster of this many processes')
+    robust.add_argument('--scheduler', metavar='ADDRESS', default=None,
+                        help='fly the chunks on an existing Dask cluster, e.g. '
+                             'tcp://10.0.0.5:8786')
+    robust.add_argument('--scheduler-timeout', type=positive_arg, default=10.0,
+                        help='give up connecting to --scheduler after this long [s]')
+    robust.add_argument('--out', metavar='RUNS.csv', default=None,
+                        help="save every run's draws and outcomes, one row a run")
+    robust.add_argument('--replay', type=run_index_arg, default=None, metavar='RUN',
+                        help='fly run RUN of the campaign (same --seed and dispersions) '
+                             'again and report it; --plot draws it')
+    robust.add_argument('--replay-from', metavar='RUNS.csv', default=None,
+                        help='with --replay: check the run against this --out file')
     montecarlo.add_argument('--json', action='store_true', help='print one JSON object')
     montecarlo.set_defaults(handler=cmd_montecarlo)
 

@@ -241,14 +241,14 @@ def run_rows(result):
 
 def write_runs_csv(result, path):
     """Write every run's draws and outcomes to the CSV ``path`` (``run_rows``); return it."""
-    rows = run_rows(result)
     with open(path, 'w', newline='', encoding='utf-8') as stream:
-        first = next(rows)
-        writer = csv.DictWriter(stream, fieldnames=list(first))
-        writer.writeheader()
-        writer.writerow({k: repr(v) if isinstance(v, float) else v for k, v in first.items()})
-        for row in rows:
-            writer.writerow({k: repr(v) if isinstance(v, float) else v for k, v in row.items()})
+        writer = None
+        for row in run_rows(result):
+            if writer is None:
+                writer = csv.DictWriter(stream, fieldnames=list(row))
+                writer.writeheader()
+            writer.writerow({k: repr(float(v)) if isinstance(v, (float, np.floating)) else v
+                             for k, v in row.items()})
     return path
 
 

@@ -1,0 +1,67 @@
+"""
+Where a robustness campaign runs: here, on a local Dask cluster, or on an existing one.
+
+``run_campaign`` picks ``campaign.run_robustness`` (no Dask), a ``LocalCluster`` of
+``workers`` processes on loopback (``--workers``), or a ``Client`` of the scheduler at
+``scheduler`` (``--scheduler``). A scheduler that cannot be reached within
+``timeout_s`` is an ``OSError`` (one line, exit 2 in the CLI), never a hang. The progress
+bar (tqdm, on stderr) counts runs as chunks finish.
+"""
+
+import sys
+
+
+def run_campaign(config, workers=None, scheduler=None, timeout_s=10.0, show_progress=False):
+    """Fly ``config``'s campaign where the flags say; return a ``RobustnessResult``."""
+    from ..studies.campaign import run_on_dask, run_robustness
+    if workers is not None and scheduler is not None:
+        raise ValueError('give --workers (a local cluster) or --scheduler, not both')
+    bar = _progress_bar(config.n_runs) if show_progress else None
+    advance = None if bar is None else bar.update
+    try:
+        if workers is None and scheduler is None:
+            return run_robustness(config, advance)
+        with _client(workers, scheduler, timeout_s) as client:
+            return run_on_dask(config, client, advance)
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+def _client(workers, scheduler, timeout_s):
+    """Return a ``dask.distributed.Client`` (a context manager that closes what it opened)."""
+    from dask.distributed import Client, LocalCluster
+    if scheduler is not None:
+        try:
+            return Client(scheduler, timeout=f'{timeout_s}s')
+        except (OSError, TimeoutError, ValueError) as error:
+            raise OSError(f'no Dask scheduler reachable at {scheduler} within {timeout_s:g} s '
+                          f'({type(error).__name__})') from None
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                           host='127.0.0.1', dashboard_address=None)
+    return _OwnedClient(cluster)
+
+
+class _OwnedClient:
+    """A client of a ``LocalCluster`` this process started: both closed on exit."""
+
+    def __init__(self, cluster):
+        from dask.distributed import Client
+        self.cluster = cluster
+        self.client = Client(cluster)
+
+    def __enter__(self):
+        """Return the client."""
+        return self.client
+
+    def __exit__(self, *exc):
+        """Close the client, then the cluster."""
+        self.client.close()
+        self.cluster.close()
+        return False
+
+
+def _progress_bar(total):
+    """Return a tqdm bar of ``total`` runs on stderr."""
+    from tqdm import tqdm
+    return tqdm(total=total, unit='run', file=sys.stderr, desc='robustness')
