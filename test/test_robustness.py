@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from subdive_ros.core.model import DepthModel
-from subdive_ros.studies.replan_demo import plot_replan, replan_demo
 from subdive_ros.studies.campaign import run_robustness
+from subdive_ros.studies.replan_demo import plot_replan, replan_demo
 from subdive_ros.studies.robustness import (format_robustness_table, plot_robustness,
                                             RobustnessConfig, targets_met)
 

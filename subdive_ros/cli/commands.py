@@ -294,7 +294,7 @@ def _replay(args, config):
                                                     'constant_disturbance_mps3'))
         if int(row['seed']) != args.seed or saved != drawn:
             raise ValueError(f'run {args.replay} of {args.replay_from} was drawn with other '
-                             'settings (seed or dispersions): give the campaign\'s flags')
+                             "settings (seed or dispersions): give the campaign's flags")
         report['from'] = args.replay_from
     lines = [f'run {args.replay} of seed {args.seed} flown again',
              format_robustness_table(result)]

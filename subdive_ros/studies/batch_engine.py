@@ -143,7 +143,8 @@ def fly_chunk(plans, start_states, plant_damping_per_s, constant_disturbance_mps
 
     ``plans`` ``(open, closed)`` ``batch_planning.ProfileBatch``; ``start_states`` ``(3, n)``;
     ``final_index`` ``(2, n)`` the tick of ``t_final`` per mode; ``gain`` the LQR ``K``;
-    ``noise`` the ``FilterNoise``; ``history_stride`` > 0 keeps depth and command every that many ticks. ``gated``
+    ``noise`` the ``FilterNoise``; ``history_stride`` > 0 keeps depth and command every
+    that many ticks. ``gated``
     ``(n,)`` marks the runs whose filter would have refused a reading.
     """
     runs = start_states.shape[1]

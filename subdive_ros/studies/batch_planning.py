@@ -15,8 +15,9 @@ extremes, no sampling) that every plan of the package passes:
   robustness study's. ``search.search_exponential`` runs Brent's methods one request at
   a time (12 ms a plan); here all runs advance together: a shared grid of shapes
   ``lambda``, golden-section refinement per run, and for each shape the shortest ``t_f``
-  by a secant in ``log t_f`` on the same 257-point ``w`` grid. A run it cannot settle (the
-  best shape at the grid's edge, a secant that does not converge, a depth floor that
+  by a secant in ``log t_f`` on the same 257-point ``w`` grid; then ``t_f`` is
+  lengthened, by the measured power law of ``max |u|`` in ``t_f``, until the exact check
+  passes. A run it cannot settle (the best shape at the grid's edge, a secant that does not converge, a depth floor that
   binds) is planned by ``search_exponential`` itself: the answer is then the reference's.
   Each run's answer depends on that run alone, never on the others in the batch.
 """
@@ -27,12 +28,11 @@ from ..core.exponential_profile import PAPER_TERMS
 from ..core.search import DEPTH_TOLERANCE_M, ManeuverRequest, search_exponential
 
 W_GRID = np.linspace(0.0, 1.0, 257)
-"""The sampled check's ``w`` grid (the reference search's), for the answer."""
-COARSE_W_GRID = W_GRID[::2]
-"""Every other point of it, while the shape is being chosen."""
+"""The sampled check's ``w`` grid (the reference search's; a coarser one moved the optimum
+by 3e-5 of ``t_f``, measured)."""
 LAMBDA_GRID = np.array([-0.5, 0.0, 0.25, 0.5, 0.75, 1.0, 1.5])
 """Shapes scanned first; the robustness optima lie near 0.35-0.45 (measured)."""
-GOLDEN_ITERATIONS = 18
+GOLDEN_ITERATIONS = 24
 SECANT_ITERATIONS = 30
 SECANT_TOLERANCE = 1e-12
 """Converged when the step in ``log t_f`` is below this."""
@@ -46,7 +46,7 @@ def _mu(lam):
 
 
 def unit_derivatives_batch(lam, n_terms=PAPER_TERMS):
-    """Return ``exponential_profile.unit_derivatives`` of each ``lam``: ``(n, 4, m + 1, m - 4)``."""
+    """Return ``unit_derivatives`` of each ``lam`` (``exponential_profile``): ``(n, 4, 8, 3)``."""
     lam = np.asarray(lam, dtype=float)
     n, size = n_terms, n_terms + 1
     runs = lam.size
@@ -243,12 +243,12 @@ def plan_with_laws_batch(start_depths_m, laws, model, u_limit=None):
 class _Shapes:
     """Unit profiles of per-run shapes ``lam`` sampled on a ``w`` grid (a0 = 0 starts)."""
 
-    def __init__(self, lam, runs, grid=COARSE_W_GRID):
+    def __init__(self, lam, runs):
         lam = np.broadcast_to(np.asarray(lam, dtype=float), (runs,))
         unique = np.unique(lam)
         unit = unit_derivatives_batch(unique)
         index = np.searchsorted(unique, lam)
-        powers = grid[np.newaxis, :] ** np.arange(PAPER_TERMS + 1)[:, np.newaxis]
+        powers = W_GRID[np.newaxis, :] ** np.arange(PAPER_TERMS + 1)[:, np.newaxis]
         on_grid = np.swapaxes(unit[:, [0, 2, 3]][:, :, :, :2], -1, -2) @ powers
         self.depth, self.d2, self.d3 = (on_grid[index, r] for r in range(3))  # (n, 2, grid)
 
@@ -339,18 +339,23 @@ def search_batch(start_states, target_depth_m, model, u_limit, depth_floor_m):
                                         np.where(go_left, f_new, f_right),
                                         np.where(go_left, f_left, f_new))
     lam = np.where(f_left <= f_right, left, right)
-    t_f, sure = _shortest_t_f(_Shapes(lam, runs, W_GRID), *args, guess)
+    t_f, sure = _shortest_t_f(_Shapes(lam, runs), *args, guess)
     fallback |= ~sure
     t_f = np.where(fallback, 1.0, t_f)
     profile = ProfileBatch(t_f, lam / t_f, starts, target, model)
     peak = profile.max_abs_u()
+    power = np.full(runs, 2.5)
     for _ in range(MAX_STRETCHES):
         over = (peak > u_limit) & ~fallback
         if not np.any(over):
             break
-        t_f = np.where(over, t_f * (peak / u_limit) ** 0.5 * (1.0 + 1e-12), t_f)
-        profile = ProfileBatch(t_f, lam / t_f, starts, target, model)
-        peak = profile.max_abs_u()
+        longer = np.where(over, t_f * (peak / u_limit) ** (1.0 / power) * (1.0 + 1e-12), t_f)
+        profile = ProfileBatch(longer, lam / longer, starts, target, model)
+        new_peak = profile.max_abs_u()
+        with np.errstate(divide='ignore', invalid='ignore'):
+            measured = np.log(peak / new_peak) / np.log(longer / t_f)
+        power = np.where(over & np.isfinite(measured) & (measured > 0.5), measured, power)
+        t_f, peak = longer, new_peak
     fallback |= (peak > u_limit) | (profile.min_depth_m() < depth_floor_m - DEPTH_TOLERANCE_M)
     k = lam / t_f
     for i in np.flatnonzero(fallback):

@@ -234,8 +234,8 @@ def run_rows(result):
                       outcome.min_depths_m[i], outcome.max_abs_u[i],
                       outcome.saturated_share[i], bool(outcome.surfaced[i]),
                       bool(outcome.broached[i]))
-            row.update({f'{name}_{column}': value for column, value in zip(MODE_COLUMNS,
-                                                                            values)})
+            row.update({f'{name}_{column}': value
+                        for column, value in zip(MODE_COLUMNS, values)})
         yield row
 
 

@@ -34,7 +34,6 @@ in batches of ``batch_size`` runs.
 """
 
 from dataclasses import dataclass, field
-import time
 
 import numpy as np
 

@@ -1,0 +1,67 @@
+"""The batch engine against the per-run reference (WaterPlant + TrackingController): 1e-9."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from subdive_ros.control.state_estimator import FilterNoise
+from subdive_ros.core.model import DepthModel
+from subdive_ros.studies.batch_engine import batch_transitions
+from subdive_ros.studies.campaign import run_robustness
+from subdive_ros.studies.monte_carlo import run_monte_carlo
+from subdive_ros.studies.robustness import Dispersions, RobustnessConfig
+
+SHALLOW = RobustnessConfig(n_runs=3, seed=5, batch_size=3,
+                           dispersions=Dispersions(depth_range_m=(100.0, 140.0)))
+FIELDS = ('final_errors', 'final_depths_m', 'min_depths_m', 'max_abs_u', 'saturated_share',
+          'durations_s')
+
+
+def assert_same_outcomes(batch, loop):
+    np.testing.assert_array_equal(batch.start_states, loop.start_states)
+    for mode in ('open_loop', 'closed_loop'):
+        for name in FIELDS:
+            np.testing.assert_allclose(getattr(getattr(batch, mode), name),
+                                       getattr(getattr(loop, mode), name), rtol=1e-9,
+                                       atol=1e-9, err_msg=f'{mode} {name}')
+
+
+@pytest.fixture(scope='module')
+def loop_result():
+    return run_robustness(replace(SHALLOW, engine='loop'))
+
+
+def test_batch_engine_flies_what_the_per_run_reference_flies(loop_result):
+    batch = run_robustness(SHALLOW)
+    assert_same_outcomes(batch, loop_result)
+    assert batch.reflown_runs == 0
+    assert np.all(loop_result.closed_loop.surfaced)
+    assert np.all(loop_result.closed_loop.max_abs_u <= DepthModel().u_max)
+
+
+def test_a_run_whose_filter_refuses_a_reading_is_flown_again_by_the_reference():
+    tight = replace(SHALLOW, n_runs=2, filter_noise=FilterNoise(gate_sigmas=3.0))
+    batch = run_robustness(tight)
+    assert batch.reflown_runs > 0
+    assert_same_outcomes(batch, run_robustness(replace(tight, engine='loop')))
+
+
+def test_closed_form_zoh_is_the_matrix_exponential():
+    damping = np.array([0.0, 0.004, 0.005, 0.006, 0.05])
+    phi, gamma = batch_transitions(damping, 0.1)
+    for i, a in enumerate(damping):
+        exact = DepthModel(a).zoh_matrices(0.1)
+        np.testing.assert_allclose(phi[:, :, i], exact[:, :3], rtol=1e-14, atol=1e-300)
+        np.testing.assert_allclose(gamma[:, i], exact[:, 3], rtol=1e-14)
+
+
+def test_table_1_batch_engine_gives_the_per_run_numbers():
+    loop = run_monte_carlo(25, seed=3, engine='loop')
+    batch = run_monte_carlo(25, seed=3, engine='batch')
+    np.testing.assert_allclose(batch.final_errors, loop.final_errors, rtol=0.0, atol=1e-9)
+    np.testing.assert_allclose(batch.durations_s, loop.durations_s, rtol=1e-9)
+    np.testing.assert_allclose(batch.surfacing_times_s, loop.surfacing_times_s, rtol=1e-9)
+    np.testing.assert_allclose(batch.max_abs_u, loop.max_abs_u, rtol=1e-9)
+    with pytest.raises(ValueError):
+        run_monte_carlo(2, engine='batch', method='search')
