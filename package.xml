@@ -24,6 +24,9 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
+  <!-- dask and distributed (Dask campaigns, optional): from requirements.txt; their rosdep
+       keys (Debian: python3-dask, python3-distributed) were not verified. -->
 
   <test_depend>ament_copyright</test_depend>
   <test_depend>ament_flake8</test_depend>

@@ -1,0 +1,207 @@
+"""Campaigns: chunk-free results, runs saved and replayed, Dask on loopback (and a lost worker)."""
+
+import csv
+import fcntl
+import json
+import os
+import pty
+import select
+import socket
+import struct
+import subprocess
+import sys
+import termios
+import time
+
+import numpy as np
+import pytest
+
+from subdive_ros.studies.campaign import (read_run_row, replay_run, run_robustness,
+                                          write_runs_csv)
+from subdive_ros.studies.robustness import Dispersions, RobustnessConfig
+
+SHALLOW = RobustnessConfig(n_runs=4, seed=2, batch_size=4,
+                           dispersions=Dispersions(depth_range_m=(100.0, 120.0)))
+SHALLOW_FLAGS = ['--robustness', '--runs', '6', '--seed', '2', '--min-depth', '100',
+                 '--max-depth', '120', '--chunk-runs', '1']
+BIN = os.path.dirname(sys.executable)
+WAIT_S = 120.0
+"""Generous bound for a process to come up or a campaign to end (waited on, not slept)."""
+
+
+def subdive(*args, timeout=WAIT_S, **kwargs):
+    return subprocess.run([os.path.join(BIN, 'subdive'), 'montecarlo', *args],
+                          capture_output=True, text=True, timeout=timeout, **kwargs)
+
+
+def read_csv(path):
+    with open(path, newline='', encoding='utf-8') as stream:
+        rows = list(csv.DictReader(stream))
+    return np.array([[float(v == 'True') if v in ('True', 'False') else float(v)
+                      for v in row.values()] for row in rows])
+
+
+def test_result_does_not_depend_on_chunks_and_a_saved_run_replays(tmp_path):
+    whole = run_robustness(SHALLOW)
+    pieces = run_robustness(RobustnessConfig(**{**SHALLOW.__dict__, 'batch_size': 3}))
+    for mode in ('open_loop', 'closed_loop'):
+        np.testing.assert_allclose(getattr(pieces, mode).final_errors,
+                                   getattr(whole, mode).final_errors, rtol=1e-12, atol=1e-12)
+    path = write_runs_csv(whole, tmp_path / 'runs.csv')
+    row = read_run_row(path, 3)
+    assert float(row['start_depth_m']) == whole.start_states[0, 3]
+    assert float(row['closed_depth_error_m']) == whole.closed_loop.final_errors[0, 3]
+    replayed = replay_run(SHALLOW, 3)
+    assert replayed.closed_loop.final_errors[0, 0] == pytest.approx(
+        whole.closed_loop.final_errors[0, 3], abs=1e-9)
+    assert replayed.closed_loop.histories['depth_m'].shape[0] == 1
+    with pytest.raises(ValueError):
+        replay_run(SHALLOW, 4)
+
+
+def test_cli_saves_runs_and_replays_one_with_a_plot(tmp_path):
+    out = tmp_path / 'runs.csv'
+    done = subdive(*SHALLOW_FLAGS, '--out', str(out), '--json')
+    assert done.returncode == 0, done.stderr
+    assert done.stderr == ''
+    report = json.loads(done.stdout)
+    assert report['closed_loop']['surfaced_share'] == 1.0 and report['out'] == str(out)
+    assert read_csv(out).shape[0] == 6
+    plot = tmp_path / 'run4.png'
+    replay = subdive(*SHALLOW_FLAGS, '--replay', '4', '--replay-from', str(out), '--plot',
+                     str(plot), '--json')
+    assert replay.returncode == 0, replay.stderr
+    assert json.loads(replay.stdout)['run'] == 4 and plot.stat().st_size > 10_000
+    other = subdive(*SHALLOW_FLAGS[:-4], '--seed', '3', '--replay', '4', '--replay-from',
+                    str(out))
+    assert other.returncode == 2 and len(other.stderr.splitlines()) == 1
+
+
+@pytest.mark.parametrize('flags', [['--workers', '0'], ['--workers', 'two'], ['--runs', '0'],
+                                   ['--runs', '-5'], ['--replay', 'x']])
+def test_bad_numbers_get_one_line_and_exit_2(flags):
+    done = subdive('--robustness', *flags, timeout=60)
+    assert done.returncode == 2 and len(done.stderr.splitlines()) == 1 and done.stdout == ''
+
+
+def free_port():
+    with socket.socket() as probe:
+        probe.bind(('127.0.0.1', 0))
+        return probe.getsockname()[1]
+
+
+def test_unreachable_scheduler_is_one_line_and_exit_2_in_bounded_time():
+    started = time.monotonic()
+    done = subdive('--robustness', '--runs', '2', '--scheduler',
+                   f'tcp://127.0.0.1:{free_port()}', '--scheduler-timeout', '2', timeout=60)
+    assert done.returncode == 2, done.stderr
+    assert len(done.stderr.splitlines()) == 1 and 'no Dask scheduler' in done.stderr
+    assert time.monotonic() - started < 60.0
+
+
+def test_progress_bar_only_on_a_terminal_and_never_with_json():
+    primary, secondary = pty.openpty()
+    fcntl.ioctl(secondary, termios.TIOCSWINSZ, struct.pack('HHHH', 24, 100, 0, 0))
+    try:
+        shown = subprocess.run([os.path.join(BIN, 'subdive'), 'montecarlo', *SHALLOW_FLAGS[:-2],
+                                '--runs', '2'], stdout=subprocess.PIPE, stderr=secondary,
+                               text=True, timeout=WAIT_S)
+        os.close(secondary)
+        secondary = None
+        seen = b''
+        while select.select([primary], [], [], 0)[0]:
+            try:
+                chunk = os.read(primary, 65536)
+            except OSError:
+                break
+            if not chunk:
+                break
+            seen += chunk
+    finally:
+        os.close(primary)
+        if secondary is not None:
+            os.close(secondary)
+    assert shown.returncode == 0
+    assert b'robustness' in seen and b'2/2' in seen
+    quiet = subdive(*SHALLOW_FLAGS[:-2], '--runs', '2', '--json')
+    assert quiet.stderr == '' and json.loads(quiet.stdout)['runs'] == 2
+
+
+@pytest.fixture
+def dask_cluster(tmp_path):
+    """Start a ``dask scheduler`` and two ``dask worker``s on loopback; stop them always."""
+    from dask.distributed import Client
+    port = free_port()
+    address = f'tcp://127.0.0.1:{port}'
+    dask = os.path.join(BIN, 'dask')
+    env = dict(os.environ, DASK_DISTRIBUTED__WORKER__DAEMON='False')
+    processes = [subprocess.Popen([dask, 'scheduler', '--host', '127.0.0.1', '--port',
+                                   str(port), '--no-dashboard'], env=env, cwd=tmp_path,
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    client = None
+    try:
+        for _ in range(2):
+            processes.append(subprocess.Popen(
+                [dask, 'worker', address, '--host', '127.0.0.1', '--nthreads', '1',
+                 '--no-nanny', '--no-dashboard'], env=env, cwd=tmp_path,
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        client = Client(address, timeout='60s')
+        client.wait_for_workers(2, timeout=WAIT_S)
+        yield address, client, processes[1:]
+    finally:
+        if client is not None:
+            client.close()
+        for process in processes:
+            process.kill()
+        for process in processes:
+            process.wait(timeout=WAIT_S)
+
+
+def test_dask_workers_give_the_serial_result_even_when_one_dies(dask_cluster, tmp_path):
+    address, client, workers = dask_cluster
+    serial = tmp_path / 'serial.csv'
+    assert subdive(*SHALLOW_FLAGS, '--out', str(serial)).returncode == 0
+    on_dask = tmp_path / 'dask.csv'
+    flown = subdive(*SHALLOW_FLAGS, '--scheduler', address, '--out', str(on_dask), '--json')
+    assert flown.returncode == 0, flown.stderr
+    np.testing.assert_allclose(read_csv(on_dask), read_csv(serial), rtol=1e-12, atol=1e-15)
+
+    survived = tmp_path / 'survived.csv'
+    campaign = subprocess.Popen(
+        [os.path.join(BIN, 'subdive'), 'montecarlo', *SHALLOW_FLAGS, '--scheduler', address,
+         '--out', str(survived), '--json'], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True)
+    try:
+        victim = None
+        deadline = time.monotonic() + WAIT_S
+        while victim is None and time.monotonic() < deadline:
+            busy = [w for w, tasks in client.processing().items() if tasks]
+            if busy:
+                victim = busy[0]
+            else:
+                client.sync(_pause)
+        assert victim is not None, 'no chunk was ever processing'
+        pid = client.run(os.getpid, workers=[victim])[victim]
+        next(w for w in workers if w.pid == pid).kill()
+        out, err = campaign.communicate(timeout=WAIT_S * 2)
+    finally:
+        campaign.kill()
+        campaign.wait(timeout=WAIT_S)
+    assert campaign.returncode == 0, err
+    assert len(client.scheduler_info()['workers']) == 1
+    np.testing.assert_allclose(read_csv(survived), read_csv(serial), rtol=1e-12, atol=1e-15)
+
+
+async def _pause():
+    """Yield to the client's event loop for a moment (a poll interval, not a wait for state)."""
+    import asyncio
+    await asyncio.sleep(0.05)
+
+
+def test_local_dask_cluster_of_two_workers_gives_the_serial_result(tmp_path):
+    serial, local = tmp_path / 'serial.csv', tmp_path / 'local.csv'
+    assert subdive(*SHALLOW_FLAGS, '--runs', '3', '--out', str(serial)).returncode == 0
+    done = subdive(*SHALLOW_FLAGS, '--runs', '3', '--workers', '2', '--out', str(local),
+                   '--json')
+    assert done.returncode == 0, done.stderr
+    np.testing.assert_allclose(read_csv(local), read_csv(serial), rtol=1e-12, atol=1e-15)
