@@ -17,20 +17,18 @@ engine and keeps its histories, for a plot.
 """
 
 import csv
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import time
 
 import numpy as np
 
 from .batch_engine import fly_chunk, ModeRuns
 from .loop_engine import fly_run
-from .robustness import (draw_run, feedback_gain, final_index, ModeOutcome, plan_runs,
-                         RobustnessResult, water_seed)
+from .robustness import (draw_run, feedback_gain, final_index, HISTORY_PERIOD_S, ModeOutcome,
+                         plan_runs, RobustnessResult, water_seed)
 from ..core.exponential_profile import ExponentialProfile
 
 ENGINES = ('batch', 'loop')
-HISTORY_PERIOD_S = 1.0
-"""Spacing of kept histories [s]."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -269,7 +267,6 @@ def replay_run(config, run):
     """
     if not 0 <= run < config.n_runs:
         raise ValueError(f'run {run} is not in this campaign (0..{config.n_runs - 1})')
-    from dataclasses import replace
     single = replace(config, keep_histories=True)
     started = time.perf_counter()
     stride = max(int(round(HISTORY_PERIOD_S / config.control_period_s)), 1)

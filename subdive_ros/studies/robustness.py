@@ -29,8 +29,13 @@ Definitions (the README quotes them):
   the middle of the 0.1 m band), and its reference never goes shallower than that; the
   filtered depth error (a few mm) then leaves more than 0.04 m on each side.
 
-The runs are simulated in lockstep, as arrays (one filter per run, shared covariance),
-in batches of ``batch_size`` runs.
+Each run's water (the slow disturbance's start, then per tick the gauge noise and the
+slow part's shock) comes from its own generator, ``default_rng(water_seed(config, run))``,
+read in the order ``disturbances.WaterPlant`` reads it. Plans come from
+``batch_planning.search_batch`` (the direct search, vectorized; within 1e-5 of
+``search.search_exponential``). The runs are flown by ``campaign`` in chunks of
+``batch_size``, with the batch engine (``batch_engine``) or the per-run reference
+(``loop_engine``); the result does not depend on either.
 """
 
 from dataclasses import dataclass, field
