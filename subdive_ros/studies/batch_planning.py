@@ -19,7 +19,8 @@ extremes, no sampling) that every plan of the package passes:
   lengthened, by the measured power law of ``max |u|`` in ``t_f``, until the exact check
   passes. A run it cannot settle (the best shape at the grid's edge, a secant that does
   not converge, a depth floor that binds) is planned by ``search_exponential`` itself:
-  the answer is then the reference's. Each run's answer depends on that run alone, never on the others in the batch.
+  the answer is then the reference's. Each run's answer depends on that run alone, never
+  on the others in the batch.
 """
 
 import numpy as np
