@@ -45,8 +45,8 @@ def test_result_does_not_depend_on_chunks_and_a_saved_run_replays(tmp_path):
     whole = run_robustness(SHALLOW)
     pieces = run_robustness(RobustnessConfig(**{**SHALLOW.__dict__, 'batch_size': 3}))
     for mode in ('open_loop', 'closed_loop'):
-        np.testing.assert_allclose(getattr(pieces, mode).final_errors,
-                                   getattr(whole, mode).final_errors, rtol=1e-12, atol=1e-12)
+        np.testing.assert_array_equal(getattr(pieces, mode).final_errors,
+                                      getattr(whole, mode).final_errors)
     path = write_runs_csv(whole, tmp_path / 'runs.csv')
     row = read_run_row(path, 3)
     assert float(row['start_depth_m']) == whole.start_states[0, 3]

@@ -32,10 +32,9 @@ def test_closed_loop_meets_the_targets_open_loop_does_not(result):
 def test_draws_are_seeded_and_independent_of_batching(result):
     again = run_robustness(RobustnessConfig(n_runs=20, seed=1, batch_size=20))
     np.testing.assert_array_equal(again.start_states, result.start_states)
-    np.testing.assert_allclose(again.closed_loop.final_errors, result.closed_loop.final_errors,
-                               rtol=1e-9, atol=1e-12)
-    np.testing.assert_allclose(again.open_loop.final_depths_m, result.open_loop.final_depths_m,
-                               rtol=1e-9)
+    np.testing.assert_array_equal(again.closed_loop.final_errors,
+                                  result.closed_loop.final_errors)
+    np.testing.assert_array_equal(again.open_loop.final_depths_m, result.open_loop.final_depths_m)
     spread = result.plant_damping_per_s / MODEL.damping_per_s - 1.0
     assert np.max(np.abs(spread)) <= 0.2
     assert set(np.abs(result.constant_disturbance_mps3)) == {0.1 * MODEL.u_max}

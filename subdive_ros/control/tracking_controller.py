@@ -80,12 +80,13 @@ def feedback_law(u_ff, reference_state, state_estimate, bias_estimate, gain, u_m
     """
     Return ``clip(u_ff + K (x_ref - x_hat) - b_hat, -u_max, u_max)`` [m/s^3].
 
-    Works on one run (states ``(3,)``) or runs in lockstep (``(3, n)``, others ``(n,)``).
-    Where the sum is not finite the clipped ``u_ff`` (or 0) is used instead.
+    Works on one run (states ``(3,)``) or runs in lockstep (``(3, n)``, others ``(n,)``),
+    element by element: a run's command does not depend on the others (no BLAS call whose
+    rounding changes with ``n``). Where the sum is not finite the clipped ``u_ff`` (or 0) is used instead.
     """
     error = np.asarray(reference_state, dtype=float) - state_estimate
     with np.errstate(invalid='ignore', over='ignore'):
-        u = u_ff + np.dot(gain, error) - bias_estimate
+        u = u_ff + (gain[0] * error[0] + gain[1] * error[1] + gain[2] * error[2]) - bias_estimate
     fallback = np.where(np.isfinite(u_ff), u_ff, 0.0)
     return np.clip(np.where(np.isfinite(u), u, fallback), -u_max, u_max)
 

@@ -17,8 +17,10 @@ same draws and plans, and gives the same outcomes to round-off (``test_batch_eng
 - the command: ``tracking_controller.feedback_law``, the very function the controller and
   the node call.
 
-The references and feedforward commands of a block are evaluated for all its ticks at
-once; only the filter, the feedback and the plant step tick by tick. Memory is
+Every operation across runs is element by element (no BLAS product, whose rounding
+depends on how many runs it sees), so a run's numbers are the same to the bit whatever
+the chunk. The references and feedforward commands of a block are evaluated for all its
+ticks at once; only the filter, the feedback and the plant step tick by tick. Memory is
 ``O(BLOCK_STEPS x n_runs)``, whatever the maneuver's length.
 """
 
@@ -181,7 +183,8 @@ def fly_chunk(plans, start_states, plant_damping_per_s, constant_disturbance_mps
                              model.u_max)
             closed = (phi * closed).sum(axis=1) + gamma * (u + disturbance[j])
             opened = (phi * opened).sum(axis=1) + gamma * (u_open[j] + disturbance[j])
-            estimate = transition @ estimate + np.multiply.outer(input_vector, u)
+            estimate = ((transition[:, :, np.newaxis] * estimate).sum(axis=1)
+                        + np.multiply.outer(input_vector, u))
             commands[1, j], depths[0, j], depths[1, j] = u, opened[0], closed[0]
             for mode, state, command in ((0, opened, u_open[j]), (1, closed, u)):
                 stats[mode].keep(k, None, command)

@@ -260,6 +260,7 @@ def _shortest_t_f(shapes, displacement, velocity, target, limit, floor, damping,
 
     ``u t_f^3 = A + t_f B + t_f^2 C`` on the grid; the secant solves ``log max |u| = log
     limit`` in ``log t_f``, from ``guess_s`` ``(n,)`` if given (a nearby shape's answer).
+    A run stops at its own convergence (its answer does not depend on the others').
     Not sure: no convergence, or the depth floor fails there.
     """
     d, v = displacement[:, np.newaxis], velocity[:, np.newaxis]
@@ -283,10 +284,10 @@ def _shortest_t_f(shapes, displacement, velocity, target, limit, floor, damping,
     for _ in range(SECANT_ITERATIONS):
         slope = h1 - h0
         step = np.divide(h1 * (x1 - x0), slope, out=np.zeros_like(h1), where=slope != 0.0)
-        step = np.clip(step, -1.0, 1.0)
-        x0, h0 = x1, h1
+        step = np.where(converged, 0.0, np.clip(step, -1.0, 1.0))
+        x0, h0 = np.where(converged, x0, x1), np.where(converged, h0, h1)
         x1 = x1 - step
-        converged = np.abs(step) < SECANT_TOLERANCE
+        converged |= np.abs(step) < SECANT_TOLERANCE
         if np.all(converged):
             break
         h1 = residual(x1)
