@@ -86,7 +86,8 @@ def feedback_law(u_ff, reference_state, state_estimate, bias_estimate, gain, u_m
     """
     error = np.asarray(reference_state, dtype=float) - state_estimate
     with np.errstate(invalid='ignore', over='ignore'):
-        u = u_ff + (gain[0] * error[0] + gain[1] * error[1] + gain[2] * error[2]) - bias_estimate
+        feedback = gain[0] * error[0] + gain[1] * error[1] + gain[2] * error[2]
+        u = u_ff + feedback - bias_estimate
     fallback = np.where(np.isfinite(u_ff), u_ff, 0.0)
     return np.clip(np.where(np.isfinite(u), u, fallback), -u_max, u_max)
 
