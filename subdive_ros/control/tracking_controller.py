@@ -82,7 +82,8 @@ def feedback_law(u_ff, reference_state, state_estimate, bias_estimate, gain, u_m
 
     Works on one run (states ``(3,)``) or runs in lockstep (``(3, n)``, others ``(n,)``),
     element by element: a run's command does not depend on the others (no BLAS call whose
-    rounding changes with ``n``). Where the sum is not finite the clipped ``u_ff`` (or 0) is used instead.
+    rounding changes with ``n``). Where the sum is not finite the clipped ``u_ff`` (or 0) is
+    used instead.
     """
     error = np.asarray(reference_state, dtype=float) - state_estimate
     with np.errstate(invalid='ignore', over='ignore'):
