@@ -3,8 +3,7 @@
 import numpy as np
 import pytest
 
-from subdive_ros.core.disturbances import (batch_zoh, disturbance_sequence, gauge_noise_sequence,
-                                           step_batch, WaterConditions, WaterPlant)
+from subdive_ros.core.disturbances import WaterConditions, WaterPlant
 from subdive_ros.core.model import DepthModel
 
 MODEL = DepthModel()
@@ -37,7 +36,11 @@ def test_mismatch_uses_the_plants_own_damping():
 
 def test_gauss_markov_has_the_documented_std_and_correlation():
     water = WaterConditions(slow_disturbance_std_mps3=1e-6, slow_disturbance_time_constant_s=2.0)
-    d = disturbance_sequence(water, 200_000, 0.1, np.random.default_rng(3))
+    plant = WaterPlant(water, MODEL, 0.1, START, rng=3)
+    d = np.empty(100_000)
+    for k in range(d.size):
+        d[k] = plant.disturbance_mps3
+        plant.step(0.0)
     assert np.std(d) == pytest.approx(1e-6, rel=0.05)
     lag = np.corrcoef(d[:-1], d[1:])[0, 1]
     assert lag == pytest.approx(np.exp(-0.1 / 2.0), abs=0.005)
@@ -45,28 +48,15 @@ def test_gauss_markov_has_the_documented_std_and_correlation():
 
 def test_gauge_noise_std_and_seeded_reproducibility():
     water = WaterConditions(gauge_noise_std_m=0.05)
-    noise = gauge_noise_sequence(water, 100_000, np.random.default_rng(5))
+    plant = WaterPlant(water, MODEL, 0.1, START, rng=5)
+    noise = np.array([plant.measure_depth_m() - START[0] for _ in range(50_000)])
     assert np.std(noise) == pytest.approx(0.05, rel=0.02)
-    np.testing.assert_array_equal(noise, gauge_noise_sequence(water, 100_000,
-                                                              np.random.default_rng(5)))
-    np.testing.assert_array_equal(gauge_noise_sequence(WaterConditions(), 4, None),
-                                  np.zeros(4))
+    assert WaterPlant(WaterConditions(), MODEL, 0.1, START).measure_depth_m() == START[0]
     first, second = (WaterPlant(WaterConditions(0.05, 1e-6, 1e-6), MODEL, 0.1, START, rng=9)
                      for _ in range(2))
     for _ in range(10):
         assert first.measure_depth_m() == second.measure_depth_m()
         np.testing.assert_array_equal(first.step(1e-6), second.step(1e-6))
-
-
-def test_batch_step_matches_single_plants():
-    models = [DepthModel(a) for a in (0.004, 0.005, 0.006)]
-    phi, gamma = batch_zoh(models, 0.1)
-    states = np.array([START, (50.0, 0.1, -1e-4), (0.0, 0.0, 0.0)]).T
-    u, d = np.array([1e-5, -1e-5, 0.0]), np.array([1e-6, 0.0, -2e-6])
-    stepped = step_batch(phi, gamma, states, u, d)
-    for i, model in enumerate(models):
-        np.testing.assert_allclose(stepped[:, i], model.step_held(states[:, i], u[i] + d[i],
-                                                                  0.1), rtol=1e-13, atol=1e-15)
 
 
 @pytest.mark.parametrize('field, value', [('gauge_noise_std_m', -1.0),

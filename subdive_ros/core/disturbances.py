@@ -16,8 +16,9 @@ Every effect is off by default (``WaterConditions()`` is the paper's ideal plant
 
 The true plant is stepped with the exact zero-order hold of its own ``a``, the command and
 the disturbance both held over each period. Randomness comes from a seeded
-``numpy.random.Generator``. ``WaterPlant`` steps one vehicle (the plant node); the
-``*_sequence`` and ``batch_zoh`` helpers serve runs in lockstep (the robustness runs).
+``numpy.random.Generator``. ``WaterPlant`` steps one vehicle (the plant node, and each run
+of the robustness study's reference engine; ``studies.batch_engine`` reads the same
+generator in the same order for many runs at once).
 """
 
 from dataclasses import dataclass, replace
@@ -60,51 +61,6 @@ class WaterConditions:
         if self.plant_damping_per_s is None:
             return model
         return replace(model, damping_per_s=self.plant_damping_per_s)
-
-
-def disturbance_sequence(conditions, n_steps, period_s, rng):
-    """
-    Return the disturbance held over each of ``n_steps`` periods, ``(n_steps,)`` [m/s^3].
-
-    The constant part plus the Gauss-Markov part (exact discretization at ``period_s``).
-    Draws ``n_steps`` normals from ``rng`` only when the slow part is on.
-    """
-    constant = np.full(n_steps, conditions.constant_disturbance_mps3)
-    std = conditions.slow_disturbance_std_mps3
-    if std == 0.0 or n_steps == 0:
-        return constant
-    from scipy.signal import lfilter  # here: scipy.signal costs the plant node 0.6 s to import
-    rho = np.exp(-period_s / conditions.slow_disturbance_time_constant_s)
-    shocks = rng.standard_normal(n_steps)
-    shocks[1:] *= np.sqrt(1.0 - rho ** 2)
-    return constant + std * lfilter([1.0], [1.0, -rho], shocks)
-
-
-def gauge_noise_sequence(conditions, n_samples, rng):
-    """Return ``n_samples`` depth-gauge errors [m] (zeros, and no draw, when noise is off)."""
-    if conditions.gauge_noise_std_m == 0.0:
-        return np.zeros(n_samples)
-    return conditions.gauge_noise_std_m * rng.standard_normal(n_samples)
-
-
-def batch_zoh(models, period_s):
-    """
-    Return stacked ZOH matrices ``(phi (n, 3, 3), gamma (n, 3))`` of ``models`` at ``period_s``.
-
-    One ``(Phi, Gamma)`` per model (e.g. per run's plant ``a``), for ``step_batch``.
-    """
-    transitions = np.array([m.zoh_matrices(period_s) for m in models])
-    return transitions[:, :, :3], transitions[:, :, 3]
-
-
-def step_batch(phi, gamma, states, u, disturbance):
-    """
-    Advance the states ``(3, n)`` of ``n`` plants by one period; return ``(3, n)``.
-
-    ``x[k+1] = Phi x[k] + Gamma (u[k] + d[k])``, exact for ``u`` ``(n,)`` [m/s^3] and the
-    disturbance ``(n,)`` [m/s^3] held over the period; ``phi``/``gamma`` from ``batch_zoh``.
-    """
-    return np.einsum('nij,jn->in', phi, states) + gamma.T * (u + disturbance)
 
 
 class WaterPlant:
