@@ -37,8 +37,7 @@ class ChunkResult:
     The runs ``first .. first + n - 1`` of a campaign: draws, plans, both modes' outcomes.
 
     ``start_states`` ``(3, n)``; ``durations_s``, ``final_index`` and ``searched``
-    ``(2, n)`` per mode (open, closed); ``targets`` ``(2, 3)`` the target state per mode;
-    ``modes`` ``(open, closed)`` ``batch_engine.ModeRuns``; ``reflown`` how many runs the
+    ``(2, n)`` per mode (open, closed); ``modes`` ``(open, closed)`` ``batch_engine.ModeRuns``; ``reflown`` how many runs the
     batch engine handed back to the reference (a gated reading).
     """
 
@@ -49,7 +48,6 @@ class ChunkResult:
     durations_s: np.ndarray
     final_index: np.ndarray
     searched: np.ndarray
-    targets: np.ndarray
     modes: tuple
     reflown: int = 0
 
@@ -85,9 +83,8 @@ def simulate_chunk(config, first, count, engine=None):
         searched = np.hstack([s.searched for s in singles])
         modes = tuple(_stacked([s.modes[m] for s in singles]) for m in range(2))
         reflown = ()
-    targets = np.array([[0.0, 0.0, 0.0], [config.standoff_m, 0.0, 0.0]])
-    return ChunkResult(first, starts, damping, constant, durations, ticks, searched, targets,
-                       modes, len(reflown))
+    return ChunkResult(first, starts, damping, constant, durations, ticks, searched, modes,
+                       len(reflown))
 
 
 def _fly_one(config, index, draw, stride):
@@ -104,7 +101,7 @@ def _fly_one(config, index, draw, stride):
                     config.filter_noise, stride)
     return ChunkResult(index, start, np.array([draw.conditions.plant_damping_per_s]),
                        np.array([draw.conditions.constant_disturbance_mps3]), durations, ticks,
-                       searched, None, modes)
+                       searched, modes)
 
 
 def _stacked(runs):
@@ -273,5 +270,5 @@ def replay_run(config, run):
     chunk = _fly_one(single, run, draw_run(single, run), stride)
     chunk = ChunkResult(0, chunk.start_states, chunk.plant_damping_per_s,
                         chunk.constant_disturbance_mps3, chunk.durations_s, chunk.final_index,
-                        chunk.searched, None, chunk.modes)
+                        chunk.searched, chunk.modes)
     return merge_chunks(replace(single, n_runs=1), [chunk], time.perf_counter() - started)
