@@ -37,8 +37,9 @@ class ChunkResult:
     The runs ``first .. first + n - 1`` of a campaign: draws, plans, both modes' outcomes.
 
     ``start_states`` ``(3, n)``; ``durations_s``, ``final_index`` and ``searched``
-    ``(2, n)`` per mode (open, closed); ``modes`` ``(open, closed)`` ``batch_engine.ModeRuns``; ``reflown`` how many runs the
-    batch engine handed back to the reference (a gated reading).
+    ``(2, n)`` per mode (open, closed); ``modes`` ``(open, closed)``
+    ``batch_engine.ModeRuns``; ``reflown`` how many runs the batch engine handed back to
+    the reference (a gated reading).
     """
 
     first: int
