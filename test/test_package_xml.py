@@ -8,8 +8,10 @@ import xml.etree.ElementTree as ElementTree
 REPO = Path(__file__).resolve().parents[1]
 PYTHON_KEYS = {'numpy': 'python3-numpy', 'scipy': 'python3-scipy', 'yaml': 'python3-yaml',
                'matplotlib': 'python3-matplotlib', 'rosbags': 'python3-rosbags-pip',
-               'mcap': 'python3-mcap-pip'}
+               'mcap': 'python3-mcap-pip', 'dask': 'python3-dask', 'tqdm': 'python3-tqdm'}
 """rosdep keys of the Python packages imported under another name."""
+IMPORTED_THROUGH_ANOTHER = {'python3-distributed'}
+"""Needed, but imported through another package's name (``dask.distributed``)."""
 
 
 def imported_modules(root):
@@ -33,7 +35,7 @@ def declared(kind):
 def test_exec_depends_are_exactly_the_imports():
     needed = {PYTHON_KEYS.get(module, module) for module in imported_modules(
         REPO / 'subdive_ros')}
-    assert declared('exec_depend') == needed
+    assert declared('exec_depend') == needed | IMPORTED_THROUGH_ANOTHER
 
 
 def test_the_import_scan_sees_every_form(tmp_path):

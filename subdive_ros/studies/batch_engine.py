@@ -1,0 +1,282 @@
+"""
+The batch engine: many robustness runs at once, as arrays of shape ``(..., n_runs)``.
+
+It flies exactly what the per-run reference (``loop_engine``: ``WaterPlant`` and
+``TrackingController``, the node's own classes, one run after another) flies, from the
+same draws and plans, and gives the same outcomes to round-off (``test_batch_engine``):
+
+- the plant: each run's exact ZOH transition ``(3, 3, n)`` (its own ``a``), the command
+  and the disturbance held over each period;
+- the water: each run's own generator (``robustness.water_rng``) read in the order
+  ``WaterPlant`` reads it (the slow disturbance's start, then per tick the gauge noise and
+  the slow part's shock), in blocks of ``BLOCK_STEPS`` ticks;
+- the closed loop: one Kalman filter per run, states ``(4, n)``; the covariance and so the
+  gain do not depend on the data and are shared. A run whose reading the gate refuses (an
+  8-sigma innovation: never seen) would need a covariance of its own: it is reported in
+  ``gated`` and the caller flies it again with the reference;
+- the command: ``tracking_controller.feedback_law``, the very function the controller and
+  the node call.
+
+Every operation across runs is element by element (no BLAS product, whose rounding
+depends on how many runs it sees), so a run's numbers are the same to the bit whatever
+the chunk. The references and feedforward commands of a block are evaluated for all its
+ticks at once; only the filter, the feedback and the plant step tick by tick. Memory is
+``O(BLOCK_STEPS x n_runs)``, whatever the maneuver's length.
+"""
+
+from dataclasses import dataclass
+import math
+
+import numpy as np
+from scipy.signal import lfilter
+
+from .simulation import reach_time_s
+from ..control.state_estimator import discretize, N_STATES
+from ..control.tracking_controller import feedback_law
+
+BLOCK_STEPS = 512
+"""Ticks evaluated together (references, noise, statistics) [ticks]."""
+
+
+@dataclass(frozen=True, eq=False)
+class ModeRuns:
+    """
+    One mode over the runs of a chunk, per-run arrays ``(n,)`` (``final_states`` ``(3, n)``).
+
+    The ``robustness.ModeOutcome`` fields, before the targets are subtracted; ``histories``
+    ``(depth_m, u)`` ``(n_history, n)`` or ``None``.
+    """
+
+    final_states: np.ndarray
+    min_depths_m: np.ndarray
+    max_abs_u: np.ndarray
+    saturated_samples: np.ndarray
+    histories: tuple = None
+
+
+def batch_transitions(damping_per_s, period_s, terms=24):
+    """
+    Return per-run ZOH ``Phi`` ``(3, 3, n)`` and ``Gamma`` ``(3, n)`` for plant ``a`` ``(n,)``.
+
+    The chain ``x1' = x2, x2' = x3, x3' = -a x3 + u`` has ``Phi = [[1, T, T^2 f2], [0, 1,
+    T f1], [0, 0, exp(-a T)]]`` and ``Gamma = (T^3 f3, T^2 f2, T f1)`` with ``f_j(x) = sum_n
+    (-x)^n / (n + j)!`` at ``x = a T``: the series, summed to round-off (``a T`` is about
+    5e-4), matches ``DepthModel.zoh_matrices`` (a matrix exponential per run, which
+    would cost more than the whole flight) to 1e-15.
+    """
+    x = np.asarray(damping_per_s, dtype=float) * period_s
+    series = {}
+    for j in (1, 2, 3):
+        total, term = np.zeros_like(x), np.full_like(x, 1.0 / math.factorial(j))
+        for n in range(terms):
+            total = total + term
+            term = term * (-x) / (n + j + 1)
+        series[j] = total
+    t = period_s
+    phi = np.zeros((3, 3, x.size))
+    phi[0, 0] = phi[1, 1] = 1.0
+    phi[0, 1] = t
+    phi[0, 2] = t ** 2 * series[2]
+    phi[1, 2] = t * series[1]
+    phi[2, 2] = np.exp(-x)
+    gamma = np.array([t ** 3 * series[3], t ** 2 * series[2], t * series[1]])
+    return phi, gamma
+
+
+def filter_gains(model, period_s, noise, n_steps):
+    """
+    Return the update gains ``(n_steps, 4)`` and innovation variances ``(n_steps,)`` [m^2].
+
+    The filter's recursion from its start (``DepthKalmanFilter``), every reading accepted:
+    it does not depend on the data, so all runs share it.
+    """
+    transition, _, process = discretize(model, noise, period_s)
+    variance_r = noise.gauge_noise_std_m ** 2
+    covariance = np.diag(np.square(noise.initial_std))
+    gains, variances = np.empty((n_steps, N_STATES)), np.empty(n_steps)
+    joseph_base, unit = np.eye(N_STATES), np.eye(N_STATES)[0]
+    for k in range(n_steps):
+        variances[k] = covariance[0, 0] + variance_r
+        gain = covariance[:, 0] / variances[k]
+        gains[k] = gain
+        joseph = joseph_base - np.outer(gain, unit)
+        covariance = joseph @ covariance @ joseph.T + np.outer(gain, gain) * variance_r
+        covariance = transition @ covariance @ transition.T + process
+    return gains, variances
+
+
+class _Water:
+    """The gauge noise and disturbance of each run, drawn block by block from its generator."""
+
+    def __init__(self, rngs, conditions, period_s):
+        self.rngs = rngs
+        self.noise_std = conditions.gauge_noise_std_m
+        self.slow_std = conditions.slow_disturbance_std_mps3
+        self.rho = np.exp(-period_s / conditions.slow_disturbance_time_constant_s)
+        self.columns = int(self.noise_std > 0.0) + int(self.slow_std > 0.0)
+        self.slow = self.slow_std * np.array([rng.standard_normal() for rng in rngs])
+
+    def block(self, n_steps):
+        """Return gauge errors [m] and slow disturbances [m/s^3], each ``(n_steps, n)``."""
+        runs = len(self.rngs)
+        draws = np.zeros((n_steps, runs, 2))
+        if self.columns:
+            raw = np.stack([rng.standard_normal((n_steps, self.columns)) for rng in self.rngs],
+                           axis=1)
+            if self.noise_std > 0.0:
+                draws[:, :, 0] = raw[:, :, 0]
+            if self.slow_std > 0.0:
+                draws[:, :, 1] = raw[:, :, -1]
+        noise = self.noise_std * draws[:, :, 0]
+        shocks = self.slow_std * np.sqrt(1.0 - self.rho ** 2) * draws[:, :, 1]
+        slow = np.empty((n_steps, runs))
+        slow[0] = self.slow
+        if n_steps > 1:
+            slow[1:] = lfilter([1.0], [1.0, -self.rho], shocks[:-1], axis=0,
+                               zi=(self.rho * self.slow)[np.newaxis])[0]
+        self.slow = self.rho * slow[-1] + shocks[-1]
+        return noise, slow
+
+
+def fly_chunk(plans, start_states, plant_damping_per_s, constant_disturbance_mps3, rngs,
+              conditions, model, period_s, final_index, gain, noise, history_stride=0):
+    """
+    Fly open and closed loop for one chunk; return ``(open ModeRuns, closed ModeRuns, gated)``.
+
+    ``plans`` ``(open, closed)`` ``batch_planning.ProfileBatch``; ``start_states`` ``(3, n)``;
+    ``final_index`` ``(2, n)`` the tick of ``t_final`` per mode; ``gain`` the LQR ``K``;
+    ``noise`` the ``FilterNoise``; ``history_stride`` > 0 keeps depth and command every
+    that many ticks. ``gated``
+    ``(n,)`` marks the runs whose filter would have refused a reading.
+    """
+    runs = start_states.shape[1]
+    phi, gamma = batch_transitions(plant_damping_per_s, period_s)
+    n_steps = int(final_index.max())
+    gains, variances = filter_gains(model, period_s, noise, n_steps)
+    transition, input_vector, _ = discretize(model, noise, period_s)
+    water = _Water(rngs, conditions, period_s)
+    opened, closed = start_states.copy(), start_states.copy()
+    estimate = np.vstack([start_states, np.zeros(runs)])
+    stats = [_Statistics(start_states[0], final_index[i], model.u_max, n_steps,
+                         history_stride) for i in range(2)]
+    gated = np.zeros(runs, dtype=bool)
+    for first in range(0, n_steps, BLOCK_STEPS):
+        count = min(BLOCK_STEPS, n_steps - first)
+        times = period_s * np.arange(first, first + count + 1)
+        u_open = np.clip(np.diff(plans[0].held_integrand(times), axis=0) / period_s,
+                         -model.u_max, model.u_max)
+        reference = plans[1].states(times)
+        u_ff = np.diff(reference[2] + model.damping_per_s * reference[1], axis=0) / period_s
+        gauge, slow = water.block(count)
+        disturbance = constant_disturbance_mps3 + slow
+        commands = np.empty((2, count, runs))
+        depths = np.empty((2, count, runs))
+        innovations = np.empty((count, runs))
+        for j in range(count):
+            k = first + j
+            stats[0].keep(k, opened[0], None)
+            stats[1].keep(k, closed[0], None)
+            innovation = closed[0] + gauge[j] - estimate[0]
+            innovations[j] = innovation
+            estimate += np.multiply.outer(gains[k], innovation)
+            u = feedback_law(u_ff[j], reference[:, j], estimate[:3], estimate[3], gain,
+                             model.u_max)
+            closed = (phi * closed).sum(axis=1) + gamma * (u + disturbance[j])
+            opened = (phi * opened).sum(axis=1) + gamma * (u_open[j] + disturbance[j])
+            estimate = ((transition[:, :, np.newaxis] * estimate).sum(axis=1)
+                        + np.multiply.outer(input_vector, u))
+            commands[1, j], depths[0, j], depths[1, j] = u, opened[0], closed[0]
+            for mode, state, command in ((0, opened, u_open[j]), (1, closed, u)):
+                stats[mode].keep(k, None, command)
+                stats[mode].final(k + 1, state)
+        commands[0] = u_open
+        if noise.gate_sigmas is not None:
+            bound = noise.gate_sigmas * np.sqrt(variances[first:first + count])
+            gated |= np.any(np.abs(innovations) > bound[:, np.newaxis], axis=0)
+        for mode in (0, 1):
+            stats[mode].block(first, commands[mode], depths[mode])
+    return stats[0].result(), stats[1].result(), gated
+
+
+class _Statistics:
+    """Per-run statistics of one mode over ``[0, t_final]``, accumulated block by block."""
+
+    def __init__(self, start_depths, final_index, u_max, n_steps, stride):
+        runs = start_depths.size
+        self.final_index = final_index
+        self.u_max = u_max
+        self.final_states = np.full((3, runs), np.nan)
+        self.min_depth = start_depths.copy()
+        self.max_abs_u = np.zeros(runs)
+        self.saturated = np.zeros(runs)
+        self.stride = stride
+        n_history = n_steps // stride + 1 if stride else 0
+        self.history = (np.full((n_history, runs), np.nan), np.full((n_history, runs), np.nan))
+        self._finals = {}
+        for index in np.unique(final_index):
+            self._finals[int(index)] = np.flatnonzero(final_index == index)
+
+    def final(self, k, state):
+        """Record the state at tick ``k`` for the runs whose ``t_final`` it is."""
+        done = self._finals.get(k)
+        if done is not None:
+            self.final_states[:, done] = state[:, done]
+
+    def keep(self, k, depth, u):
+        """Keep the depth (before the step) or the command of tick ``k`` in the history."""
+        if not self.stride or k % self.stride:
+            return
+        row = k // self.stride
+        if depth is not None:
+            self.history[0][row] = np.where(k <= self.final_index, depth, np.nan)
+        if u is not None:
+            self.history[1][row] = np.where(k < self.final_index, u, np.nan)
+
+    def block(self, first, commands, depths):
+        """Account for ticks ``first..`` of a block: commands and the depths after them."""
+        ticks = first + np.arange(commands.shape[0])[:, np.newaxis]
+        active = ticks < self.final_index
+        magnitude = np.where(active, np.abs(commands), 0.0)
+        self.max_abs_u = np.maximum(self.max_abs_u, magnitude.max(axis=0))
+        self.saturated += np.count_nonzero(active & (magnitude >= self.u_max), axis=0)
+        self.min_depth = np.minimum(self.min_depth,
+                                    np.where(active, depths, np.inf).min(axis=0))
+
+    def result(self):
+        """Return the ``ModeRuns``."""
+        return ModeRuns(self.final_states, self.min_depth, self.max_abs_u, self.saturated,
+                        self.history if self.stride else None)
+
+
+def fly_feedforward_batch(plans, model, period_s, tolerance_m):
+    """
+    Fly ``plans`` (a ``ProfileBatch``) open loop on the ideal ``model``, sampled at ``period_s``.
+
+    ``simulation.simulate_feedforward`` with ``hold='mean'`` for every run at once: the
+    held commands of all periods, then the exact ZOH recurrence split as
+    ``simulation.zoh_response`` splits it (one filter, two running sums), along time for
+    all runs. Returns final errors ``(3, n)``, reach times ``(n,)`` [s] and ``max |u|``
+    ``(n,)``; each run ends at its own ``ceil(t_f / period)``.
+    """
+    periods = np.maximum(np.ceil(plans.t_f_s / period_s - 1e-9).astype(int), 1)
+    n_max = int(periods.max())
+    times = period_s * np.arange(n_max + 1)
+    reference = plans.states(times)
+    u = np.diff(reference[2] + model.damping_per_s * reference[1], axis=0) / period_s
+    runs = np.arange(plans.t_f_s.size)
+    u[np.arange(n_max)[:, np.newaxis] >= periods] = 0.0
+    transition = model.zoh_matrices(period_s)
+    phi, gamma = transition[:, :3], transition[:, 3]
+    x1, x2, x3 = plans.start_states
+    acceleration = np.vstack([x3, lfilter([gamma[2]], [1.0, -phi[2, 2]], u, axis=0,
+                                          zi=(phi[2, 2] * x3)[np.newaxis])[0]])
+    velocity = x2 + np.vstack([np.zeros(runs.size), np.cumsum(
+        phi[1, 2] * acceleration[:-1] + gamma[1] * u, axis=0)])
+    depth = x1 + np.vstack([np.zeros(runs.size), np.cumsum(
+        phi[0, 1] * velocity[:-1] + phi[0, 2] * acceleration[:-1] + gamma[0] * u, axis=0)])
+    final = np.array([depth[periods, runs], velocity[periods, runs],
+                      acceleration[periods, runs]])
+    target = reference[:, periods, runs]
+    reach = np.array([reach_time_s(times[:n + 1], depth[:n + 1, i], target[0, i], tolerance_m)
+                      for i, n in enumerate(periods)])
+    return final - target, reach, np.max(np.abs(u), axis=0)
