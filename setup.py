@@ -27,6 +27,7 @@ setup(
             'controller = subdive_ros.nodes.controller_node:main',
             'plant = subdive_ros.nodes.plant_node:main',
             'recorder = subdive_ros.nodes.recorder_node:main',
+            'world = subdive_ros.nodes.world_node:main',
         ],
     },
 )

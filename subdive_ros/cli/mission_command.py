@@ -5,13 +5,17 @@ import sys
 
 from .arguments import depth_arg, domain_id_arg, positive_arg, real_time_factor_arg
 from ..core.plan import METHODS
-from ..mission import DEFAULT_REAL_TIME_FACTOR, DEFAULT_TIMEOUT_S, MissionError, run_mission
+from ..mission import (DEFAULT_REAL_TIME_FACTOR, DEFAULT_TIMEOUT_S, MAX_FLEET, MissionError,
+                       run_fleet, run_mission)
 
 
 def add_mission_arguments(parser):
     """Add the ``subdive mission`` options to ``parser`` and set its handler."""
-    parser.add_argument('--depth', type=depth_arg, default=100.0,
-                        help='start depth [m, positive down], (0, 11000] (default 100)')
+    parser.add_argument('--depth', type=depth_arg, nargs='+', default=[100.0],
+                        help='start depth [m, positive down], (0, 11000] (default 100); '
+                        f'several: one vehicle each in one world (at most {MAX_FLEET})')
+    parser.add_argument('--namespace', nargs='+', metavar='NS', default=None,
+                        help='namespaces of the vehicles, one per depth (default sub1 .. subN)')
     parser.add_argument('--json', action='store_true', help='print one JSON object')
     parser.add_argument('--bag', metavar='DIR', default=None,
                         help='keep the rosbag2 (MCAP) bag in DIR (must not exist)')
@@ -34,10 +38,13 @@ def add_mission_arguments(parser):
 
 def mission_command(args):
     """Run ``subdive mission``: print the summary (or JSON); return the exit status."""
+    options = {'bag_dir': args.bag, 'plot_path': args.plot, 'real_time_factor': args.rtf,
+               'domain_id': args.domain_id, 'method': args.method, 'timeout_s': args.timeout}
     try:  # a ValueError or OSError is the CLI's to report (exit 2), as for every command
-        summary = run_mission(args.depth, bag_dir=args.bag, plot_path=args.plot,
-                              real_time_factor=args.rtf, domain_id=args.domain_id,
-                              method=args.method, timeout_s=args.timeout)
+        if len(args.depth) == 1 and args.namespace is None:
+            summary = run_mission(args.depth[0], **options)
+        else:
+            summary = run_fleet(args.depth, namespaces=args.namespace, **options)
     except MissionError as error:
         print(f'subdive mission: failed: {error}', file=sys.stderr)
         return 1

@@ -1,12 +1,14 @@
 """
 The launch-free mission runner: the four nodes as processes, one maneuver, a summary.
 
-``run_mission`` flies it; ``processes`` starts and stops node processes, ``witness``
+``run_mission`` flies it, ``run_fleet`` (``fleet``) one vehicle per depth in one world;
+``processes`` starts and stops node processes, ``witness``
 watches the mission over DDS, ``summary`` reads the bag back, ``plot`` draws it.
 Imports ``core``, ``nodes`` and ``studies``.
 """
 
-from .plot import plot_mission
+from .fleet import FleetSummary, MAX_FLEET, run_fleet
+from .plot import plot_fleet, plot_mission
 from .processes import (config_file, dds_environment, NODES, pick_domain_id, rss_kib, start_node,
                         start_nodes, stop_node, stop_nodes, write_params_file)
 from .runner import DEFAULT_REAL_TIME_FACTOR, DEFAULT_TIMEOUT_S, run_mission
@@ -14,7 +16,8 @@ from .summary import MissionSummary, read_bag, state_series
 from .witness import MissionError, SpunNode
 
 __all__ = [
-    'DEFAULT_REAL_TIME_FACTOR', 'DEFAULT_TIMEOUT_S', 'MissionError', 'MissionSummary',
-    'NODES', 'SpunNode', 'config_file', 'dds_environment', 'pick_domain_id', 'plot_mission',
-    'read_bag', 'rss_kib', 'run_mission', 'start_node', 'start_nodes', 'state_series',
-    'stop_node', 'stop_nodes', 'write_params_file']
+    'DEFAULT_REAL_TIME_FACTOR', 'DEFAULT_TIMEOUT_S', 'FleetSummary', 'MAX_FLEET',
+    'MissionError', 'MissionSummary', 'NODES', 'SpunNode', 'config_file', 'dds_environment',
+    'pick_domain_id', 'plot_fleet', 'plot_mission', 'read_bag', 'rss_kib', 'run_fleet',
+    'run_mission', 'start_node', 'start_nodes', 'state_series', 'stop_node', 'stop_nodes',
+    'write_params_file']

@@ -36,3 +36,29 @@ def plot_mission(bag_path, plot_path, summary):
     figure.tight_layout()
     figure.savefig(plot_path, dpi=100)
     plt.close(figure)
+
+
+def plot_fleet(bag_path, plot_path, namespaces, summaries):
+    """Plot every vehicle's depth, velocity, acceleration and u against its own plan start."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    figure, axes = plt.subplots(4, 1, sharex=True, figsize=(8, 9))
+    labels = ('depth [m]', 'velocity [m/s]', 'acceleration [m/s$^2$]', 'u applied [m/s$^3$]')
+    for name, summary in zip(namespaces, summaries):
+        times, states = state_series(read_bag(bag_path, decode=('/state',),
+                                              namespace=f'/{name}'))
+        t0 = summary.plan_start_s
+        keep = (times >= t0 - 5.0) & (times <= t0 + summary.t_f_s + 5.0)
+        for axis, values in zip(axes, states):
+            axis.plot(times[keep] - t0, values[keep],
+                      label=f'/{name} ({summary.depth_m:g} m)')
+    for axis, label in zip(axes, labels):
+        axis.set_ylabel(label)
+        axis.grid(True)
+    axes[0].legend(loc='best')
+    axes[3].set_xlabel('time since the plan start of each vehicle [s, simulated]')
+    axes[0].set_title(f'fleet of {len(namespaces)}: one world, one clock')
+    figure.tight_layout()
+    figure.savefig(plot_path, dpi=100)
+    plt.close(figure)

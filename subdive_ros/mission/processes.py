@@ -87,21 +87,28 @@ def write_params_file(path, overrides):
     return path
 
 
-def start_node(name, params_file, domain_id, log_path, log_name=None):
+def start_node(name, params_file, domain_id, log_path, log_name=None, ros_args=(),
+               environment=None, command_prefix=()):
     """
     Start one node process with the mission's parameter file; return the ``Popen``.
 
-    ``name`` is one of ``NODES``; its output (stdout and stderr) goes to
+    ``name`` is one of ``NODES`` (or ``world``); its output (stdout and stderr) goes to
     ``log_path / log_name`` (default ``<name>.log``; give a restarted node a name of its
-    own to keep the first log), kept on the ``Popen`` as ``log_path``.
+    own to keep the first log), kept on the ``Popen`` as ``log_path``. ``ros_args`` are
+    appended after ``--ros-args`` (``('-r', '__ns:=/sub1')`` for a vehicle's node);
+    ``environment`` updates the node's environment last (a test's own DDS settings);
+    ``command_prefix`` runs it under another command (``ip netns exec HOST``).
     """
-    command = [sys.executable, '-c',
+    command = [*command_prefix, sys.executable, '-c',
                f'import sys; from subdive_ros.nodes.{name}_node import main; sys.exit(main())',
-               '--ros-args', '--params-file', str(params_file), '-p', 'use_sim_time:=true']
+               '--ros-args', '--params-file', str(params_file), '-p', 'use_sim_time:=true',
+               *ros_args]
     log_file = Path(log_path) / (log_name or f'{name}.log')
     log = open(log_file, 'w', encoding='utf-8')
     try:
-        process = subprocess.Popen(command, env=_node_environment(domain_id), stdout=log,
+        env = _node_environment(domain_id)
+        env.update(environment or {})
+        process = subprocess.Popen(command, env=env, stdout=log,
                                    stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
     finally:
         log.close()

@@ -86,22 +86,26 @@ def _json_safe(value):
     return value
 
 
-def read_bag(bag_path, decode=None):
+def read_bag(bag_path, decode=None, namespace=''):
     """
     Return ``{topic: [(bag timestamp ns, raw bytes, message)]}`` read with rosbags.
 
     ``decode``: the topics whose messages are deserialized (default all; the others get
-    ``None``, which halves the read of a mission's bag).
+    ``None``, which halves the read of a mission's bag). ``namespace`` (``/sub1``): only
+    that vehicle's topics, named without it (``/sub1/state`` as ``/state``).
     """
     from rosbags.rosbag2 import Reader
     from rosbags.typesys import get_typestore, Stores
     typestore = get_typestore(Stores.ROS2_JAZZY)
     topics = {}
     with Reader(bag_path) as reader:
-        for connection, timestamp, raw in reader.messages():
+        connections = [c for c in reader.connections
+                       if not namespace or c.topic.startswith(namespace + '/')]
+        for connection, timestamp, raw in reader.messages(connections=connections):
+            topic = connection.topic[len(namespace):]
             message = (typestore.deserialize_cdr(raw, connection.msgtype)
-                       if decode is None or connection.topic in decode else None)
-            topics.setdefault(connection.topic, []).append((timestamp, bytes(raw), message))
+                       if decode is None or topic in decode else None)
+            topics.setdefault(topic, []).append((timestamp, bytes(raw), message))
     return topics
 
 
@@ -128,17 +132,18 @@ def _duration_s(fields):
     return plan_duration_s(fields)
 
 
-def summarize(outcome, bag_path, depth_m, real_time_factor, wall_start):
+def summarize(outcome, bag_path, depth_m, real_time_factor, wall_start, namespace=''):
     """
     Build the ``MissionSummary`` from the runner's view and the bag read back.
 
     Its wall time runs from ``wall_start`` to here, the bag read back included.
+    ``namespace``: the vehicle's, in a fleet's bag (see ``read_bag``).
     """
     import numpy as np
 
     from ..studies.simulation import reach_time_s
     runner, fields, start_ns = outcome['runner'], outcome['fields'], outcome['start_ns']
-    bag = read_bag(bag_path, decode=('/state', '/u_ref'))
+    bag = read_bag(bag_path, decode=('/state', '/u_ref'), namespace=namespace)
 
     def topic_of(name):
         return name if name.startswith('/') else f'/{name}'

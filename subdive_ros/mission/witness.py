@@ -38,9 +38,10 @@ class SpunNode:
     mission runner and the tests' probes are such nodes.
     """
 
-    def __init__(self, node_name, domain_id):
+    def __init__(self, node_name, domain_id, namespace=None):
         self.node_name = node_name
         self.domain_id = domain_id
+        self.namespace = namespace
 
     def __enter__(self):
         """Start the context, the node and its spinning thread."""
@@ -57,7 +58,8 @@ class SpunNode:
             rclpy.init(context=self.context, domain_id=self.domain_id,
                        signal_handler_options=SignalHandlerOptions.NO)
             try:  # the DDS participant, which reads the profile, comes with the first node
-                self.node = LeanNode(self.node_name, context=self.context)
+                self.node = LeanNode(self.node_name, context=self.context,
+                                     namespace=self.namespace)
             except BaseException:
                 rclpy.try_shutdown(context=self.context)
                 raise
@@ -111,8 +113,8 @@ class MissionWitness(SpunNode):
     Python callback per message, which took a fifth of the pipeline's CPU.
     """
 
-    def __init__(self, domain_id):
-        super().__init__('mission_runner', domain_id)
+    def __init__(self, domain_id, namespace=None):
+        super().__init__('mission_runner', domain_id, namespace)
         self.processes = {}
         self._condition = threading.Condition()
         self.raw = {topic: [] for topic in RECORDED_TOPICS}
@@ -135,7 +137,8 @@ class MissionWitness(SpunNode):
                  'plan': 'sensor_msgs/msg/JointState',
                  '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray'}
         self.types = {topic: message_class(name) for topic, name in types.items()}
-        self._witness = LeanNode('mission_witness', context=self.context)
+        self._witness = LeanNode('mission_witness', context=self.context,
+                                 namespace=self.namespace)
         self._witnessed = {}
         for topic in RECORDED_TOPICS:
             base = ifc.LATCHED_QOS if topic == 'plan' else ifc.STREAM_QOS
@@ -169,7 +172,7 @@ class MissionWitness(SpunNode):
                     self.plan = msg_to_plan_fields(deserialize_message(data, msg_type))
                 elif topic == '/diagnostics':
                     msg = deserialize_message(data, msg_type)
-                    for status in msg.status:
+                    for status in filter(self._of_this_vehicle, msg.status):
                         values = {kv.key: kv.value for kv in status.values}
                         self.statuses[status.name] = (stamp_to_ns(msg.header.stamp), values)
                         if status.name == 'recorder':
@@ -178,6 +181,17 @@ class MissionWitness(SpunNode):
                                  if t.startswith('/') and t != '/diagnostics'})
                 self._condition.notify_all()
         return on_message
+
+    def _of_this_vehicle(self, status):
+        """
+        Tell whether a status is of a node of the witness's vehicle, or of the mission's.
+
+        A node reports its full name as ``hardware_id``: in a fleet, the statuses of
+        ``/sub2/plant`` are not those of ``/sub1/plant``; the recorder serves every vehicle.
+        """
+        node_namespace = status.hardware_id.rpartition('/')[0] or '/'
+        return (not status.hardware_id.startswith('/') or status.name == 'recorder'
+                or node_namespace == self.node.get_namespace())
 
     def _wait(self, what, predicate, deadline):
         """

@@ -191,7 +191,8 @@ class ControllerNode(LeanNode):
         if self._last_refusal:
             message += f'; {self._last_refusal}'
         self._diag_pub.publish(ifc.diagnostics_to_msg(self.get_clock().now(), self.get_name(),
-                                                      level, message, values))
+                                                      level, message, values,
+                                                      self.get_fully_qualified_name()))
 
     def _apply_changes(self, values):
         """Take a new ``u_max``, ``depth_timeout_s`` or ``depth_timeout_wall_s`` into use."""

@@ -259,7 +259,8 @@ class PlannerNode(LeanNode):
             f'plan in force: {values["plan_t_f_s"]:.3f} s ({values["plan_method"]})'
             if active else 'waiting for initial_depth or target_depth')
         self._diag_pub.publish(ifc.diagnostics_to_msg(self.get_clock().now(), self.get_name(),
-                                                      level, message, values))
+                                                      level, message, values,
+                                                      self.get_fully_qualified_name()))
 
     def _check_method(self, method):
         """Refuse an unknown method or one this build lacks."""

@@ -13,7 +13,8 @@ same at any real-time factor. A change of lockstep (``on``: the controller answe
 ``free-run``) is reported on ``/diagnostics`` at once. The plant is the time source: its
 own node clock stays on system time (``use_sim_time`` is forced false). Without
 ``drive_clock`` a timer on the node's clock integrates each ``step_s`` with the last
-command, without handshake.
+command, without handshake. In a world of several vehicles (``world_node.py``) the world ticks
+the plant (``ticked_by_world``: no thread, no timer, no ``/clock`` of its own).
 
 Simulation convenience: an ``initial_depth`` message puts the plant at rest at that
 depth (at the next tick) unless a plan is in force: from the plan's receipt until its
@@ -56,7 +57,8 @@ from ..core.model import DEFAULT_DAMPING_PER_S, DepthModel
 class PlantNode(LeanNode):
     """Simulate ``h''' + a h'' = u`` under the commands received, and drive ``/clock``."""
 
-    def __init__(self, *, context=None, parameter_overrides=None, namespace=None):
+    def __init__(self, *, context=None, parameter_overrides=None, namespace=None,
+                 ticked_by_world=False):
         super().__init__('plant', context=context, namespace=namespace,
                          parameter_overrides=parameter_overrides)
         depth = declare(self, 'initial_depth_m', 100.0, 'Start depth, at rest [m]', 0.0,
@@ -75,7 +77,8 @@ class PlantNode(LeanNode):
             ('command_wait_s', 0.5, 'Wall s to wait for the answer to a tick', 0.0, 10.0),
             ('plan_wait_s', 2.0, 'Wall s to wait for a plan after initial_depth', 0.0, 60.0))}
         water = self._declare_water(damping)
-        if drive_clock and self.get_parameter('use_sim_time').value:
+        drive_clock = drive_clock and not ticked_by_world
+        if (drive_clock or ticked_by_world) and self.get_parameter('use_sim_time').value:
             self.set_parameters([Parameter('use_sim_time', value=False)])
         ChangeChecks(self, {}, lambda values: self._p.update(
             {name: value for name, value in values.items() if name in self._p}))
@@ -106,7 +109,7 @@ class PlantNode(LeanNode):
             self._clock_pub = self.create_publisher(ClockMsg, ifc.CLOCK_TOPIC, ifc.CLOCK_QOS)
             self._thread = threading.Thread(target=self._run, name='plant_ticks', daemon=True)
             self._thread.start()
-        else:
+        elif not ticked_by_world:
             self.create_timer(step_s, self._on_timer)
 
     def _declare_water(self, damping):
@@ -136,12 +139,8 @@ class PlantNode(LeanNode):
         next_wall = time.monotonic()
         try:
             while not self._stop.is_set():
-                self._sync.await_plan()
-                self._publish_tick(publish_clock=True)
-                self._advance(self._sync.await_answer(self._p['command_wait_s']))
-                if self._sync.answering != self._lockstep_reported:  # report it at once
-                    self._lockstep_reported = self._sync.answering
-                    self._publish_diagnostics()
+                self.open_tick(publish_clock=True)
+                self.close_tick(self._p['command_wait_s'])
                 rtf = self._p['real_time_factor']
                 next_wall += self._step_ns * 1e-9 / rtf if rtf > 0.0 else 0.0
                 delay = next_wall - time.monotonic()
@@ -152,6 +151,33 @@ class PlantNode(LeanNode):
         except Exception:  # publishing after a signal shut the context down: end quietly
             if self.context.ok() and not self._stop.is_set():
                 raise
+
+    def open_tick(self, publish_clock=False):
+        """Start tick ``t_k``: await an expected plan (bounded), publish depth, state (clock)."""
+        self._sync.await_plan()
+        self._publish_tick(publish_clock)
+
+    def close_tick(self, wait_s):
+        """End tick ``t_k``: await the answer (at most ``wait_s`` wall), integrate, report."""
+        self._advance(self._sync.await_answer(wait_s))
+        if self._sync.answering != self._lockstep_reported:  # report it at once
+            self._lockstep_reported = self._sync.answering
+            self._publish_diagnostics()
+
+    @property
+    def step_ns(self):
+        """The integration step [ns]."""
+        return self._step_ns
+
+    @property
+    def sim_time_ns(self):
+        """The simulated time of the next tick [ns]."""
+        return self._t_ns
+
+    @property
+    def command_wait_s(self):
+        """Wall seconds to wait for the controller's answer to a tick."""
+        return self._p['command_wait_s']
 
     def _on_timer(self):
         """Without ``drive_clock``: one step on the node's clock with the last command."""
@@ -252,13 +278,18 @@ class PlantNode(LeanNode):
                   'missed_answers': self._sync.missed,
                   'plan_in_force_until_s': self._plan_end_ns * 1e-9,
                   'rejected_inputs': self._rejected, 'last_rejection': self._last_rejection}
-        self._diag_pub.publish(ifc.diagnostics_to_msg(Time(nanoseconds=self._t_ns),
-                                                      self.get_name(), level, status, values))
+        self._diag_pub.publish(ifc.diagnostics_to_msg(
+            Time(nanoseconds=self._t_ns), self.get_name(), level, status, values,
+            hardware_id=self.get_fully_qualified_name()))
+
+    def stop_ticks(self):
+        """Stop ticking: wake every wait of the handshake for good."""
+        self._stop.set()
+        self._sync.stop()
 
     def destroy_node(self):
         """Stop the tick thread, then destroy the node."""
-        self._stop.set()
-        self._sync.stop()
+        self.stop_ticks()
         if self._thread is not None:
             self._thread.join(timeout=5.0)
         return super().destroy_node()
