@@ -166,17 +166,17 @@ class PlantNode(LeanNode):
 
     @property
     def step_ns(self):
-        """The integration step [ns]."""
+        """Return the integration step [ns]."""
         return self._step_ns
 
     @property
     def sim_time_ns(self):
-        """The simulated time of the next tick [ns]."""
+        """Return the simulated time of the next tick [ns]."""
         return self._t_ns
 
     @property
     def command_wait_s(self):
-        """Wall seconds to wait for the controller's answer to a tick."""
+        """Return the wall seconds to wait for the controller's answer to a tick."""
         return self._p['command_wait_s']
 
     def _on_timer(self):
