@@ -29,6 +29,7 @@ import time
 from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import InvalidNamespaceException
 from rclpy.parameter import Parameter
 from rclpy.time import Time
 from rclpy.validate_namespace import validate_namespace
@@ -57,7 +58,11 @@ def check_vehicles(namespaces, initial_depths_m=()):
     for name in names:
         if name == '/':
             raise ValueError('a vehicle needs a namespace of its own, not /')
-        validate_namespace(name)  # raises InvalidNamespaceException (a ValueError)
+        try:
+            validate_namespace(name)
+        except InvalidNamespaceException as error:
+            raise ValueError(f'vehicle namespace {name!r} is invalid: '
+                             f'{str(error).splitlines()[0]}') from None
     repeated = sorted({name for name in names if names.count(name) > 1})
     if repeated:
         raise ValueError(f'vehicle namespace repeated: {", ".join(repeated)}')

@@ -1,0 +1,118 @@
+"""
+The fleet mission: ``subdive mission --depth A B`` over DDS, against the same vehicle alone.
+
+A vehicle flown in a fleet (one world, one clock, a planner and a controller per vehicle
+in its namespace) must give the states it gives alone, to the bit, from its plan start
+on. Bad input is refused in one line, before anything starts; a vehicle whose node cannot
+start is named, and every process is stopped.
+"""
+
+import json
+import os
+from pathlib import Path
+import subprocess
+import sys
+
+from mission_helpers import domain_id_for, ros_environment
+import pytest
+from subdive_ros.mission import fleet as fleet_module
+from subdive_ros.mission import MAX_FLEET, MissionError, read_bag, run_fleet, run_mission
+
+pytestmark = pytest.mark.ros
+
+
+def relative_states(bag_path, start_s, namespace=''):
+    """Return ``[(ns since the plan start, depth, velocity, acceleration, u)]`` from there on."""
+    start_ns = round(start_s * 1e9)
+    states = []
+    for _, _, msg in read_bag(bag_path, decode=('/state',), namespace=namespace)['/state']:
+        stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        point = msg.points[0]
+        if stamp_ns >= start_ns:
+            states.append((stamp_ns - start_ns, point.positions[0], point.velocities[0],
+                           point.accelerations[0], point.effort[0]))
+    return states
+
+
+def run_cli(*arguments, domain_id):
+    """Run ``subdive mission`` in a process of its own (DDS on loopback)."""
+    return subprocess.run([str(Path(sys.executable).with_name('subdive')), 'mission',
+                           *arguments],
+                          capture_output=True, text=True, timeout=900.0,
+                          env=ros_environment(domain_id))
+
+
+def test_each_vehicle_of_a_fleet_flies_as_it_does_alone_to_the_bit(tmp_path):
+    alone = run_mission(100.0, bag_dir=tmp_path / 'alone', real_time_factor=0.0,
+                        domain_id=domain_id_for('test_fleet_alone'), timeout_s=600.0)
+    completed = run_cli('--depth', '100', '250', '--json', '--bag', str(tmp_path / 'fleet'),
+                        '--plot', str(tmp_path / 'fleet.png'), '--rtf', '0', '--timeout', '600',
+                        domain_id=domain_id_for('test_fleet'))
+    assert completed.returncode == 0, completed.stderr
+    report = json.loads(completed.stdout)
+    vehicles = {vehicle['namespace']: vehicle for vehicle in report['vehicles']}
+    assert sorted(vehicles) == ['/sub1', '/sub2']
+    assert set(alone.to_dict()) | {'namespace'} == set(vehicles['/sub1'])
+    for vehicle, depth_m in zip(report['vehicles'], (100.0, 250.0)):
+        assert vehicle['depth_m'] == depth_m
+        assert abs(vehicle['final_depth_m']) < 1e-3
+        assert vehicle['max_abs_u'] <= vehicle['u_max']
+        assert sum(vehicle['lost_messages'].values()) == 0, vehicle['lost_messages']
+    mine = relative_states(tmp_path / 'fleet', vehicles['/sub1']['plan_start_s'], '/sub1')
+    solo = relative_states(tmp_path / 'alone', alone.plan_start_s)
+    end_ns = round((alone.t_f_s + 1.0) * 1e9)
+    mine = [state for state in mine if state[0] <= end_ns]
+    solo = [state for state in solo if state[0] <= end_ns]
+    assert len(solo) > 5000
+    assert mine == solo  # the same floats, tick by tick
+    bag = read_bag(tmp_path / 'fleet', decode=())
+    for name in ('/sub1', '/sub2'):
+        assert {f'{name}/{topic}' for topic in ('depth', 'state', 'u_ref', 'reference',
+                                                'plan')} <= set(bag)
+    assert Path(tmp_path / 'fleet.png').stat().st_size > 10000
+
+
+@pytest.mark.parametrize('arguments, reason', [
+    (('--depth', '100', '-5'), 'depth'),
+    (('--depth', '100', '200', '--namespace', 'a', 'a'), 'namespace repeated: a'),
+    (('--depth', '100', '200', '--namespace', 'a'), '1 namespaces for 2 depths'),
+    (('--depth', '100', '--namespace', '9lives'), 'not a ROS name'),
+    (('--depth', *['100'] * (MAX_FLEET + 1)), f'1 to {MAX_FLEET}'),
+])
+def test_bad_fleet_input_gets_one_line_exit_code_2_and_starts_nothing(
+        tmp_path, arguments, reason):
+    completed = run_cli(*arguments, '--bag', str(tmp_path / 'bag'),
+                        domain_id=domain_id_for('test_fleet_bad'))
+    assert completed.returncode == 2
+    assert len(completed.stderr.strip().splitlines()) == 1, completed.stderr
+    assert reason in completed.stderr
+    assert not (tmp_path / 'bag').exists()  # the recorder never started
+
+
+def test_a_vehicle_that_cannot_start_is_named_and_every_process_stopped(tmp_path,
+                                                                        monkeypatch):
+    write = fleet_module.fleet_params_file
+    started = []
+
+    def broken_second_planner(path, *args):
+        write(path, *args)
+        with open(path, 'a', encoding='utf-8') as stream:  # the last section wins
+            stream.write('/sub2/planner:\n  ros__parameters:\n    u_max: -1.0\n')
+        return path
+
+    def recording_start(*args, **kwargs):
+        process = start(*args, **kwargs)
+        started.append(process)
+        return process
+
+    start = fleet_module.start_node
+    monkeypatch.setattr(fleet_module, 'fleet_params_file', broken_second_planner)
+    monkeypatch.setattr(fleet_module, 'start_node', recording_start)
+    with pytest.raises(MissionError, match='/sub2/planner exited'):
+        run_fleet([100.0, 200.0], domain_id=domain_id_for('test_fleet_broken'),
+                  timeout_s=120.0, log_dir=tmp_path)
+    assert len(started) >= 5
+    for process in started:
+        assert process.poll() is not None
+        with pytest.raises(ProcessLookupError):
+            os.kill(process.pid, 0)
