@@ -19,6 +19,9 @@ the RIHS01 type hash of the rosbags Jazzy typestore, and the QoS the publishers 
   (what ``ros2 bag record --use-sim-time`` does) and wall time otherwise.
 - Health on ``/diagnostics``: status ``recorder``, with the bag path, the count per
   topic and ``ready = true`` once every topic is subscribed and matched to a publisher.
+  A stream silent for ``gap_timeout_s`` wall seconds (a cut link) is reported (WARN,
+  ``silent_topics``); once it resumes, ``gaps`` says where the gap is in the bag. The
+  recorder's status is itself recorded (``/diagnostics``), so the bag says it too.
 - SIGINT / SIGTERM close the bag (``metadata.yaml`` written), so it is always readable.
 """
 
@@ -29,6 +32,7 @@ from pathlib import Path
 import queue
 import sys
 import threading
+import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
@@ -42,6 +46,7 @@ from rosbags.typesys import get_typestore, Stores
 from .interfaces import (DEPTH_TOPIC, DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, PLAN_IN_FORCE_TOPIC,
                          PLAN_TOPIC, REFERENCE_TOPIC, STATE_TOPIC, U_REF_TOPIC)
 from .node_runtime import declare, LeanNode, run_node
+from ..control.stream_gaps import StreamGaps
 
 DEFAULT_TOPICS = [DEPTH_TOPIC, STATE_TOPIC, U_REF_TOPIC, REFERENCE_TOPIC, PLAN_TOPIC,
                   PLAN_IN_FORCE_TOPIC, DIAGNOSTICS_TOPIC]
@@ -153,6 +158,9 @@ class RecorderNode(LeanNode):
         status_period_s = declare(self, 'status_period_s', 1.0,
                                   'period of the /diagnostics status [s, wall]', 0.05, 60.0,
                                   read_only=True)
+        self._gaps = StreamGaps(declare(
+            self, 'gap_timeout_s', 2.0, 'wall s without a message before a stream is '
+            'reported silent (a gap, e.g. a cut link)', 0.01, 3600.0, read_only=True))
         if storage not in STORAGES:
             raise ValueError(f"storage must be one of {', '.join(STORAGES)}, not {storage!r}")
         if not topics or any(not t for t in topics):
@@ -208,8 +216,10 @@ class RecorderNode(LeanNode):
     def _writer_callback(self, topic, connection):
         def record(data):
             if self._writer is not None:
-                self._writer.write(connection, self.get_clock().now().nanoseconds, data)
+                stamp_ns = self.get_clock().now().nanoseconds
+                self._writer.write(connection, stamp_ns, data)
                 self.counts[topic] += 1
+                self._gaps.on_message(topic, stamp_ns, time.monotonic())
         return record
 
     @property
@@ -228,9 +238,18 @@ class RecorderNode(LeanNode):
                          KeyValue(key='ready', value=str(self.ready).lower())]
         status.values += [KeyValue(key=topic, value=str(count))
                           for topic, count in self.counts.items()]
+        self._report_gaps(status)
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.get_clock().now().to_msg()
         self._diagnostics.publish(msg)
+
+    def _report_gaps(self, status):
+        """Add the silent streams and the closed gaps to ``status`` (WARN while silent)."""
+        gaps = self._gaps.report(time.monotonic())
+        status.values += [KeyValue(key=key, value=value) for key, value in gaps.items()]
+        if gaps['silent_topics']:
+            status.level = max(status.level, DiagnosticStatus.WARN)
+            status.message += f'; silent: {gaps["silent_topics"]}'
 
     def close(self):
         """Close the bag (writes ``metadata.yaml``); idempotent."""
