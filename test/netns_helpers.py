@@ -4,10 +4,11 @@ Hosts for the several-hosts tests: network namespaces of the test's own, on one 
 ``Hosts`` makes one namespace per host (``ip netns add``, names unique per run) and a
 switch namespace with a bridge; each host gets ``eth0`` (a veth whose other end is a port
 of the bridge) with an address ``10.213.<run>.<n>/24`` of the test's own, and a multicast
-route. Everything is deleted at exit, in every outcome (``ip netns del``). Nodes started
-on a host (``command_prefix``, ``environment``) discover over SUBNET on UDPv4 only, so
-their traffic crosses the test's link and nothing else: ``ROS_AUTOMATIC_DISCOVERY_RANGE``
-stays LOCALHOST everywhere outside these namespaces.
+route (``multicast=False``: none, so only unicast discovery can work). Everything is
+deleted at exit, in every outcome (``ip netns del``). Nodes started on a host
+(``command_prefix``, ``environment``) discover over SUBNET on UDPv4 only, so their
+traffic crosses the test's link and nothing else: ``ROS_AUTOMATIC_DISCOVERY_RANGE`` stays
+LOCALHOST everywhere outside these namespaces.
 
 ``python netns_helpers.py probe`` is the test's node on a host: it prints each
 ``/diagnostics`` status and each plan as a JSON line, and publishes an ``initial_depth``
@@ -39,6 +40,19 @@ def netns_unavailable():
     return ''
 
 
+def discovery_server_command(hosts, host, port=11811):
+    """
+    Return ``(command, environment)`` of Fast DDS's discovery server on ``host``.
+
+    The wheel's ``fast-discovery-server`` needs the venv's libraries on the loader path.
+    """
+    venv = Path(sys.executable).parents[1]
+    libs = [venv / 'lib', *sorted(venv.glob('lib/python3.*/site-packages/ros_fastrtps.libs'))]
+    return ([*hosts.on(host), str(venv / 'bin' / 'fast-discovery-server'), '-i', '0',
+             '-l', hosts.address[host], '-p', str(port)],
+            {'LD_LIBRARY_PATH': ':'.join(str(path) for path in libs)})
+
+
 def _ip(*arguments):
     subprocess.run(['ip', *arguments], check=True, capture_output=True, text=True)
 
@@ -46,7 +60,7 @@ def _ip(*arguments):
 class Hosts:
     """Namespaces ``names`` on one bridge; ``address[name]``; deleted at exit."""
 
-    def __init__(self, names, tag):
+    def __init__(self, names, tag, multicast=True):
         run = os.getpid() % 250
         self.prefix = f'sd{os.getpid()}{tag}'
         self.names = list(names)
@@ -54,6 +68,7 @@ class Hosts:
         self.address = {name: f'10.213.{run}.{index + 1}' for index, name in
                         enumerate(self.names)}
         self.switch = f'{self.prefix}_switch'
+        self.multicast = multicast
         self._made = []
 
     def __enter__(self):
@@ -72,7 +87,8 @@ class Hosts:
                 _ip('-n', self.switch, 'link', 'set', port, 'up')
                 _ip('-n', host, 'addr', 'add', f'{self.address[name]}/24', 'dev', 'eth0')
                 _ip('-n', host, 'link', 'set', 'eth0', 'up')
-                _ip('-n', host, 'route', 'add', '224.0.0.0/4', 'dev', 'eth0')
+                if self.multicast:
+                    _ip('-n', host, 'route', 'add', '224.0.0.0/4', 'dev', 'eth0')
         except BaseException:
             self.__exit__(None, None, None)
             raise

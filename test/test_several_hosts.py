@@ -5,12 +5,19 @@ The vehicle host runs the plant and the controller, the topside host the planner
 recorder and the test's probe (``netns_helpers``). The link is cut mid-maneuver: the
 vehicle flies its plan on (its controller is on board), the recorder reports the silent
 streams on ``/diagnostics``; when the link is back the streams resume, the recorder says
-where the gap is, and its report is in the bag. Skipped, with the reason, only where
+where the gap is, and its report is in the bag. A Fast DDS discovery server on a third
+host, with no multicast route anywhere, carries the same vehicle over two hosts (the
+recorder a super client: a plain client learns only the endpoints it matches, and the
+recorder must see every publisher to subscribe). Skipped, with the reason, only where
 network namespaces cannot be made.
 """
 
+import os
+import subprocess
+
 from mission_helpers import domain_id_for
-from netns_helpers import HOST_ENVIRONMENT, Hosts, netns_unavailable, ProbeProcess
+from netns_helpers import (discovery_server_command, HOST_ENVIRONMENT, Hosts,
+                           netns_unavailable, ProbeProcess)
 import pytest
 from subdive_ros.mission import (dds_environment, read_bag, start_node, stop_node,
                                  write_params_file)
@@ -19,6 +26,8 @@ pytestmark = pytest.mark.ros
 WHY_NOT = netns_unavailable()
 STEP_NS = 100_000_000
 WAIT_S = 120.0
+VEHICLE_TOPSIDE = {'plant': 'vehicle', 'controller': 'vehicle', 'planner': 'topside',
+                   'recorder': 'topside'}
 
 
 def wait_recorder_drained(probe):
@@ -36,69 +45,105 @@ def wait_recorder_drained(probe):
     pytest.fail('the recorder never settled')
 
 
-@pytest.mark.skipif(bool(WHY_NOT), reason=f'network namespaces unavailable: {WHY_NOT}')
-def test_a_cut_link_leaves_the_vehicle_flying_and_the_bag_says_where_the_gap_was(tmp_path):
-    domain_id = domain_id_for('test_several_hosts')
-    environment = dict(dds_environment(), **HOST_ENVIRONMENT)
+def fly_over_hosts(tmp_path, hosts, domain_id, environment, placement, cut_link=None,
+                   node_environment=None):
+    """
+    Fly 100 m with the nodes on the hosts ``placement`` gives; return the bag and plan.
+
+    ``cut_link``: the host whose link goes down 150 s into the maneuver until the
+    recorder has reported the silence (and comes back up then). ``node_environment``:
+    ``{node: {variable: value}}`` on top of ``environment``.
+    """
     params = write_params_file(tmp_path / 'params.yaml', {
         'plant': {'real_time_factor': 40.0, 'initial_depth_m': 100.0},
         'recorder': {'bag_path': str(tmp_path / 'bag'), 'status_period_s': 0.2,
                      'gap_timeout_s': 1.0}})
     processes = {}
     probe = None
-    with Hosts(('vehicle', 'topside'), 'h') as hosts:
-        try:
-            probe = ProbeProcess(hosts, 'topside', domain_id, environment)
-            for name, host in (('recorder', 'topside'), ('planner', 'topside'),
-                               ('controller', 'vehicle'), ('plant', 'vehicle')):
-                processes[name] = start_node(name, params, domain_id, tmp_path,
-                                             environment=environment,
-                                             command_prefix=hosts.on(host))
-            probe.wait('the plant in lockstep, seen topside',
-                       probe.status('/plant', 'lockstep', 'on'), WAIT_S)
-            probe.wait('the planner on the clock', probe.status('/planner', 'clock', 'running'),
-                       WAIT_S)
-            probe.wait('the recorder ready', probe.status('/recorder', 'ready', 'true'), WAIT_S)
-            probe.send('100.0')
-            plan = probe.wait('the plan', lambda line: line['kind'] == 'plan', WAIT_S)
-            start_s, end_s = plan['start_ns'] * 1e-9, plan['start_ns'] * 1e-9 + plan[
-                'duration_s']
+    try:
+        probe = ProbeProcess(hosts, placement['recorder'], domain_id, environment)
+        for name in ('recorder', 'planner', 'controller', 'plant'):
+            processes[name] = start_node(name, params, domain_id, tmp_path,
+                                         environment=dict(environment, **(
+                                             node_environment or {}).get(name, {})),
+                                         command_prefix=hosts.on(placement[name]))
+        probe.wait('the plant in lockstep, seen topside',
+                   probe.status('/plant', 'lockstep', 'on'), WAIT_S)
+        probe.wait('the planner on the clock', probe.status('/planner', 'clock', 'running'),
+                   WAIT_S)
+        probe.wait('the recorder ready', probe.status('/recorder', 'ready', 'true'), WAIT_S)
+        probe.send('100.0')
+        plan = probe.wait('the plan', lambda line: line['kind'] == 'plan', WAIT_S)
+        start_s = plan['start_ns'] * 1e-9
+        end_s = start_s + plan['duration_s']
+        if cut_link is not None:
             probe.wait('150 s into the maneuver', lambda line: probe.status(
                 '/plant', 'sim_time_s')(line) and float(line['values']['sim_time_s'])
                 > start_s + 150.0, WAIT_S)
-            hosts.link('vehicle', up=False)
+            hosts.link(cut_link, up=False)
             silent = probe.wait('the recorder reporting the silence', lambda line: probe.status(
                 '/recorder', 'silent_topics')(line) and '/state' in line['values'][
                 'silent_topics'], WAIT_S)
             assert silent['level'] == 1  # WARN
-            hosts.link('vehicle', up=True)
-            closed = probe.wait('the gap closed', lambda line: probe.status(
-                '/recorder', 'gaps')(line) and '/state' in line['values']['gaps'], WAIT_S)
-            probe.wait('the end of the maneuver, seen topside', lambda line: probe.status(
-                '/plant', 'sim_time_s')(line) and float(line['values']['sim_time_s'])
-                > end_s + 1.0, WAIT_S * 2)
-            for name in ('plant', 'controller', 'planner'):
-                stop_node(processes.pop(name))
-            wait_recorder_drained(probe)
-            stop_node(processes.pop('recorder'))
-        finally:
-            for process in processes.values():
-                stop_node(process)
-            if probe is not None:
-                probe.stop()
-    bag = read_bag(tmp_path / 'bag', decode=('/state', '/diagnostics'))
+            hosts.link(cut_link, up=True)
+            probe.wait('the gap closed', lambda line: probe.status('/recorder', 'gaps')(line)
+                       and '/state' in line['values']['gaps'], WAIT_S)
+        probe.wait('the end of the maneuver, seen topside', lambda line: probe.status(
+            '/plant', 'sim_time_s')(line) and float(line['values']['sim_time_s'])
+            > end_s + 1.0, WAIT_S * 2)
+        for name in ('plant', 'controller', 'planner'):
+            stop_node(processes.pop(name))
+        wait_recorder_drained(probe)
+        stop_node(processes.pop('recorder'))
+    finally:
+        for process in processes.values():
+            stop_node(process)
+        if probe is not None:
+            probe.stop()
+    return read_bag(tmp_path / 'bag', decode=('/state', '/diagnostics')), start_s, end_s
+
+
+def check_surfaced_with_every_tick(bag, start_s, end_s, until_s):
+    """Assert the vehicle surfaced within 1 mm and the bag has every tick until ``until_s``."""
     stamps, depths = [], []
     for _, _, msg in bag['/state']:
         stamps.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
         depths.append(msg.points[0].positions[0])
     assert abs(depths[-1]) < 1e-3, 'the vehicle did not fly its plan to the surface'
     assert stamps[-1] * 1e-9 > end_s
-    steps = {b - a for a, b in zip(stamps, stamps[1:])}
-    before_cut = [s for s in stamps if start_s * 1e9 <= s <= (start_s + 150.0) * 1e9]
-    assert {b - a for a, b in zip(before_cut, before_cut[1:])} == {STEP_NS}  # every tick
-    assert min(steps) > 0
-    reports = [status for _, _, msg in bag['/diagnostics'] for status in msg.status
-               if status.name == 'recorder' and any(kv.key == 'gaps' and '/state' in kv.value
-                                                    for kv in status.values)]
+    ticks = [s for s in stamps if start_s * 1e9 <= s <= until_s * 1e9]
+    assert len(ticks) > 1000
+    assert {b - a for a, b in zip(ticks, ticks[1:])} == {STEP_NS}  # every tick, in order
+    return stamps
+
+
+@pytest.mark.skipif(bool(WHY_NOT), reason=f'network namespaces unavailable: {WHY_NOT}')
+def test_a_cut_link_leaves_the_vehicle_flying_and_the_bag_says_where_the_gap_was(tmp_path):
+    environment = dict(dds_environment(), **HOST_ENVIRONMENT)
+    with Hosts(('vehicle', 'topside'), 'h') as hosts:
+        bag, start_s, end_s = fly_over_hosts(
+            tmp_path, hosts, domain_id_for('test_several_hosts'), environment, VEHICLE_TOPSIDE,
+            cut_link='vehicle')
+    stamps = check_surfaced_with_every_tick(bag, start_s, end_s, start_s + 150.0)
+    assert min(b - a for a, b in zip(stamps, stamps[1:])) > 0
+    reports = [kv.value for _, _, msg in bag['/diagnostics'] for status in msg.status
+               if status.name == 'recorder' for kv in status.values
+               if kv.key == 'gaps' and '/state' in kv.value]
     assert reports, 'the bag does not say where the gap was'
-    assert closed['values']['gaps'].startswith('/')
+
+
+@pytest.mark.skipif(bool(WHY_NOT), reason=f'network namespaces unavailable: {WHY_NOT}')
+def test_a_discovery_server_on_a_third_host_without_multicast(tmp_path):
+    with Hosts(('server', 'vehicle', 'topside'), 'd', multicast=False) as hosts:
+        command, server_environment = discovery_server_command(hosts, 'server')
+        environment = dict(dds_environment(), **HOST_ENVIRONMENT,
+                           ROS_DISCOVERY_SERVER=f'{hosts.address["server"]}:11811')
+        server = subprocess.Popen(command, env=dict(os.environ, **server_environment),
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+        try:
+            bag, start_s, end_s = fly_over_hosts(
+                tmp_path, hosts, domain_id_for('test_discovery_server'), environment,
+                VEHICLE_TOPSIDE, node_environment={'recorder': {'ROS_SUPER_CLIENT': 'TRUE'}})
+        finally:
+            stop_node(server)
+    check_surfaced_with_every_tick(bag, start_s, end_s, end_s)
