@@ -58,6 +58,7 @@ def test_each_vehicle_of_a_fleet_flies_as_it_does_alone_to_the_bit(tmp_path):
         assert abs(vehicle['final_depth_m']) < 1e-3
         assert vehicle['max_abs_u'] <= vehicle['u_max']
         assert sum(vehicle['lost_messages'].values()) == 0, vehicle['lost_messages']
+        assert vehicle['missed_answers'] == 0
     mine = relative_states(tmp_path / 'fleet', vehicles['/sub1']['plan_start_s'], '/sub1')
     solo = relative_states(tmp_path / 'alone', alone.plan_start_s)
     end_ns = round((alone.t_f_s + 1.0) * 1e9)

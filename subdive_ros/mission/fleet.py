@@ -34,6 +34,11 @@ from ..core.plan import METHODS
 
 MAX_FLEET = 8
 """Most vehicles ``subdive mission`` flies: two processes each, on a 2-core machine."""
+FLEET_COMMAND_WAIT_S = 2.0
+"""Wall seconds each vehicle's plant waits for its controller's answer (0.5 s alone): with
+two processes per vehicle on 2 cores a controller may wait longer than 0.5 s for the CPU
+(seen at a load average of 17: one missed answer, and the plant free-ran a tick on the
+last command, which broke the bit-identity). Only a dead controller makes anyone wait it."""
 VEHICLE_NODES = ('planner', 'controller')
 VEHICLE_TOPICS = ('depth', 'state', 'u_ref', 'reference', 'plan', 'plan_in_force')
 _NAMESPACE = re.compile(r'^[A-Za-z][A-Za-z0-9_]*$')
@@ -64,26 +69,34 @@ def fleet_namespaces(count, namespaces=None):
 
 @dataclass
 class FleetSummary:
-    """What a fleet mission did: one ``MissionSummary`` per vehicle, with its namespace."""
+    """
+    What a fleet mission did: one ``MissionSummary`` per vehicle, with its namespace.
+
+    ``missed_answers``: per vehicle, the ticks its plant waited for in vain (0: in
+    lockstep throughout, so the result is the vehicle's alone, to the bit).
+    """
 
     namespaces: list
     vehicles: list
     wall_time_s: float
+    missed_answers: list
     bag_path: str = ''
     plot_path: str = ''
 
     def to_dict(self):
         """Return the JSON-ready summary: ``vehicles`` (a single mission's keys + namespace)."""
-        return {'vehicles': [dict(summary.to_dict(), namespace=f'/{name}') for name, summary
-                             in zip(self.namespaces, self.vehicles)],
+        return {'vehicles': [dict(summary.to_dict(), namespace=f'/{name}', missed_answers=missed)
+                             for name, summary, missed in zip(self.namespaces, self.vehicles,
+                                                              self.missed_answers)],
                 'wall_time_s': self.wall_time_s, 'bag_path': self.bag_path,
                 'plot_path': self.plot_path}
 
     def report(self):
         """Return the human-readable summary, vehicle by vehicle."""
         lines = []
-        for name, summary in zip(self.namespaces, self.vehicles):
+        for name, summary, missed in zip(self.namespaces, self.vehicles, self.missed_answers):
             lines += [f'/{name}: {line}' for line in summary.report().splitlines()]
+            lines.append(f'/{name}: answers the plant missed (lockstep broken): {missed}')
         lines.append(f'fleet of {len(self.vehicles)}: wall time {self.wall_time_s:.2f} s'
                      + (f', plot {self.plot_path}' if self.plot_path else ''))
         return '\n'.join(lines)
@@ -98,6 +111,7 @@ def fleet_params_file(path, namespaces, depths_m, real_time_factor, method, bag_
     import yaml
     topics = [f'/{name}/{topic}' for name in namespaces for topic in VEHICLE_TOPICS]
     write_params_file(path, {'planner': {'method': method},
+                             'plant': {'command_wait_s': FLEET_COMMAND_WAIT_S},
                              'recorder': {'bag_path': str(bag_path), 'status_period_s': 0.1,
                                           'topics': topics + ['/diagnostics']}})
     with open(path, encoding='utf-8') as stream:
@@ -143,7 +157,9 @@ def run_fleet(depths_m, namespaces=None, bag_dir=None, plot_path=None,
         summaries = [summarize(outcome, bag_path, depth_m, real_time_factor, wall_start,
                                namespace=f'/{name}')
                      for name, depth_m, outcome in zip(names, depths_m, outcomes)]
-        fleet = FleetSummary(names, summaries, time.monotonic() - wall_start)
+        missed = [int(outcome['runner'].statuses.get('plant', (0, {}))[1].get(
+            'missed_answers', -1)) for outcome in outcomes]
+        fleet = FleetSummary(names, summaries, time.monotonic() - wall_start, missed)
         if bag_dir is not None:
             fleet.bag_path = str(bag_path)
         if plot_path is not None:
