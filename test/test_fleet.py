@@ -45,6 +45,7 @@ def run_cli(*arguments, domain_id):
 def test_each_vehicle_of_a_fleet_flies_as_it_does_alone_to_the_bit(tmp_path):
     alone = run_mission(100.0, bag_dir=tmp_path / 'alone', real_time_factor=0.0,
                         domain_id=domain_id_for('test_fleet_alone'), timeout_s=600.0)
+    assert abs(alone.final_depth_m) < 1e-3, 'the solo reference itself did not surface'
     completed = run_cli('--depth', '100', '250', '--json', '--bag', str(tmp_path / 'fleet'),
                         '--plot', str(tmp_path / 'fleet.png'), '--rtf', '0', '--timeout', '600',
                         domain_id=domain_id_for('test_fleet'))
@@ -117,3 +118,11 @@ def test_a_vehicle_that_cannot_start_is_named_and_every_process_stopped(tmp_path
         assert process.poll() is not None
         with pytest.raises(ProcessLookupError):
             os.kill(process.pid, 0)
+
+
+def test_a_depth_one_planner_refuses_fails_the_fleet_at_once_with_its_reason():
+    completed = run_cli('--depth', '100', '5000', '--timeout', '300',
+                        domain_id=domain_id_for('test_fleet_refused'))
+    assert completed.returncode == 1
+    assert 'vehicle /sub2: the planner refused the initial depth' in completed.stderr
+    assert 'max_operating_depth_m' in completed.stderr or '1500' in completed.stderr

@@ -39,6 +39,10 @@ FLEET_COMMAND_WAIT_S = 2.0
 two processes per vehicle on 2 cores a controller may wait longer than 0.5 s for the CPU
 (seen at a load average of 17: one missed answer, and the plant free-ran a tick on the
 last command, which broke the bit-identity). Only a dead controller makes anyone wait it."""
+FLEET_PLAN_WAIT_S = 10.0
+"""Wall seconds the world holds the clock for a plan after an ``initial_depth`` (2 s
+alone): at a load average of 30 a plan took longer than 2 s, the clock ran on past its
+start and the vehicle flew it from its middle. Only a dead planner makes anyone wait it."""
 VEHICLE_NODES = ('planner', 'controller')
 VEHICLE_TOPICS = ('depth', 'state', 'u_ref', 'reference', 'plan', 'plan_in_force')
 _NAMESPACE = re.compile(r'^[A-Za-z][A-Za-z0-9_]*$')
@@ -111,7 +115,8 @@ def fleet_params_file(path, namespaces, depths_m, real_time_factor, method, bag_
     import yaml
     topics = [f'/{name}/{topic}' for name in namespaces for topic in VEHICLE_TOPICS]
     write_params_file(path, {'planner': {'method': method},
-                             'plant': {'command_wait_s': FLEET_COMMAND_WAIT_S},
+                             'plant': {'command_wait_s': FLEET_COMMAND_WAIT_S,
+                                       'plan_wait_s': FLEET_PLAN_WAIT_S},
                              'recorder': {'bag_path': str(bag_path), 'status_period_s': 0.1,
                                           'topics': topics + ['/diagnostics']}})
     with open(path, encoding='utf-8') as stream:
@@ -189,7 +194,8 @@ def _fly(names, depths_m, params_file, domain_id, log_path, timeout_s, settle_s,
         for name, witness in zip(names, witnesses):
             _as_vehicle(name, witness.wait_nodes_up, startup)
         processes['world'] = start_node('world', params_file, domain_id, log_path)
-        outcomes = _fly_all(names, depths_m, witnesses, timeout_s, settle_s, wall_start)
+        outcomes = _fly_all(names, depths_m, witnesses, timeout_s, settle_s, wall_start,
+                            lambda: stop_together([processes['world']]))
         stop_together([processes['world']])
         stop_together([processes[f'/{name}/{node}'] for name in names
                        for node in VEHICLE_NODES])
@@ -205,23 +211,42 @@ def _fly(names, depths_m, params_file, domain_id, log_path, timeout_s, settle_s,
 
 
 def _as_vehicle(name, call, *args):
-    """Run ``call(*args)``; a ``MissionError`` says which vehicle it was."""
+    """
+    Run ``call(*args)``; a ``MissionError`` says which vehicle it was.
+
+    The vehicle whose node died (``/sub2/planner exited ...``, seen by any witness), else
+    the one whose witness failed; a shared node (world, recorder) is no vehicle's.
+    """
     try:
         return call(*args)
     except MissionError as error:
-        raise MissionError(f'vehicle /{name}: {error}') from error
+        text = str(error)
+        if text.startswith(('world ', 'recorder ')):
+            raise
+        vehicle = text.split(' ')[0].rpartition('/')[0] if text.startswith('/') else f'/{name}'
+        raise MissionError(f'vehicle {vehicle}: {text}') from error
 
 
-def _fly_all(names, depths_m, witnesses, timeout_s, settle_s, wall_start):
-    """Fly every vehicle's maneuver at once (a thread each); return their outcomes in order."""
-    outcomes, errors = [None] * len(names), [None] * len(names)
+def _fly_all(names, depths_m, witnesses, timeout_s, settle_s, wall_start, on_failure):
+    """
+    Fly every vehicle's maneuver at once (a thread each); return their outcomes in order.
+
+    The first failure calls ``on_failure`` (which stops the world, so that every other
+    vehicle's wait ends at once) and is the error raised.
+    """
+    outcomes, errors = [None] * len(names), []
+    lock = threading.Lock()
 
     def fly(index):
         try:
             outcomes[index] = _as_vehicle(names[index], witnesses[index].fly, depths_m[index],
                                           timeout_s, settle_s, wall_start)
         except MissionError as error:
-            errors[index] = error
+            with lock:
+                errors.append(error)
+                first = len(errors) == 1
+            if first:
+                on_failure()
 
     threads = [threading.Thread(target=fly, args=(index,), name=f'fly_{name}')
                for index, name in enumerate(names)]
@@ -229,7 +254,6 @@ def _fly_all(names, depths_m, witnesses, timeout_s, settle_s, wall_start):
         thread.start()
     for thread in threads:
         thread.join()
-    failed = [error for error in errors if error is not None]
-    if failed:
-        raise MissionError('; '.join(str(error) for error in failed))
+    if errors:
+        raise errors[0]
     return outcomes
