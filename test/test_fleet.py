@@ -53,7 +53,7 @@ def test_each_vehicle_of_a_fleet_flies_as_it_does_alone_to_the_bit(tmp_path):
     report = json.loads(completed.stdout)
     vehicles = {vehicle['namespace']: vehicle for vehicle in report['vehicles']}
     assert sorted(vehicles) == ['/sub1', '/sub2']
-    assert set(alone.to_dict()) | {'namespace'} == set(vehicles['/sub1'])
+    assert set(alone.to_dict()) | {'namespace', 'missed_answers'} == set(vehicles['/sub1'])
     for vehicle, depth_m in zip(report['vehicles'], (100.0, 250.0)):
         assert vehicle['depth_m'] == depth_m
         assert abs(vehicle['final_depth_m']) < 1e-3
