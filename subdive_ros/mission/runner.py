@@ -44,7 +44,7 @@ DEFAULT_TIMEOUT_S = 300.0
 
 def run_mission(depth_m=100.0, bag_dir=None, plot_path=None,
                 real_time_factor=DEFAULT_REAL_TIME_FACTOR, domain_id=None, method='fitted',
-                timeout_s=DEFAULT_TIMEOUT_S, settle_s=1.0, log_dir=None):
+                timeout_s=DEFAULT_TIMEOUT_S, settle_s=1.0, log_dir=None, plant_parameters=None):
     """
     Fly one surfacing maneuver from ``depth_m`` [m] in the four-node pipeline.
 
@@ -52,7 +52,8 @@ def run_mission(depth_m=100.0, bag_dir=None, plot_path=None,
     ``plot_path``: a PNG of depth, velocity, acceleration and u against time, from the
     bag; ``real_time_factor``: the plant's pacing (0: as fast as the handshake allows);
     ``domain_id``: default ``pick_domain_id()``; ``timeout_s``: wall bound for the whole
-    run; ``log_dir``: where the nodes' output goes (default: temporary). Raises
+    run; ``log_dir``: where the nodes' output goes (default: temporary);
+    ``plant_parameters``: more plant parameters (a fleet's waits, to compare). Raises
     ``MissionError`` if the mission does not complete; every process is stopped anyway.
     """
     _check_depth(depth_m)
@@ -68,7 +69,7 @@ def run_mission(depth_m=100.0, bag_dir=None, plot_path=None,
     log_path.mkdir(parents=True, exist_ok=True)
     params_file = write_params_file(scratch / 'mission.yaml', {
         'plant': {'real_time_factor': float(real_time_factor),
-                  'initial_depth_m': float(depth_m)},
+                  'initial_depth_m': float(depth_m), **(plant_parameters or {})},
         'planner': {'method': method},
         'recorder': {'bag_path': str(bag_path), 'status_period_s': 0.1}})
     processes = {}
