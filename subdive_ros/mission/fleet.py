@@ -43,6 +43,12 @@ FLEET_PLAN_WAIT_S = 10.0
 """Wall seconds the world holds the clock for a plan after an ``initial_depth`` (2 s
 alone): at a load average of 30 a plan took longer than 2 s, the clock ran on past its
 start and the vehicle flew it from its middle. Only a dead planner makes anyone wait it."""
+FLEET_RECORDER_QUEUE = 20000
+"""The recorder's queue per topic [messages] (1000 alone): one recorder serves every
+vehicle, and on a loaded machine (load average 23, 4 vehicles) a queue of 1000 overflowed
+while it was descheduled (2 messages lost); 20000 is about 4 minutes at 4 vehicles."""
+RECORDER_DRAIN_S = 120.0
+"""Wall seconds the runner gives the recorder to write what it has queued (30 s alone)."""
 VEHICLE_NODES = ('planner', 'controller')
 VEHICLE_TOPICS = ('depth', 'state', 'u_ref', 'reference', 'plan', 'plan_in_force')
 _NAMESPACE = re.compile(r'^[A-Za-z][A-Za-z0-9_]*$')
@@ -118,6 +124,7 @@ def fleet_params_file(path, namespaces, depths_m, real_time_factor, method, bag_
                              'plant': {'command_wait_s': FLEET_COMMAND_WAIT_S,
                                        'plan_wait_s': FLEET_PLAN_WAIT_S},
                              'recorder': {'bag_path': str(bag_path), 'status_period_s': 0.1,
+                                          'queue_depth': FLEET_RECORDER_QUEUE,
                                           'topics': topics + ['/diagnostics']}})
     with open(path, encoding='utf-8') as stream:
         params = yaml.safe_load(stream)
@@ -199,7 +206,7 @@ def _fly(names, depths_m, params_file, domain_id, log_path, timeout_s, settle_s,
         stop_together([processes['world']])
         stop_together([processes[f'/{name}/{node}'] for name in names
                        for node in VEHICLE_NODES])
-        witnesses[0].wait_recorder_drained()
+        witnesses[0].wait_recorder_drained(timeout_s=RECORDER_DRAIN_S)
         for witness in witnesses:
             witness.take_witnessed()
         stop_together([processes['recorder']])
