@@ -35,24 +35,29 @@ def _open(bag_path):
     return reader
 
 
-def read_bag(bag_path, decode=None):
+def read_bag(bag_path, decode=None, namespace=''):
     """
     Return ``{topic: TopicMessages}`` read with rosbags (Jazzy types).
 
     ``decode``: the topics whose messages are deserialized (default all; the others get
-    ``None``, which halves the read of a mission's bag).
+    ``None``, which halves the read of a mission's bag). ``namespace`` (``/sub1``): only
+    that vehicle's topics of a fleet's bag, named without it (``/sub1/state`` as ``/state``).
     """
     from rosbags.typesys import get_typestore, Stores
     typestore = get_typestore(Stores.ROS2_JAZZY)
     topics = {}
     reader = _open(bag_path)
     try:
-        for connection in reader.connections:
-            topics.setdefault(connection.topic, TopicMessages(connection.msgtype))
-        for connection, timestamp, raw in reader.messages():
+        connections = [connection for connection in reader.connections
+                       if not namespace or connection.topic.startswith(namespace + '/')]
+        for connection in connections:
+            topics.setdefault(connection.topic[len(namespace):],
+                              TopicMessages(connection.msgtype))
+        for connection, timestamp, raw in reader.messages(connections=connections):
+            topic = connection.topic[len(namespace):]
             message = (typestore.deserialize_cdr(raw, connection.msgtype)
-                       if decode is None or connection.topic in decode else None)
-            topics[connection.topic].append((timestamp, bytes(raw), message))
+                       if decode is None or topic in decode else None)
+            topics[topic].append((timestamp, bytes(raw), message))
     finally:
         reader.close()
     return {topic: messages for topic, messages in topics.items() if messages}

@@ -110,17 +110,18 @@ def _duration_s(fields):
     return plan_duration_s(fields)
 
 
-def summarize(outcome, bag_path, depth_m, real_time_factor, wall_start):
+def summarize(outcome, bag_path, depth_m, real_time_factor, wall_start, namespace=''):
     """
     Build the ``MissionSummary`` from the runner's view and the bag read back.
 
     Its wall time runs from ``wall_start`` to here, the bag read back included.
+    ``namespace``: the vehicle's, in a fleet's bag (see ``read_bag``).
     """
     import numpy as np
 
     from ..studies.simulation import reach_time_s
     runner, fields, start_ns = outcome['runner'], outcome['fields'], outcome['start_ns']
-    bag = read_bag(bag_path, decode=('/state', '/u_ref'))
+    bag = read_bag(bag_path, decode=('/state', '/u_ref'), namespace=namespace)
 
     def topic_of(name):
         return name if name.startswith('/') else f'/{name}'
