@@ -10,7 +10,12 @@ commands m/s^3, depths m (positive down).
   own start time (the switch time), and a newer pending plan replaces an older one. The
   plan in force is flown until the switch; the tick whose period contains the switch holds
   the exact mean of the spliced ``u_ref`` (old plan up to the switch, new plan after it),
-  so a continuous replan gives no step in the command.
+  so a continuous replan gives no step in the command. A switch whose start has passed
+  when it arrives (the command of the tick containing it is already out) is refused
+  (``late_plans``): a late plan is never flown from its middle.
+- **Clock.** ``halt(reason)`` (the node calls it when its clock jumped back or ``/clock``
+  has more than one publisher, ``clock_watch``) drops the plans in force and pending and
+  commands 0; plans are refused until ``resume``.
 - **Feedforward** (the paper's mode): ``u = clip(u_ff)``, ``u_ff`` the exact mean of
   ``u_ref`` over the coming period (``plan.held_command``): 0 before a plan's start and
   after its end.
@@ -79,7 +84,8 @@ class TickResult:
     What one tick did.
 
     ``u`` the command to hold [m/s^3]; ``u_ff`` its feedforward part; ``phase`` one of
-    'idle' (no plan), 'pending', 'active', 'done' for the plan in force; ``since_start_s``
+    'idle' (no plan), 'pending', 'active', 'done' for the plan in force, 'halted' (the
+    clock is distrusted: no plan, 0 commanded); ``since_start_s``
     and ``reference`` ``(3,)`` the time into and the reference state of the plan in force
     (``None`` without a plan); ``feedback`` whether the feedback law made ``u``;
     ``events`` ``(level, text)`` pairs to log and report, level 'info', 'warn' or 'error'.
@@ -130,6 +136,10 @@ class ControlLoop:
         self.refused_readings = 0
         self.gated_readings = 0
         self.switches = 0
+        self.late_plans = 0
+        self.dropped_plans = 0
+        self.halted = None
+        """Why the clock is distrusted (``halt``): no plan flown, 0 commanded; ``None``: ok."""
         self.last = None
 
     @property
@@ -156,6 +166,7 @@ class ControlLoop:
         for known in (self.active, self.pending):
             if known is not None and known.start_ns == start_ns and known.fields == fields:
                 return 'unchanged'
+        self._check_in_time(start_ns)
         if self.active is not None:
             _check_continuity(self.active, scheduled)
         if self.active is None or start_ns <= self.active.start_ns:
@@ -163,6 +174,47 @@ class ControlLoop:
             return 'in force'
         self.pending = scheduled
         return 'pending'
+
+    def _check_in_time(self, start_ns):
+        """
+        Refuse a plan on a distrusted clock, or a switch whose start has already passed.
+
+        A switch (a plan stamped later than the plan in force) is spliced into the tick
+        whose period contains its start; once that tick's command is out, the switch
+        point is behind the vehicle, and flying the plan from its middle would throw the
+        reference (and the command) off the plan in force. The planner stamps replans far
+        enough ahead; one that arrives too late anyway is refused here, and the plan in
+        force goes on. A plan with no plan in force (a restarted controller) is flown
+        from ``t - start``: nothing was flown before it.
+        """
+        if self.halted is not None:
+            raise ValueError(f'the clock is not trusted ({self.halted}): commanding 0')
+        commanded_ns = (None if self._last_tick_ns is None
+                        else self._last_tick_ns + self.period_ns)
+        if (self.active is not None and start_ns > self.active.start_ns
+                and commanded_ns is not None and start_ns < commanded_ns):
+            self.late_plans += 1
+            raise ValueError(f'late plan: it starts at t={start_ns * 1e-9:.3f} s, but the '
+                             f'commands up to t={commanded_ns * 1e-9:.3f} s are out (a late '
+                             'switch is never flown from its middle)')
+
+    def halt(self, reason):
+        """
+        Drop the plans and command 0 until ``resume``: the clock they are timed on is distrusted.
+
+        Returns the events (an ERROR naming ``reason`` when a plan was dropped).
+        """
+        dropped = [scheduled for scheduled in (self.active, self.pending) if scheduled]
+        self.active = self.pending = self._filter = None
+        self.halted = reason
+        if not dropped:
+            return []
+        self.dropped_plans += len(dropped)
+        return [('error', f'{reason}: plan dropped, commanding 0')]
+
+    def resume(self):
+        """Trust the clock again: plans are taken again (none is in force after a halt)."""
+        self.halted = None
 
     def plan_warning(self, scheduled):
         """Return a warning about a plan for this mode, or ``None``."""
@@ -208,7 +260,9 @@ class ControlLoop:
             self.switches += 1
             events.append(('info', f'switched to the pending plan at t={now_ns * 1e-9:.3f} s'))
         phase, since_s, reference, u_ff = 'idle', None, None, 0.0
-        if self.active is not None:
+        if self.halted is not None:
+            phase = 'halted'
+        elif self.active is not None:
             trajectory = self.active.trajectory
             since_s = (now_ns - self.active.start_ns) * 1e-9
             phase = ('pending' if since_s + self.period_s <= 0.0 else
@@ -331,7 +385,8 @@ class ControlLoop:
                   'depth_wall_age_s': ('' if self.depth_wall_age_s is None
                                        else self.depth_wall_age_s),
                   'refused_readings': self.refused_readings,
-                  'gated_readings': self.gated_readings, 'plan_switches': self.switches}
+                  'gated_readings': self.gated_readings, 'plan_switches': self.switches,
+                  'late_plans': self.late_plans, 'dropped_plans': self.dropped_plans}
         for prefix, scheduled in (('plan', self.active), ('pending', self.pending)):
             if scheduled is not None:
                 values[f'{prefix}_start_s'] = scheduled.start_ns * 1e-9

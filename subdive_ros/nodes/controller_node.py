@@ -27,6 +27,13 @@ make the reference jump while the plan in force runs (one that does not start fr
 reference state at the new start, e.g. from a planner that lost track) is refused. The
 plan in force is re-latched on ``plan_in_force`` (same format as ``plan``) whenever it
 changes, a switch included: a restarted planner learns it there.
+
+Time is checked, not trusted (``clock_guard``): a switch that arrives after its start is
+refused and reported (the plan in force goes on; a late plan is never flown from its
+middle). When the node's clock jumps back (a restarted plant, or two plants driving
+``/clock``) the plans are dropped at once and the command is 0; while ``/clock`` has more
+than one publisher, or for ``clock_watch.CLOCK_SETTLE_S`` after a backward jump, plans are
+refused and 0 commanded. Each is an ERROR on ``/diagnostics`` naming what was seen.
 """
 
 import time
@@ -39,6 +46,7 @@ from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory
 
 from . import interfaces as ifc
+from .clock_guard import ClockGuard
 from .node_runtime import ChangeChecks, declare, LeanNode, run_node
 from ..control.control_loop import check_depth_timeout, ControlLoop, MODES
 from ..control.state_estimator import FilterNoise
@@ -93,9 +101,11 @@ class ControllerNode(LeanNode):
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(period_ns * 1e-9, self._on_tick)
         self.create_timer(1.0, self._on_steady_timer, clock=steady)
+        self._clock_guard = ClockGuard(self, self._on_clock_events)
 
     def _on_plan(self, msg):
         """Take a checked plan into force (or pending), or refuse it and keep the plan in force."""
+        self._report(self._judge_clock())
         try:
             fields, start_ns = ifc.msg_to_plan_fields(msg)
             outcome = self._loop.offer_plan(fields, start_ns)
@@ -131,9 +141,24 @@ class ControllerNode(LeanNode):
         if reason is not None:
             self.get_logger().error(reason, throttle_duration_sec=THROTTLE_S)
 
+    def _on_clock_events(self, events, backward):
+        """Report what the clock guard saw; on a backward jump, drop the plans at once."""
+        if backward:
+            events = events + self._loop.halt(self._clock_guard.watch.last_jump)
+        self._report(events)
+
+    def _judge_clock(self):
+        """Halt the loop (no plan, 0) while the clock is distrusted; resume once it is not."""
+        fault = self._clock_guard.fault()
+        if fault is None:
+            self._loop.resume()
+            return []
+        return self._loop.halt(fault)
+
     def _on_tick(self):
         """Publish the command held over the coming period and the reference now."""
         now = self.get_clock().now()
+        self._report(self._judge_clock())
         result = self._loop.tick(now.nanoseconds, time.monotonic())
         self._latch_plan_in_force()
         if result.phase != self._state:
@@ -177,11 +202,15 @@ class ControllerNode(LeanNode):
             message += f'; depth stale for {loop.depth_ages()}'
         if loop.active is not None and loop.active.trajectory.max_abs_u > loop.u_max:
             level = ifc.LEVEL_ERROR
+        if loop.halted is not None:
+            level = ifc.LEVEL_ERROR
+            message += f'; clock distrusted ({loop.halted}): no plan, commanding 0'
         values = {'state': self._state, 'refused_plans': self._refused,
                   'last_refusal': self._last_refusal, 'last_u': self._last_u,
                   'u_max': loop.u_max, 'period_s': loop.period_s,
                   'last_event': self._last_event[1]}
         values.update(loop.status())
+        values.update(self._clock_guard.status())
         if loop.active is not None:
             values.update({'t_f_s': loop.active.trajectory.duration_s,
                            'plan_max_abs_u': loop.active.trajectory.max_abs_u})

@@ -12,6 +12,14 @@ The planner node: ``initial_depth`` / ``target_depth`` requests in, a latched ``
   during a maneuver, a replan (``planner.replan``, always the exponential family) from
   the reference of the plan in force at the switch, ``now + start_delay_s`` (never before
   that plan's start), stamped with its own start so that ``u_ref`` stays continuous.
+- Plans are valid when they arrive: planning takes wall time, and simulated time runs on
+  meanwhile (at 20x or unpaced, 60 ms of planning is more than the 0.5 s of lead). A plan
+  is stamped from the clock read after planning (the newest ``/clock``); a replan whose
+  switch is no longer far enough ahead is done again with a longer lead
+  (``_replan_ahead``). The controller refuses a switch that still arrives late.
+- Clock safety (``clock_guard``): a backward jump of the clock, or more than one
+  publisher on ``/clock``, is an ERROR on ``/diagnostics`` naming what was seen; requests
+  are refused while the clock is ambiguous, and a jump back forgets the plan in force.
 - Every plan keeps ``|u| <= (1 - margin) u_max``; the rest is left to feedback.
 
 Storms: callbacks only check the number and keep the latest valid request
@@ -34,11 +42,13 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.time import Time
+from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory
 
 from . import interfaces as ifc
+from .clock_guard import ClockGuard
 from .node_runtime import ChangeChecks, declare, LatestMessage, LeanNode, run_node
 from ..control.request_queue import INITIAL_DEPTH, RequestQueue, StartupGrace, TARGET_DEPTH
 from ..core.fitted_laws import load_laws
@@ -49,6 +59,8 @@ from ..core.search import ManeuverRequest
 
 LOG_THROTTLE_S = 1.0
 """At most one refusal line per this many seconds in the log (all are counted)."""
+REPLAN_ATTEMPTS = 4
+"""Replans tried, each with a longer lead, before a request is refused as too slow."""
 
 
 class PlannerNode(LeanNode):
@@ -106,6 +118,10 @@ class PlannerNode(LeanNode):
         self._request_timer = self.create_timer(self._p['request_period_s'], self._process,
                                                 clock=self._steady)
         self.create_timer(1.0, self._publish_diagnostics, clock=self._steady)
+        self._clock_reader = LatestMessage(self, ClockMsg, ifc.CLOCK_TOPIC, ifc.CLOCK_QOS,
+                                           'clock_reader')
+        self._clock_seen_ns = 0
+        self._clock_guard = ClockGuard(self, self._on_clock_events)
 
     def _on_request(self, kind, depth):
         """Check a request cheaply and keep it for the timer, or refuse it."""
@@ -166,6 +182,9 @@ class PlannerNode(LeanNode):
         if now_ns == 0:
             raise ValueError('the clock has not started (no /clock received yet with '
                              'use_sim_time)')
+        fault = self._clock_guard.fault()
+        if fault is not None:
+            raise ValueError(f'the clock is ambiguous ({fault})')
         delay_ns = round(self._p['start_delay_s'] * 1e9)
         limit = (1.0 - self._p['margin']) * self._model.u_max
         active = self._active if self._active and now_ns < self._active['end_ns'] else None
@@ -175,12 +194,9 @@ class PlannerNode(LeanNode):
                                  ' s (the vehicle is not at rest there; use target_depth)')
             plan = plan_maneuver(ManeuverRequest(request.depth_m, model=self._model,
                                                  u_limit=limit), self._method, self._laws)
-            return now_ns + delay_ns, plan, 0.0
+            return self._sim_now_ns() + delay_ns, plan, 0.0
         if active is not None:
-            since_start_s = max(0.0, (now_ns + delay_ns - active['start_ns']) * 1e-9)
-            switch = replan(active['plan'].trajectory, since_start_s, request.depth_m, limit)
-            return (active['start_ns'] + round(switch.switch_after_start_s * 1e9), switch.plan,
-                    switch.command_jump)
+            return self._replan_ahead(active, request.depth_m, limit, now_ns, delay_ns)
         self._read_state()
         if self._state is None:
             raise ValueError(f'no vehicle state received yet on {ifc.STATE_TOPIC}')
@@ -191,7 +207,55 @@ class PlannerNode(LeanNode):
         plan = plan_maneuver(ManeuverRequest(depth, request.depth_m, velocity, acceleration,
                                              model=self._model, u_limit=limit),
                              self._method, self._laws)
-        return now_ns + delay_ns, plan, 0.0
+        return self._sim_now_ns() + delay_ns, plan, 0.0
+
+    def _replan_ahead(self, active, target_m, limit, now_ns, delay_ns):
+        """
+        Return ``(switch_ns, plan, command_jump)`` of a replan whose switch is still ahead.
+
+        Planning takes wall time, during which simulated time runs on (about 2.7 s of it
+        for a 60 ms replan at the lockstep's ~45x). The clock is read again after planning
+        (``_sim_now_ns``: the newest ``/clock``, which the executor, busy here, has not
+        delivered): if less than half of ``start_delay_s`` is left before the switch, the
+        replan is done again with a lead of ``start_delay_s`` plus twice the simulated time
+        the last attempt took, up to ``REPLAN_ATTEMPTS``; then the request is refused.
+        The controller refuses a switch that still arrives late (``control_loop``).
+        """
+        lead_ns = delay_ns
+        for _ in range(REPLAN_ATTEMPTS):
+            since_start_s = max(0.0, (now_ns + lead_ns - active['start_ns']) * 1e-9)
+            switch = replan(active['plan'].trajectory, since_start_s, target_m, limit)
+            switch_ns = active['start_ns'] + round(switch.switch_after_start_s * 1e9)
+            after_ns = self._sim_now_ns()
+            if switch_ns - after_ns >= delay_ns // 2:
+                return switch_ns, switch.plan, switch.command_jump
+            lead_ns, now_ns = delay_ns + 2 * max(0, after_ns - now_ns), after_ns
+        raise ValueError(f'the switch could not be planned ahead of the clock in '
+                         f'{REPLAN_ATTEMPTS} attempts (last lead {lead_ns * 1e-9:.3f} s)')
+
+    def _sim_now_ns(self):
+        """Return the node's time now [ns], on simulated time the newest ``/clock`` received."""
+        msg = self._clock_reader.take()
+        if msg is not None:
+            self._clock_seen_ns = max(self._clock_seen_ns, ifc.stamp_to_ns(msg.clock))
+        now_ns = self.get_clock().now().nanoseconds
+        if not self.get_parameter('use_sim_time').value:
+            return now_ns
+        return max(now_ns, self._clock_seen_ns)
+
+    def _on_clock_events(self, events, backward):
+        """Report what the clock guard saw; a backward jump forgets the plan in force."""
+        if backward and self._active is not None:
+            self._active = None
+            events = events + [('error', 'plan in force forgotten: its times are on a '
+                                         'clock that jumped back')]
+        for level, text in events:
+            if level == 'error':
+                self.get_logger().error(text)
+            else:
+                self.get_logger().info(text)
+        if events:
+            self._publish_diagnostics()
 
     def _on_plan_seen(self, msg, topic):
         """Learn a plan in force published by someone else (on ``plan`` or ``plan_in_force``)."""
@@ -258,6 +322,10 @@ class PlannerNode(LeanNode):
         message = queue.last_refusal if queue.last_was_refused else (
             f'plan in force: {values["plan_t_f_s"]:.3f} s ({values["plan_method"]})'
             if active else 'waiting for initial_depth or target_depth')
+        values.update(self._clock_guard.status())
+        fault = self._clock_guard.fault()
+        if fault is not None:
+            level, message = ifc.LEVEL_ERROR, f'clock ambiguous ({fault}): requests refused'
         self._diag_pub.publish(ifc.diagnostics_to_msg(self.get_clock().now(), self.get_name(),
                                                       level, message, values))
 
