@@ -69,14 +69,29 @@ class Lockstep:
         with self._cond:
             self._plan_deadline = time.monotonic() + wait_s
 
+    @property
+    def plan_expected(self):
+        """Return whether the clock is held (or about to be) for a plan."""
+        with self._cond:
+            return self._plan_deadline is not None
+
     def plan_arrived(self):
         """Release a clock held by ``expect_plan``."""
         with self._cond:
             self._plan_deadline = None
             self._cond.notify_all()
 
-    def await_plan(self):
-        """Block while a plan is expected (bounded by its deadline)."""
+    def await_plan(self, announce=None):
+        """
+        Block while a plan is expected (bounded by its deadline).
+
+        ``announce()`` is called (without the lock) once a hold begins, before the wait.
+        """
+        with self._cond:
+            if self._plan_deadline is None:
+                return
+        if announce is not None:
+            announce()
         with self._cond:
             if self._plan_deadline is not None:
                 self._cond.wait_for(lambda: self._plan_deadline is None or self._stopped,

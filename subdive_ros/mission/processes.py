@@ -87,17 +87,19 @@ def write_params_file(path, overrides):
     return path
 
 
-def start_node(name, params_file, domain_id, log_path, log_name=None):
+def start_node(name, params_file, domain_id, log_path, log_name=None, ros_args=()):
     """
     Start one node process with the mission's parameter file; return the ``Popen``.
 
     ``name`` is one of ``NODES``; its output (stdout and stderr) goes to
     ``log_path / log_name`` (default ``<name>.log``; give a restarted node a name of its
-    own to keep the first log), kept on the ``Popen`` as ``log_path``.
+    own to keep the first log), kept on the ``Popen`` as ``log_path``. ``ros_args`` are
+    appended after ``--ros-args`` (e.g. ``('-r', '__ns:=/sub1')``).
     """
     command = [sys.executable, '-c',
                f'import sys; from subdive_ros.nodes.{name}_node import main; sys.exit(main())',
-               '--ros-args', '--params-file', str(params_file), '-p', 'use_sim_time:=true']
+               '--ros-args', '--params-file', str(params_file), '-p', 'use_sim_time:=true',
+               *ros_args]
     log_file = Path(log_path) / (log_name or f'{name}.log')
     log = open(log_file, 'w', encoding='utf-8')
     try:

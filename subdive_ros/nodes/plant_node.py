@@ -19,7 +19,10 @@ Simulation convenience: an ``initial_depth`` message puts the plant at rest at t
 depth (at the next tick) unless a plan is in force: from the plan's receipt until its
 start + ``t_f`` -- the planner's own rule, so the two agree. The clock then waits (at
 most ``plan_wait_s`` wall) for the plan, so that the plan's start, ``start_delay_s`` after
-the planner's clock, lies the same number of ticks ahead at any speed.
+the planner's clock, lies the same number of ticks ahead at any speed. The hold is
+reported on ``/diagnostics`` as it begins (``clock_held_for_plan``, stamped with the
+tick ``t_k`` it holds), and the reset, at ``t_k``, draws the water's noise afresh from
+``seed``: a plan stamped a fixed time after ``t_k`` flies the same run, draw for draw.
 
 Water (``disturbances.WaterPlant``), each off by default and read-only: gauge noise
 ``gauge_noise_std_m``, a constant and a slowly varying (Gauss-Markov) disturbance added to
@@ -36,7 +39,6 @@ import time
 
 from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray
-import numpy as np
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.parameter import Parameter
@@ -136,7 +138,7 @@ class PlantNode(LeanNode):
         next_wall = time.monotonic()
         try:
             while not self._stop.is_set():
-                self._sync.await_plan()
+                self._sync.await_plan(self._publish_diagnostics)  # a hold is reported
                 self._publish_tick(publish_clock=True)
                 self._advance(self._sync.await_answer(self._p['command_wait_s']))
                 if self._sync.answering != self._lockstep_reported:  # report it at once
@@ -165,7 +167,7 @@ class PlantNode(LeanNode):
             reset_to, self._reset_to = self._reset_to, None
         if reset_to is not None:
             with self._held_lock:
-                self._water.state, self._u_held = np.array([reset_to, 0.0, 0.0]), 0.0
+                self._water, self._u_held = self._fresh_water(reset_to), 0.0
             self.get_logger().info(f'at rest at {reset_to:g} m')
         self._sync.begin_tick(self._t_ns)
         if self._ticks % max(1, round(self._p['publish_period_s'] * 1e9 / self._step_ns)) == 0:
@@ -175,6 +177,21 @@ class PlantNode(LeanNode):
         if publish_clock:
             self._clock_pub.publish(ClockMsg(clock=TimeMsg(sec=self._t_ns // 1_000_000_000,
                                                            nanosec=self._t_ns % 1_000_000_000)))
+
+    def _fresh_water(self, depth_m):
+        """
+        Return the plant at rest at ``depth_m`` with its noise drawn afresh from ``seed``.
+
+        A reset starts the water's draws (gauge noise, slow disturbance) again, so that a
+        run from an ``initial_depth`` is the same run, draw for draw, whenever it starts:
+        with the same plan, stamped the same time after the reset, the closed loop
+        gives the same true states to the bit (and an offline simulation of it can use
+        the same draws).
+        """
+        return WaterPlant(self._water.conditions,
+                          DepthModel(self.get_parameter('damping_per_s').value),
+                          self._water.period_s, (depth_m, 0.0, 0.0),
+                          self.get_parameter('seed').value)
 
     def _advance(self, u):
         """
@@ -251,6 +268,7 @@ class PlantNode(LeanNode):
                   'lockstep': 'on' if self._sync.answering else 'free-run',
                   'missed_answers': self._sync.missed,
                   'plan_in_force_until_s': self._plan_end_ns * 1e-9,
+                  'clock_held_for_plan': str(self._sync.plan_expected).lower(),
                   'rejected_inputs': self._rejected, 'last_rejection': self._last_rejection}
         self._diag_pub.publish(ifc.diagnostics_to_msg(Time(nanoseconds=self._t_ns),
                                                       self.get_name(), level, status, values))

@@ -1,0 +1,260 @@
+"""
+Simulated time that is right for every node, over DDS with the nodes as processes.
+
+- A ``target_depth`` during a maneuver, at real-time factors 0, 20 and 200: planning
+  takes wall time while simulated time runs on; the replan is flown from its switch
+  (never from its middle), ends at rest on the new depth within 1 mm, and the command has
+  no step above the plans' own tick-to-tick change.
+- The closed loop (feedback mode, noisy gauge, a disturbance) flown twice from the same
+  reset and plan, at two real-time factors: the same true states to the bit, and the
+  same as an offline closed-loop simulation of the same sampled controller with the same
+  noise draws.
+- Two vehicles namespaced ``/sub1`` and ``/sub2`` in one domain, each plant driving
+  ``/clock``: the clock is reported ambiguous (ERROR on ``/diagnostics``), requests are
+  refused, and neither vehicle moves.
+"""
+
+import threading
+
+from mission_helpers import domain_id_for, Pipeline, WAIT_S
+import numpy as np
+import pytest
+from rclpy.time import Time
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+from subdive_ros.control.control_loop import ControlLoop
+from subdive_ros.control.state_estimator import FilterNoise
+from subdive_ros.core.disturbances import WaterConditions, WaterPlant
+from subdive_ros.core.fitted_laws import load_laws
+from subdive_ros.core.model import DepthModel
+from subdive_ros.core.plan import held_command, plan_from_fields
+from subdive_ros.core.planner import plan_maneuver
+from subdive_ros.core.search import ManeuverRequest
+from subdive_ros.mission import SpunNode
+from subdive_ros.nodes import interfaces as ifc
+
+pytestmark = pytest.mark.ros
+STEP_NS = 100_000_000
+STEP_S = 0.1
+U_MAX = DepthModel().u_max
+
+
+def _flown(fields):
+    return plan_from_fields(fields, DepthModel()).trajectory
+
+
+def _held(trajectory, since_s):
+    if since_s + STEP_S <= 0.0 or since_s >= trajectory.duration_s:
+        return 0.0
+    return held_command(trajectory, since_s, STEP_S)
+
+
+@pytest.mark.parametrize('real_time_factor', [0.0, 20.0, 200.0])
+def test_a_replan_during_a_maneuver_is_flown_from_its_switch_at_any_speed(
+        tmp_path, real_time_factor):
+    overrides = {'plant': {'real_time_factor': real_time_factor, 'initial_depth_m': 100.0}}
+    name = f'replan_rtf_{real_time_factor:g}'
+    with Pipeline(tmp_path, name, overrides) as run:
+        probe = run.probe
+        target = probe.publisher(Float64, ifc.TARGET_DEPTH_TOPIC, ifc.COMMAND_QOS)
+        run.wait_ready()
+        run.wait('target_depth subscriber', lambda: probe.matched(ifc.TARGET_DEPTH_TOPIC) >= 1)
+        fields, start_ns = run.fly(100.0)
+        run.wait_sim('200 s into the maneuver', start_ns + 200 * 10**9)
+        count = len(probe.plans)
+        target.publish(Float64(data=50.0))
+        run.wait('the replan', lambda: len(probe.plans) > count)
+        _, new_fields, switch_ns = probe.plans[-1]
+        end_ns = switch_ns + round(new_fields['t_f'] * 1e9)
+        run.wait_sim('10 s after the replan ends', end_ns + 10 * 10**9, timeout=120.0)
+        with probe.condition:
+            states = [(stamp, depth) for _, stamp, _, depth in probe.states]
+            references = [(stamp, effort) for _, stamp, effort, _ in probe.references]
+            last = [item[5] for item in probe.statuses if item[2] == 'controller'][-1]
+    assert last['plan_start_s'] == repr(switch_ns * 1e-9), 'the replan was not flown'
+    assert last['late_plans'] == '0' and last['refused_plans'] == '0'
+    after = np.array([depth for stamp, depth in states if stamp >= end_ns])
+    assert after.size >= 50 and np.max(np.abs(after - 50.0)) < 1e-3, 'not at rest on 50 m'
+    old, new = _flown(fields), _flown(new_fields)
+    stamps = np.array([stamp for stamp, _ in references])
+    efforts = np.array([effort for _, effort in references])
+    near = (stamps >= switch_ns - 3 * 10**9) & (stamps <= switch_ns + 3 * 10**9)
+    assert np.count_nonzero(near) >= 59 and np.all(np.diff(stamps[near]) == STEP_NS)
+    natural = [_held(old, (t - start_ns) * 1e-9) if t < switch_ns else
+               _held(new, (t - switch_ns) * 1e-9) for t in stamps[near]]
+    steps, natural_steps = np.abs(np.diff(efforts[near])), np.abs(np.diff(natural))
+    assert np.max(steps) <= 1.5 * np.max(natural_steps), 'the command steps at the switch'
+    # The commands are the spliced plan's, tick for tick (exact mean over each period).
+    switch_tick = (switch_ns - start_ns) // STEP_NS * STEP_NS + start_ns
+    exact = [held_command(new, (t - switch_ns) * 1e-9, STEP_S) if t >= switch_ns else
+             _held(old, (t - start_ns) * 1e-9) for t in stamps[near] if t != switch_tick]
+    np.testing.assert_allclose(efforts[near][stamps[near] != switch_tick], exact,
+                               rtol=1e-9, atol=1e-15)
+
+
+WATER = {'gauge_noise_std_m': 0.02, 'constant_disturbance_mps3': 2.5e-6, 'seed': 3}
+"""The issue's water: 2 cm of gauge noise, a tenth of u_max of constant disturbance."""
+RESET_DEPTH_M = 100.0
+LEAD_NS = 5 * 10**9
+FLOWN_NS = 700 * 10**9
+
+
+def _closed_loop_over_dds(tmp_path, name, real_time_factor, plan):
+    """
+    Reset the plant to ``RESET_DEPTH_M``, fly ``plan`` in feedback mode, return the run.
+
+    The test is the planner: it publishes ``initial_depth`` (the plant holds its clock
+    before tick ``t_k`` and says so), then the plan stamped ``t_k + LEAD_NS``. Returns
+    ``(t_k, stamps - t_k, depths, applied commands)`` of the true states from ``t_k``.
+    """
+    overrides = {'plant': dict(WATER, real_time_factor=real_time_factor, plan_wait_s=60.0,
+                               initial_depth_m=10.0, command_wait_s=10.0),
+                 'controller': {'mode': 'feedback'}}
+    with Pipeline(tmp_path / name, name, overrides, nodes=('plant', 'controller'),
+                  topics=('state', '/diagnostics')) as run:
+        probe = run.probe
+        plans = probe.publisher(JointState, ifc.PLAN_TOPIC, ifc.LATCHED_QOS)
+        run.wait_ready()
+        run.wait('plan subscribers', lambda: probe.matched(ifc.PLAN_TOPIC) >= 2)
+        run.wait('the lockstep', lambda: probe.status(
+            'plant', lambda v: v['lockstep'] == 'on') is not None)
+        mark = probe.mark()
+        run.initial_depth.publish(Float64(data=RESET_DEPTH_M))
+        run.wait('the clock held for a plan', lambda: probe.status(
+            'plant', lambda v: v['clock_held_for_plan'] == 'true', mark) is not None)
+        reset_ns = probe.status('plant', lambda v: v['clock_held_for_plan'] == 'true', mark)[1]
+        start_ns = reset_ns + LEAD_NS
+        plans.publish(ifc.plan_to_msg(plan.to_fields(), Time(nanoseconds=start_ns)))
+        run.wait_sim('the end of the flight', start_ns + FLOWN_NS, timeout=180.0)
+        with probe.condition:
+            states = [(stamp, effort, depth) for _, stamp, effort, depth in probe.states
+                      if reset_ns <= stamp <= start_ns + FLOWN_NS]
+            plant = [item[5] for item in probe.statuses if item[2] == 'plant'][-1]
+    assert plant['missed_answers'] == '0', 'the lockstep gave up on the controller'
+    stamps = np.array([stamp for stamp, _, _ in states]) - reset_ns
+    assert np.array_equal(stamps, np.arange(len(states)) * STEP_NS), 'a state was lost'
+    return (reset_ns, stamps, np.array([depth for _, _, depth in states]),
+            np.array([effort for _, effort, _ in states]))
+
+
+def _closed_loop_offline(plan, ticks):
+    """Return depths and applied commands of the same sampled loop simulated offline."""
+    water = WaterPlant(WaterConditions(**{k: v for k, v in WATER.items() if k != 'seed'}),
+                       DepthModel(), STEP_S, (RESET_DEPTH_M, 0.0, 0.0), WATER['seed'])
+    loop = ControlLoop(DepthModel(), STEP_NS, 'feedback', 1.0, FilterNoise(0.05), 2.0)
+    assert loop.offer_plan(plan.to_fields(), LEAD_NS) == 'in force'
+    depths, applied, held = [], [], 0.0
+    for k in range(ticks):
+        depths.append(float(water.state[0]))
+        applied.append(held)
+        loop.on_depth(water.measure_depth_m(), k * STEP_NS)
+        held = loop.tick(k * STEP_NS).u
+        water.step(held)
+    return np.array(depths), np.array(applied)
+
+
+def test_the_closed_loop_over_dds_is_deterministic_and_matches_the_offline_loop(tmp_path):
+    plan = plan_maneuver(ManeuverRequest(RESET_DEPTH_M, u_limit=0.7 * U_MAX), 'fitted',
+                         load_laws())
+    first = _closed_loop_over_dds(tmp_path, 'closed_loop_unpaced', 0.0, plan)
+    second = _closed_loop_over_dds(tmp_path, 'closed_loop_paced', 20.0, plan)
+    for a, b in zip(first[1:], second[1:]):
+        assert np.array_equal(a, b), 'two flights of the same closed loop differ'
+    depths, applied = _closed_loop_offline(plan, len(first[1]))
+    np.testing.assert_allclose(first[2], depths, rtol=0.0, atol=1e-9)
+    np.testing.assert_allclose(first[3], applied, rtol=0.0, atol=1e-9)
+    assert np.max(np.abs(first[3])) > 0.5 * U_MAX and abs(first[2][-1]) < 0.1
+
+
+class _Fleet(SpunNode):
+    """The test's node: the two vehicles' requests out, their states and the reports in."""
+
+    def __init__(self, domain_id, namespaces):
+        super().__init__('fleet_probe', domain_id)
+        self.namespaces = namespaces
+        self.condition = threading.Condition()
+        self.depths = {ns: [] for ns in namespaces}
+        self.statuses = []
+        self.requests = {}
+
+    def _create_endpoints(self):
+        from diagnostic_msgs.msg import DiagnosticArray
+        from trajectory_msgs.msg import JointTrajectory
+        for ns in self.namespaces:
+            self.node.create_subscription(
+                JointTrajectory, f'/{ns}/{ifc.STATE_TOPIC}',
+                lambda msg, ns=ns: self._keep(self.depths[ns], (
+                    ifc.stamp_to_ns(msg.header.stamp), msg.points[0].positions[0])),
+                ifc.STREAM_QOS)
+            self.requests[ns] = self.node.create_publisher(
+                Float64, f'/{ns}/{ifc.INITIAL_DEPTH_TOPIC}', ifc.COMMAND_QOS)
+        self.node.create_subscription(DiagnosticArray, ifc.DIAGNOSTICS_TOPIC, lambda msg: [
+            self._keep(self.statuses, (status.name, _level(status), status.message,
+                                       ifc.diagnostic_values(status)))
+            for status in msg.status], ifc.DIAGNOSTICS_QOS)
+
+    def _keep(self, store, item):
+        with self.condition:
+            store.append(item)
+            self.condition.notify_all()
+
+    def wait(self, predicate, what, timeout=WAIT_S):
+        with self.condition:
+            assert self.condition.wait_for(predicate, timeout), f'timed out waiting for {what}'
+
+
+def _level(status):
+    """Return a ``DiagnosticStatus`` level as an int (rclpy gives a byte)."""
+    level = status.level
+    return int.from_bytes(level, 'little') if isinstance(level, bytes) else int(level)
+
+
+def _namespaced_params(path, ns, depth_m):
+    """Write the package's parameters for the nodes of vehicle ``/ns``."""
+    import yaml
+    from subdive_ros.mission import config_file
+    params = yaml.safe_load(config_file().read_text(encoding='utf-8'))
+    out = {'/**': params.pop('/**')}
+    params['plant']['ros__parameters'].update(initial_depth_m=depth_m, real_time_factor=20.0)
+    for node, values in params.items():
+        out[f'/{ns}/{node}'] = values
+    path.write_text(yaml.safe_dump(out, sort_keys=False), encoding='utf-8')
+    return path
+
+
+def test_two_plants_driving_one_clock_are_reported_and_no_vehicle_moves(tmp_path):
+    from subdive_ros.mission import start_node, stop_node
+    vehicles = {'sub1': 100.0, 'sub2': 200.0}
+    domain_id = domain_id_for('two_clocks')
+    processes = []
+    with _Fleet(domain_id, tuple(vehicles)) as fleet:
+        try:
+            for ns, depth_m in vehicles.items():
+                params = _namespaced_params(tmp_path / f'{ns}.yaml', ns, depth_m)
+                for name in ('plant', 'controller', 'planner'):
+                    processes.append(start_node(name, params, domain_id, tmp_path,
+                                                log_name=f'{ns}_{name}.log',
+                                                ros_args=('-r', f'__ns:=/{ns}')))
+            fleet.wait(lambda: all(fleet.node.count_subscribers(f'/{ns}/initial_depth') >= 2
+                                   for ns in vehicles), 'the vehicles', WAIT_S)
+            for ns, depth_m in vehicles.items():
+                fleet.requests[ns].publish(Float64(data=depth_m))
+
+            def reported(name):
+                return any(status[0] == name and status[1] == ifc.LEVEL_ERROR
+                           and status[3].get('clock_publishers') == '/sub1/plant, /sub2/plant'
+                           for status in fleet.statuses)
+            fleet.wait(lambda: reported('controller') and reported('planner'),
+                       'the two clocks reported by controller and planner')
+            fleet.wait(lambda: any(status[0] == 'planner' and 'requests refused' in status[2]
+                                   for status in fleet.statuses), 'a request refused')
+            start = {ns: fleet.depths[ns][-1][0] for ns in vehicles}
+            fleet.wait(lambda: all(fleet.depths[ns][-1][0] >= start[ns] + 60 * 10**9
+                                   for ns in vehicles), '60 s of each plant', 120.0)
+            with fleet.condition:
+                for ns, depth_m in vehicles.items():
+                    depths = np.array([depth for _, depth in fleet.depths[ns]])
+                    assert np.all(np.abs(depths - depth_m) < 1.0) or depths[-1] <= 0.0, ns
+        finally:
+            for process in processes:
+                stop_node(process)
