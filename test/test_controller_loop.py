@@ -237,3 +237,34 @@ def test_the_simulated_age_alone_still_makes_the_stream_stale():
     loop.on_depth(100.0, 0, wall_s=0.0)
     events = [e for k in range(1, 13) for e in loop.tick(k * PERIOD_NS, wall_s=k * 1e-3).events]
     assert [level for level, _ in events] == ['error'] and loop.depth_stale
+
+
+def test_a_switch_whose_start_has_passed_is_refused_and_the_plan_in_force_goes_on():
+    loop = ControlLoop(MODEL, PERIOD_NS)
+    loop.offer_plan(FIRST.to_fields(), START_NS)
+    switch_ns = _switch_ns()
+    tick_ns = (switch_ns // PERIOD_NS) * PERIOD_NS  # the tick whose period holds the switch
+    before = loop.tick(tick_ns).u
+    with pytest.raises(ValueError, match='late plan'):
+        loop.offer_plan(SWITCH.plan.to_fields(), switch_ns)
+    assert loop.late_plans == 1 and loop.pending is None and loop.active.start_ns == START_NS
+    assert loop.tick(tick_ns + PERIOD_NS).u == pytest.approx(
+        held_command(_flown(FIRST), (tick_ns + PERIOD_NS - START_NS) * 1e-9, PERIOD_S),
+        rel=1e-12)
+    assert before != 0.0
+
+
+def test_a_halt_drops_the_plans_commands_0_and_refuses_plans_until_resumed():
+    loop = ControlLoop(MODEL, PERIOD_NS, 'feedback')
+    loop.offer_plan(FITTED.to_fields(), START_NS)
+    assert loop.tick(START_NS + 50 * PERIOD_NS).u != 0.0
+    events = loop.halt('clock jumped back 5.000 s to t=0.100 s')
+    assert events and events[0][0] == 'error' and 'plan dropped' in events[0][1]
+    assert loop.active is None and loop.dropped_plans == 1
+    result = loop.tick(PERIOD_NS)
+    assert (result.u, result.phase, result.events) == (0.0, 'halted', ())
+    with pytest.raises(ValueError, match='clock is not trusted'):
+        loop.offer_plan(FITTED.to_fields(), 10 * START_NS)
+    assert loop.halt('again') == []  # nothing left to drop: nothing reported again
+    loop.resume()
+    assert loop.offer_plan(FITTED.to_fields(), 10 * START_NS) == 'in force'

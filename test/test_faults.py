@@ -21,8 +21,7 @@ from subdive_ros.core.model import DepthModel
 from subdive_ros.core.plan import held_command, plan_from_fields
 from subdive_ros.mission import read_bag
 
-pytestmark = [pytest.mark.ros, pytest.mark.flaky(reruns=2)]
-"""Over DDS on a loaded 2-core machine: retried up to twice (see the README)."""
+pytestmark = pytest.mark.ros
 DEPTH_M = 30.0
 """A short maneuver (t_f about 378 s simulated): fast at a high real-time factor."""
 STEP_NS = 100_000_000

@@ -34,8 +34,7 @@ from subdive_ros.core.planner import plan_maneuver
 from subdive_ros.core.search import ManeuverRequest
 from subdive_ros.nodes import interfaces as ifc
 
-pytestmark = pytest.mark.flaky(reruns=2)
-"""Over DDS on a loaded 2-core machine: retried up to twice (see the README)."""
+pytestmark = pytest.mark.ros
 
 DEPTH_M = 30.0
 STEP_NS = 100_000_000

@@ -17,8 +17,7 @@ from std_msgs.msg import Float64
 from subdive_ros.mission import MissionError, NODES, read_bag, run_mission, state_series
 from trajectory_msgs.msg import JointTrajectory
 
-pytestmark = [pytest.mark.ros, pytest.mark.flaky(reruns=2)]
-"""Over DDS on a loaded 2-core machine: retried up to twice (see the README)."""
+pytestmark = pytest.mark.ros
 STEP_S = 0.1
 
 

@@ -23,8 +23,7 @@ from subdive_ros.nodes.controller_node import ControllerNode
 from subdive_ros.nodes.plant_node import PlantNode
 from trajectory_msgs.msg import JointTrajectory
 
-pytestmark = [pytest.mark.ros, pytest.mark.flaky(reruns=2)]
-"""Over DDS on a loaded 2-core machine: retried up to twice (see the README)."""
+pytestmark = pytest.mark.ros
 U_MAX = DepthModel().u_max
 STEP_NS = 100_000_000
 ROUGH = {'gauge_noise_std_m': 0.05, 'constant_disturbance_mps3': 0.1 * U_MAX,

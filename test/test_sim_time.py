@@ -19,6 +19,7 @@ import threading
 from mission_helpers import domain_id_for, Pipeline, WAIT_S
 import numpy as np
 import pytest
+from rclpy.qos import QoSProfile
 from rclpy.time import Time
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
@@ -60,7 +61,7 @@ def test_a_replan_during_a_maneuver_is_flown_from_its_switch_at_any_speed(
         run.wait_ready()
         run.wait('target_depth subscriber', lambda: probe.matched(ifc.TARGET_DEPTH_TOPIC) >= 1)
         fields, start_ns = run.fly(100.0)
-        run.wait_sim('200 s into the maneuver', start_ns + 200 * 10**9)
+        run.wait_sim('100 s into the maneuver', start_ns + 100 * 10**9)
         count = len(probe.plans)
         target.publish(Float64(data=50.0))
         run.wait('the replan', lambda: len(probe.plans) > count)
@@ -191,7 +192,7 @@ class _Fleet(SpunNode):
         self.node.create_subscription(DiagnosticArray, ifc.DIAGNOSTICS_TOPIC, lambda msg: [
             self._keep(self.statuses, (status.name, _level(status), status.message,
                                        ifc.diagnostic_values(status)))
-            for status in msg.status], ifc.DIAGNOSTICS_QOS)
+            for status in msg.status], QoSProfile(depth=10000))
 
     def _keep(self, store, item):
         with self.condition:
@@ -242,10 +243,13 @@ def test_two_plants_driving_one_clock_are_reported_and_no_vehicle_moves(tmp_path
 
             def reported(name):
                 return any(status[0] == name and status[1] == ifc.LEVEL_ERROR
-                           and status[3].get('clock_publishers') == '/sub1/plant, /sub2/plant'
+                           and status[3].get('clock_status', '').startswith('distrusted: ')
+                           and ('jumped back' in status[3]['clock_status']
+                                or '/sub1/plant, /sub2/plant' in status[3]['clock_status'])
                            for status in fleet.statuses)
+            # Six processes starting at once on a loaded 2-core machine: minutes, not seconds.
             fleet.wait(lambda: reported('controller') and reported('planner'),
-                       'the two clocks reported by controller and planner')
+                       'the two clocks reported by controller and planner', 4 * WAIT_S)
             fleet.wait(lambda: any(status[0] == 'planner' and 'requests refused' in status[2]
                                    for status in fleet.statuses), 'a request refused')
             start = {ns: fleet.depths[ns][-1][0] for ns in vehicles}

@@ -252,8 +252,9 @@ class ControlLoop:
         if wall_s is not None and self._watch_from_wall_s is None:
             self._watch_from_wall_s = wall_s
         if self._last_tick_ns is not None and now_ns <= self._last_tick_ns:
-            events.append(('warn', f'clock went back to t={now_ns * 1e-9:.3f} s: '
-                                   'estimator restarted'))
+            if self.halted is None:  # a halt has reported the clock already
+                events.append(('warn', f'clock went back to t={now_ns * 1e-9:.3f} s: '
+                                       'estimator restarted'))
             self._filter, self._last_depth_ns, self._watch_from_ns = None, None, None
         if self.pending is not None and self.pending.start_ns <= now_ns:
             self.active, self.pending = self.pending, None
