@@ -190,7 +190,7 @@ class _Fleet(SpunNode):
             self.requests[ns] = self.node.create_publisher(
                 Float64, f'/{ns}/{ifc.INITIAL_DEPTH_TOPIC}', ifc.COMMAND_QOS)
         self.node.create_subscription(DiagnosticArray, ifc.DIAGNOSTICS_TOPIC, lambda msg: [
-            self._keep(self.statuses, (status.name, _level(status), status.message,
+            self._keep(self.statuses, (status.name, _level(status.level), status.message,
                                        ifc.diagnostic_values(status)))
             for status in msg.status], QoSProfile(depth=10000))
 
@@ -204,9 +204,8 @@ class _Fleet(SpunNode):
             assert self.condition.wait_for(predicate, timeout), f'timed out waiting for {what}'
 
 
-def _level(status):
-    """Return a ``DiagnosticStatus`` level as an int (rclpy gives a byte)."""
-    level = status.level
+def _level(level):
+    """Return a diagnostic level as an int (rclpy gives a byte)."""
     return int.from_bytes(level, 'little') if isinstance(level, bytes) else int(level)
 
 
@@ -242,7 +241,7 @@ def test_two_plants_driving_one_clock_are_reported_and_no_vehicle_moves(tmp_path
                 fleet.requests[ns].publish(Float64(data=depth_m))
 
             def reported(name):
-                return any(status[0] == name and status[1] == ifc.LEVEL_ERROR
+                return any(status[0] == name and status[1] == _level(ifc.LEVEL_ERROR)
                            and status[3].get('clock_status', '').startswith('distrusted: ')
                            and ('jumped back' in status[3]['clock_status']
                                 or '/sub1/plant, /sub2/plant' in status[3]['clock_status'])
