@@ -7,6 +7,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile
 from rclpy.time import Time
 import ros_helpers as rh
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -34,7 +35,11 @@ class Rig:
         self.probe = session.probe()
         self.diagnostics = rh.subscribe(self.probe, DiagnosticArray, ifc.DIAGNOSTICS_TOPIC,
                                         ifc.DIAGNOSTICS_QOS)
-        self.plans = rh.subscribe(self.probe, JointState, ifc.PLAN_TOPIC, ifc.LATCHED_QOS)
+        # Every plan kept: a keep-last-1 reader drops the latched plan of another writer
+        # when a replan lands before the executor has taken it.
+        self.plans = rh.subscribe(self.probe, JointState, ifc.PLAN_TOPIC, QoSProfile(
+            depth=10, reliability=ifc.LATCHED_QOS.reliability,
+            durability=ifc.LATCHED_QOS.durability))
         self.pubs = {topic: rh.MatchedPublisher(self.probe, msg_type, topic, qos)
                      for topic, msg_type, qos in (
                          (ifc.INITIAL_DEPTH_TOPIC, Float64, ifc.COMMAND_QOS),
