@@ -216,9 +216,10 @@ class PlannerNode(LeanNode):
         Planning takes wall time, during which simulated time runs on (about 2.7 s of it
         for a 60 ms replan at the lockstep's ~45x). The clock is read again after planning
         (``_sim_now_ns``: the newest ``/clock``, which the executor, busy here, has not
-        delivered): if less than half of ``start_delay_s`` is left before the switch, the
-        replan is done again with a lead of ``start_delay_s`` plus twice the simulated time
-        the last attempt took, up to ``REPLAN_ATTEMPTS``; then the request is refused.
+        delivered): if less than ``start_delay_s`` is left before the switch (the plan must
+        still reach the controller, and wall latency is simulated time too), the replan is
+        done again with a lead of ``start_delay_s`` plus twice the simulated time the last
+        attempt took, up to ``REPLAN_ATTEMPTS``; then the request is refused.
         The controller refuses a switch that still arrives late (``control_loop``).
         """
         lead_ns = delay_ns
@@ -227,7 +228,7 @@ class PlannerNode(LeanNode):
             switch = replan(active['plan'].trajectory, since_start_s, target_m, limit)
             switch_ns = active['start_ns'] + round(switch.switch_after_start_s * 1e9)
             after_ns = self._sim_now_ns()
-            if switch_ns - after_ns >= delay_ns // 2:
+            if switch_ns - after_ns >= delay_ns:
                 return switch_ns, switch.plan, switch.command_jump
             lead_ns, now_ns = delay_ns + 2 * max(0, after_ns - now_ns), after_ns
         raise ValueError(f'the switch could not be planned ahead of the clock in '
