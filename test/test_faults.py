@@ -106,8 +106,11 @@ def planner_restart(tmp_path_factory):
         killed = run.kill('planner')
         killed_at = run.probe.mark()
         run.restart('planner')
+        # A process started while the machine is loaded (the full suite and more on two
+        # cores) was seen to take over 60 s to import and report: bounded, not slept.
         run.wait('the restarted planner to report the plan in force', lambda: run.probe.status(
-            'planner', lambda v: 'plan_start_s' in v, after=killed_at) is not None)
+            'planner', lambda v: 'plan_start_s' in v, after=killed_at) is not None,
+            3 * WAIT_S)
         restarted = run.probe.status('planner', lambda v: 'plan_start_s' in v, after=killed_at)
         restarted_ns = run.probe.sim_now_ns()
         run.wait_sim('the end of the maneuver', finish_ns + 1_000_000_000)
