@@ -34,8 +34,7 @@ from subdive_ros.core.planner import plan_maneuver
 from subdive_ros.core.search import ManeuverRequest
 from subdive_ros.nodes import interfaces as ifc
 
-pytestmark = pytest.mark.flaky(reruns=2)
-"""Over DDS on a loaded 2-core machine: retried up to twice (see the README)."""
+pytestmark = pytest.mark.ros
 
 DEPTH_M = 30.0
 STEP_NS = 100_000_000
@@ -104,7 +103,11 @@ def hostile_number(rng, topic):
 
 
 def test_hostile_inputs_over_dds_never_break_the_invariant(tmp_path):
-    overrides = {'plant': {'real_time_factor': 0.0, 'initial_depth_m': DEPTH_M}}
+    # A generous wait per tick: a controller descheduled for more than the default 0.5 s
+    # (seen under load) made the lockstep free-run, and the command timeout then coasted
+    # the vehicle off its plan (3.5 m off at the end).
+    overrides = {'plant': {'real_time_factor': 0.0, 'initial_depth_m': DEPTH_M,
+                           'command_wait_s': 10.0}}
     with Pipeline(tmp_path, 'invariant_dds', overrides) as run:
         probe = run.probe
         plan_pub = probe.publisher(JointState, ifc.PLAN_TOPIC, ifc.LATCHED_QOS)

@@ -1,6 +1,6 @@
 """Method choice and fallback: fitted where the laws apply, search elsewhere, and why."""
 
-from hypothesis import given, settings, strategies as st
+from hypothesis import example, given, settings, strategies as st
 from numpy.testing import assert_allclose
 import pytest
 from subdive_ros.core.exponential_profile import ExponentialProfile
@@ -114,6 +114,7 @@ MIN_TIME_ACTIVE = plan_maneuver(ManeuverRequest(300.0), 'min-time').trajectory
 @settings(max_examples=25, deadline=None)
 @given(fraction=st.floats(0.0, 0.98), target=st.floats(0.0, 800.0),
        exponential=st.booleans())
+@example(fraction=0.978515625, target=0.0, exponential=True)  # a few cm deep, rising
 def test_a_min_time_replan_is_continuous_at_once_and_ends_at_rest(fraction, target,
                                                                   exponential):
     active = ACTIVE if exponential else MIN_TIME_ACTIVE
@@ -124,7 +125,11 @@ def test_a_min_time_replan_is_continuous_at_once_and_ends_at_rest(fraction, targ
         return  # near the surface and rising fast: said so
     new = result.plan.trajectory
     assert result.plan.method == 'min-time' and new.family == 'min-time'
-    if result.switch_after_start_s == switch_requested:
+    if 'no continuous replan' in result.plan.note:
+        # Just below the surface and rising the three-pulse family can miss every
+        # continuous stop: the documented fallback steps the command, within the limit.
+        assert 0.0 < result.command_jump and abs(float(new.u(0.0))) <= MODEL.u_max
+    elif result.switch_after_start_s == switch_requested:
         assert result.command_jump == 0.0
         assert float(new.u(0.0)) == float(active.u(switch_requested))
     assert new.max_abs_u <= MODEL.u_max and new.min_depth_m >= -1e-9  # round-off

@@ -100,8 +100,8 @@ def test_the_policy_grants_every_live_endpoint_and_nothing_else(tmp_path):
             'bag_path': str(tmp_path / 'bag')}}, nodes=NODES) as run:
         run.wait_ready()
         granted = policy_grants()
-        assert set(granted) == {'/planner', '/planner_state_reader', '/controller', '/plant',
-                                '/recorder'}
+        assert set(granted) == {'/planner', '/planner_state_reader', '/planner_clock_reader',
+                                '/controller', '/plant', '/recorder'}
         seen = {}
 
         def same():

@@ -49,6 +49,20 @@
             <service>~/get_type_description</service>
           </services>
         </profile>
+        <!-- The planner's companion node (same process and enclave): reads /clock after
+             planning, while the planner's executor is busy. -->
+        <profile ns="/" node="planner_clock_reader">
+          <topics publish="ALLOW">
+            <topic>/parameter_events</topic>
+            <topic>/rosout</topic>
+          </topics>
+          <topics subscribe="ALLOW">
+            <topic>/clock</topic>
+          </topics>
+          <services reply="ALLOW">
+            <service>~/get_type_description</service>
+          </services>
+        </profile>
       </profiles>
     </enclave>
     <enclave path="/subdive_ros/controller">
