@@ -21,7 +21,7 @@ demo: $(STAMP)
 	$(BIN)/subdive mission --depth 100 --bag out/mission_bag --plot out/mission.png
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q test
+	$(BIN)/python -m pytest -q --durations=25 test
 
 bench: $(STAMP)
 	for script in bench/bench_*.py; do $(BIN)/python $$script || exit 1; done

@@ -51,7 +51,7 @@ COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                          history=HistoryPolicy.KEEP_LAST)
 """Requests and commands: every message matters, none is worth replaying to a late joiner."""
 
-STREAM_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+STREAM_QOS = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE,
                         history=HistoryPolicy.KEEP_LAST)
 """
@@ -60,7 +60,10 @@ Depth, state, reference, and the publisher of ``u_ref``: reliable with room to s
 A reliable writer with keep-last history drops a sample from its history when the history
 is full, acknowledged by every reader or not: at ~35x real time a stream carried ~350
 messages a second, so a depth of 50 lost messages to a recorder descheduled for 0.15 s
-(seen on 2 cores); 1000 covers about 2 s at the ~50x the lockstep reaches now.
+(seen on 2 cores); 1000 covered about 2 s at the ~50x the lockstep reaches, and a fleet
+of two lost 53 samples of one vehicle's depth and state to a recorder behind by more
+during a full test run. 5000 (Fast DDS's default ``max_samples``) covers about 10 s. It
+makes a loss rarer, not impossible: lossless recording by design is still to do.
 """
 
 CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
