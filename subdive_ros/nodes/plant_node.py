@@ -39,7 +39,6 @@ More than one node publishing ``u_ref`` or ``plan`` is reported as a second comm
 
 import math
 import threading
-import time
 
 from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray
@@ -57,6 +56,7 @@ from .node_runtime import ChangeChecks, declare, LeanNode, run_node
 from .trust import PublisherWatch
 from ..control.limits import LOWER
 from ..control.lockstep import Lockstep
+from ..control.pacing import WallPacer
 from ..core.disturbances import WaterConditions, WaterPlant
 from ..core.model import DEFAULT_DAMPING_PER_S, DepthModel
 
@@ -147,18 +147,14 @@ class PlantNode(LeanNode):
 
     def _run(self):
         """Tick until stopped: publish, await the answer, integrate, pace."""
-        next_wall = time.monotonic()
+        pacer = WallPacer()
         try:
             while not self._stop.is_set():
                 self.open_tick(publish_clock=True)
                 self.close_tick(self._p['command_wait_s'])
-                rtf = self._p['real_time_factor']
-                next_wall += self._step_ns * 1e-9 / rtf if rtf > 0.0 else 0.0
-                delay = next_wall - time.monotonic()
+                delay = pacer.delay_s(self._step_ns, self._p['real_time_factor'])
                 if delay > 0.0:
                     self._stop.wait(delay)
-                else:
-                    next_wall = time.monotonic()  # behind: no burst to catch up
         except Exception:  # publishing after a signal shut the context down: end quietly
             if self.context.ok() and not self._stop.is_set():
                 raise

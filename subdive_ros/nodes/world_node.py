@@ -38,6 +38,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from . import interfaces as ifc
 from .node_runtime import ChangeChecks, declare, LeanNode, run_node
 from .plant_node import PlantNode
+from ..control.pacing import WallPacer
 
 MAX_VEHICLES = 16
 """Most vehicles one world simulates (one process: ticks are serial, see bench_fleet.py)."""
@@ -124,7 +125,7 @@ class WorldNode(LeanNode):
 
     def _run(self):
         """Tick until stopped: every vehicle publishes, one clock, every answer, pace."""
-        next_wall = time.monotonic()
+        pacer = WallPacer()
         try:
             while not self._stop.is_set():
                 self._clock_free.wait()
@@ -139,13 +140,9 @@ class WorldNode(LeanNode):
                     if wait_s > 0.0:  # the deadline is per vehicle, from the clock
                         wait_s = max(published + wait_s - time.monotonic(), 1e-9)
                     plant.close_tick(wait_s)
-                rtf = self._p['real_time_factor']
-                next_wall += self._step_ns * 1e-9 / rtf if rtf > 0.0 else 0.0
-                delay = next_wall - time.monotonic()
+                delay = pacer.delay_s(self._step_ns, self._p['real_time_factor'])
                 if delay > 0.0:
                     self._stop.wait(delay)
-                else:
-                    next_wall = time.monotonic()  # behind: no burst to catch up
         except Exception:  # publishing after a signal shut the context down: end quietly
             if self.context.ok() and not self._stop.is_set():
                 raise
