@@ -8,6 +8,7 @@ woken ``MESSAGES`` times, either a plain subscription to ``plan`` or a trusted o
 plain callback. One process, DDS on loopback; timings on a shared machine are inflated.
 """
 
+import contextlib
 import os
 import threading
 import time
@@ -27,41 +28,63 @@ MESSAGES = 3000
 PLANS = 200
 
 
-def wake_ups(trusted):
-    """Return CPU seconds per wake-up with a plain or trusted ``plan`` subscription beside."""
+@contextlib.contextmanager
+def spun_node(name, trusted, on_plan, plan_qos, done):
+    """
+    Yield a node in a context of its own, spun until ``done``, with a ``plan`` subscription.
+
+    The subscription is plain or a ``TrustedSubscription`` (trusting ``planner``);
+    ``on_plan`` gets its messages. Everything is torn down at exit.
+    """
     context = rclpy.Context()
     rclpy.init(context=context)
     executor = SingleThreadedExecutor(context=context)
-    node = LeanNode('bench', context=context)
-    received, done = [0], threading.Event()
-
-    def on_number(_):
-        received[0] += 1
-        if received[0] == MESSAGES:
-            done.set()
-    node.create_subscription(Float64, 'numbers', on_number, ifc.STREAM_QOS)
-    guarded = (TrustedSubscription(node, JointState, ifc.PLAN_TOPIC, ifc.LATCHED_QOS,
-                                   'planner', lambda _: None, lambda *_: None)
-               if trusted else None)
-    if not trusted:
-        node.create_subscription(JointState, ifc.PLAN_TOPIC, lambda _: None, ifc.LATCHED_QOS)
+    node = LeanNode(name, context=context)
+    guarded = None
+    if trusted:
+        guarded = TrustedSubscription(node, JointState, ifc.PLAN_TOPIC, plan_qos, 'planner',
+                                      on_plan, lambda *_: None)
+    else:
+        node.create_subscription(JointState, ifc.PLAN_TOPIC, on_plan, plan_qos)
     executor.add_node(node)
-    publisher = node.create_publisher(Float64, 'numbers', ifc.STREAM_QOS)
-    started = time.process_time()
     spinner = threading.Thread(target=lambda: executor.spin_until_future_complete(
         _event_future(done)), daemon=True)
-    spinner.start()
-    for value in range(MESSAGES):
-        publisher.publish(Float64(data=float(value)))
-        time.sleep(0.0002)  # one wake-up per message, not a burst taken at once
-    assert done.wait(60.0), 'not every message arrived'
-    spent = time.process_time() - started
-    spinner.join(10.0)
-    if guarded is not None:
-        guarded.destroy()
-    node.destroy_node()
-    executor.shutdown()
-    rclpy.shutdown(context=context)
+    try:
+        yield node, spinner
+    finally:
+        if spinner.ident is not None:  # started: it ends once ``done`` is set
+            spinner.join(10.0)
+        if guarded is not None:
+            guarded.destroy()
+        node.destroy_node()
+        executor.shutdown()
+        rclpy.shutdown(context=context)
+
+
+def counter(total, done):
+    """Return a callback that sets ``done`` at its ``total``-th call."""
+    count = [0]
+
+    def on_message(_):
+        count[0] += 1
+        if count[0] == total:
+            done.set()
+    return on_message
+
+
+def wake_ups(trusted):
+    """Return CPU seconds per wake-up with a plain or trusted ``plan`` subscription beside."""
+    done = threading.Event()
+    with spun_node('bench', trusted, lambda _: None, ifc.LATCHED_QOS, done) as (node, spinner):
+        node.create_subscription(Float64, 'numbers', counter(MESSAGES, done), ifc.STREAM_QOS)
+        publisher = node.create_publisher(Float64, 'numbers', ifc.STREAM_QOS)
+        started = time.process_time()
+        spinner.start()
+        for value in range(MESSAGES):
+            publisher.publish(Float64(data=float(value)))
+            time.sleep(0.0002)  # one wake-up per message, not a burst taken at once
+        assert done.wait(60.0), 'not every message arrived'
+        spent = time.process_time() - started
     return spent / MESSAGES
 
 
@@ -78,40 +101,19 @@ def judging():
     """Return wall seconds per plan judged (trusted source) and per plain plan callback."""
     results = {}
     for trusted in (False, True):
-        context = rclpy.Context()
-        rclpy.init(context=context)
-        executor = SingleThreadedExecutor(context=context)
-        node = LeanNode('planner', context=context)
-        got, done = [0], threading.Event()
-
-        def on_plan(_):
-            got[0] += 1
-            if got[0] == PLANS:
-                done.set()
-        guarded = (TrustedSubscription(node, JointState, ifc.PLAN_TOPIC, ifc.STREAM_QOS,
-                                       'planner', on_plan, lambda *_: None)
-                   if trusted else None)
-        if not trusted:
-            node.create_subscription(JointState, ifc.PLAN_TOPIC, on_plan, ifc.STREAM_QOS)
-        executor.add_node(node)
-        publisher = node.create_publisher(JointState, ifc.PLAN_TOPIC, ifc.STREAM_QOS)
-        msg = ifc.plan_to_msg({f'field_{i}': float(i) for i in range(20)},
-                              rclpy.time.Time(nanoseconds=1))
-        spinner = threading.Thread(target=lambda: executor.spin_until_future_complete(
-            _event_future(done)), daemon=True)
-        spinner.start()
-        started = time.perf_counter()
-        for _ in range(PLANS):
-            publisher.publish(msg)
-            time.sleep(0.001)
-        assert done.wait(60.0), 'not every plan arrived'
-        results[trusted] = (time.perf_counter() - started - PLANS * 0.001) / PLANS
-        spinner.join(10.0)
-        if guarded is not None:
-            guarded.destroy()
-        node.destroy_node()
-        executor.shutdown()
-        rclpy.shutdown(context=context)
+        done = threading.Event()
+        with spun_node('planner', trusted, counter(PLANS, done), ifc.STREAM_QOS,
+                       done) as (node, spinner):
+            publisher = node.create_publisher(JointState, ifc.PLAN_TOPIC, ifc.STREAM_QOS)
+            msg = ifc.plan_to_msg({f'field_{i}': float(i) for i in range(20)},
+                                  rclpy.time.Time(nanoseconds=1))
+            spinner.start()
+            started = time.perf_counter()
+            for _ in range(PLANS):
+                publisher.publish(msg)
+                time.sleep(0.001)
+            assert done.wait(60.0), 'not every plan arrived'
+            results[trusted] = (time.perf_counter() - started - PLANS * 0.001) / PLANS
     return results
 
 
