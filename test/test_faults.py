@@ -220,15 +220,21 @@ def test_plant_timeout_report_says_u_applied_0(controller_restart):
 
 def test_restarted_controller_commands_0_until_the_plan_then_the_plan_command(
         controller_restart):
-    """Until the latched plan is delivered it commands the idle 0 (the safe command too)."""
+    """
+    Until the latched plan is delivered it commands the idle 0 (the safe command too).
+
+    Read from the u_ref stream alone, in its own order: DDS keeps the order within a
+    topic, not across ``u_ref`` and ``reference``, so the first plan command is the first
+    non-zero u_ref (the plan's command at the restart is not 0: see the test above), and
+    it is the command of the first reference's tick.
+    """
     run = controller_restart
-    first_reference_seq, stamp = run['references'][0][:2]
-    # A tick publishes its u_ref, then its reference: the last u_ref before the first
-    # reference is the first command of the plan, those before it the idle ones.
-    *idle, first = [u for seq, u in run['u_refs'] if seq < first_reference_seq]
-    assert all(u == 0.0 for u in idle), idle
+    commands = [u for _, u in run['u_refs']]
+    first = next(index for index, u in enumerate(commands) if u != 0.0)
+    stamp = run['references'][0][1]
     expected = held_command(flown(run['fields']), (stamp - run['start_ns']) * 1e-9, STEP_S)
-    assert first == pytest.approx(expected, abs=EXACT, rel=0.0)
+    assert commands[first] == pytest.approx(expected, abs=EXACT, rel=0.0)
+    assert 0.0 not in commands[first:first + 19], 'a 0 after the plan was delivered'
 
 
 def test_plant_applies_the_safe_command_without_u_ref_and_follows_it_again(tmp_path):

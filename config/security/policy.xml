@@ -111,6 +111,7 @@
             <topic>reference</topic>
             <topic>initial_depth</topic>
             <topic>plan</topic>
+            <topic>/recorder_progress</topic>
           </topics>
           <services reply="ALLOW">
             <service>~/describe_parameters</service>
@@ -129,6 +130,7 @@
         <!-- Records its default topics (other topics need adding here). -->
         <profile ns="/" node="recorder">
           <topics publish="ALLOW">
+            <topic>/recorder_progress</topic>
             <topic>/diagnostics</topic>
             <topic>/parameter_events</topic>
             <topic>/rosout</topic>

@@ -17,6 +17,11 @@ are global by ROS convention.
   accelerations = [m/s^2], effort = [u m/s^3]; ``header.stamp`` is the time of the state,
   the point's ``time_from_start`` the time since the plan started (reference only).
 - ``/clock`` (``rosgraph_msgs/Clock``) is published by the simulated plant only.
+- ``/recorder_progress`` (``sensor_msgs/JointState``, ``PROGRESS_QOS``), from the
+  recorder: ``name[0]`` is a recorded topic, ``header.stamp`` the stamp of the newest
+  sample received on it (sent every ``PROGRESS_EVERY`` samples of each stamped topic);
+  a simulated plant keeps its ``state`` within a window of it
+  (``control/recording_window.py``).
 - ``/diagnostics`` carries one ``DiagnosticStatus`` per message, named after the node,
   with its figures as key/value strings (``diagnostics_to_msg`` / ``diagnostic_values``).
 """
@@ -39,6 +44,7 @@ DEPTH_TOPIC = 'depth'
 STATE_TOPIC = 'state'
 DIAGNOSTICS_TOPIC = '/diagnostics'
 CLOCK_TOPIC = '/clock'
+RECORDER_PROGRESS_TOPIC = '/recorder_progress'
 DEPTH_JOINT = 'depth'
 
 LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -62,9 +68,18 @@ is full, acknowledged by every reader or not: at ~35x real time a stream carried
 messages a second, so a depth of 50 lost messages to a recorder descheduled for 0.15 s
 (seen on 2 cores); 1000 covered about 2 s at the ~50x the lockstep reaches, and a fleet
 of two lost 53 samples of one vehicle's depth and state to a recorder behind by more
-during a full test run. 5000 (Fast DDS's default ``max_samples``) covers about 10 s. It
-makes a loss rarer, not impossible: lossless recording by design is still to do.
+during a full test run. Depth alone makes a loss rarer, not impossible: the simulated
+plant therefore keeps within ``RecordingWindow`` samples (far fewer than 5000) of what
+the recorder reports (``/recorder_progress``), so a recorded stream loses nothing.
 """
+
+PROGRESS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE,
+                          history=HistoryPolicy.KEEP_LAST)
+"""The recorder's progress: reliable, so that a waiting plant hears of every step."""
+
+PROGRESS_EVERY = 100
+"""The recorder reports a stamped topic's progress every this many of its samples."""
 
 CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE,

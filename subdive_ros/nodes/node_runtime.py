@@ -7,6 +7,7 @@ read-only flag), refuses bad run-time changes with ``ChangeChecks`` and runs und
 ``run_node``.
 """
 
+import signal
 import sys
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
@@ -145,6 +146,10 @@ class ChangeChecks:
         return SetParametersResult(successful=True)
 
 
+def _leave_sigint_to_rclpy(signum, frame):
+    """Do nothing: rclpy's own SIGINT handler, which runs first, shuts the context down."""
+
+
 def run_node(node_class, args=None, startup_errors=()):
     """
     Run one node until Ctrl-C or SIGTERM, then shut down cleanly (the Jazzy ``main()``).
@@ -154,9 +159,15 @@ def run_node(node_class, args=None, startup_errors=()):
     take the same clean path, without a traceback. The executor is made before the node,
     first thing after ``init``: a signal that lands while rclpy would otherwise be making
     it inside ``spin`` leaves a half-built executor whose finalizer prints a traceback.
+    For the same reason SIGINT gets a Python handler that does nothing before ``init``:
+    rclpy's handler chains to the one it replaces, and Python's default raises
+    ``KeyboardInterrupt`` wherever the main thread is, even inside rclpy's ``Task``
+    constructor (whose finalizer then prints ``AttributeError``); with the no-op, the
+    shutdown arrives only as ``ExternalShutdownException`` from the spin.
     A node that cannot start (a bad parameter in a params file, or one of
     ``startup_errors``) exits with status 1 and one line of error. Returns the exit status.
     """
+    signal.signal(signal.SIGINT, _leave_sigint_to_rclpy)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.ALL)
     node = None
     try:
@@ -164,7 +175,7 @@ def run_node(node_class, args=None, startup_errors=()):
         node = node_class()
         executor.add_node(node)
         executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except ExternalShutdownException:
         pass
     except (ParameterException, ValueError, OSError, *startup_errors) as error:
         if rclpy.ok():

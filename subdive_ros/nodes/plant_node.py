@@ -33,6 +33,14 @@ like the command (exact ZOH); with all of it off the plant is exactly the ideal 
 ``depth`` is the gauge (noisy); ``state`` is the TRUE state -- a simulator's ground truth,
 for recording and checking, never for control.
 
+Recording: once a recorder reports its progress on ``/recorder_progress`` (for this
+plant's resolved ``state`` topic), the ticks keep within ``recorder_window`` state
+samples of it and wait for it past that (``recording_window.py``): a recorder that falls
+behind slows the simulation instead of losing samples. One that makes no progress for
+``recorder_stall_s`` wall seconds (killed, disk full) is reported (WARN) and no longer
+waited for. Without a recorder nothing waits. Real vehicles have no plant: nothing on
+them ever waits for a logger.
+
 More than one node publishing ``u_ref`` or ``plan`` is reported as a second commander
 (ERROR, checked every second); ``command_timeout_s`` may only be lowered at run time.
 """
@@ -57,6 +65,7 @@ from .trust import PublisherWatch
 from ..control.limits import LOWER
 from ..control.lockstep import Lockstep
 from ..control.pacing import WallPacer
+from ..control.recording_window import RecordingWindow
 from ..core.disturbances import WaterConditions, WaterPlant
 from ..core.model import DEFAULT_DAMPING_PER_S, DepthModel
 
@@ -83,6 +92,13 @@ class PlantNode(LeanNode):
             ('command_timeout_s', 1.0, 'Simulated s without u_ref before u = 0', 1e-3, 3600.0),
             ('command_wait_s', 0.5, 'Wall s to wait for the answer to a tick', 0.0, 10.0),
             ('plan_wait_s', 2.0, 'Wall s to wait for a plan after initial_depth', 0.0, 60.0))}
+        self._recording = RecordingWindow(
+            declare(self, 'recorder_window', 1000, 'state samples the plant may run ahead of '
+                    "the recorder's progress [samples]", 2 * ifc.PROGRESS_EVERY,
+                    ifc.STREAM_QOS.depth // 2, read_only=True),
+            declare(self, 'recorder_stall_s', 5.0, 'wall s without recorder progress before '
+                    'the plant stops waiting for it', 0.1, 600.0, read_only=True))
+        self._recorder_stalled = False
         water = self._declare_water(damping)
         drive_clock = drive_clock and not ticked_by_world
         if (drive_clock or ticked_by_world) and self.get_parameter('use_sim_time').value:
@@ -110,6 +126,9 @@ class PlantNode(LeanNode):
         self.create_subscription(Float64, ifc.INITIAL_DEPTH_TOPIC, self._on_initial_depth,
                                  ifc.COMMAND_QOS, event_callbacks=SubscriptionEventCallbacks())
         self.create_subscription(JointState, ifc.PLAN_TOPIC, self._on_plan, ifc.LATCHED_QOS)
+        self._state_topic = self.resolve_topic_name(ifc.STATE_TOPIC)
+        self.create_subscription(JointState, ifc.RECORDER_PROGRESS_TOPIC,
+                                 self._on_recorder_progress, ifc.PROGRESS_QOS)
         self._commanders = {}  # topic -> the nodes publishing it, when more than one
         self._watches = [PublisherWatch(self, self.resolve_topic_name(topic))
                          for topic in (ifc.U_REF_TOPIC, ifc.PLAN_TOPIC)]
@@ -160,8 +179,17 @@ class PlantNode(LeanNode):
                 raise
 
     def open_tick(self, publish_clock=False):
-        """Start tick ``t_k``: await an expected plan (bounded), publish depth, state (clock)."""
+        """
+        Start tick ``t_k``: publish depth, state (and the clock).
+
+        First await (each bounded) an expected plan and room in the recorder's window.
+        """
         self._sync.await_plan(self._publish_diagnostics)  # a hold is reported
+        if self._recording.await_room():
+            self.get_logger().warning(
+                f'the recorder made no progress for {self._recording.stall_s:g} s: no '
+                'longer waiting for it (its bag may miss samples from here)')
+        self._report_recorder()
         self._publish_tick(publish_clock)
 
     def close_tick(self, wait_s):
@@ -205,6 +233,7 @@ class PlantNode(LeanNode):
             self._depth_pub.publish(Float64(data=self._water.measure_depth_m()))
             self._state_pub.publish(ifc.state_to_msg(Time(nanoseconds=self._t_ns), self._x,
                                                      self._u_held))
+            self._recording.published(self._t_ns)
         if publish_clock:
             self._clock_pub.publish(ClockMsg(clock=TimeMsg(sec=self._t_ns // 1_000_000_000,
                                                            nanosec=self._t_ns % 1_000_000_000)))
@@ -267,6 +296,17 @@ class PlantNode(LeanNode):
         self._sync.plan_arrived()
         self._publish_diagnostics()
 
+    def _on_recorder_progress(self, msg):
+        """Take the recorder's progress on this plant's ``state`` topic."""
+        if msg.name and msg.name[0] == self._state_topic:
+            self._recording.on_progress(ifc.stamp_to_ns(msg.header.stamp))
+
+    def _report_recorder(self):
+        """Report a change of the recorder's status (stalled, or progressing again) at once."""
+        if self._recording.stalled != self._recorder_stalled:
+            self._recorder_stalled = self._recording.stalled
+            self._publish_diagnostics()
+
     def _on_initial_depth(self, msg):
         """Move to rest at ``msg.data`` metres at the next tick, unless a plan is in force."""
         if not (math.isfinite(msg.data) and msg.data >= 0.0):
@@ -306,6 +346,8 @@ class PlantNode(LeanNode):
                   'command timeout: holding the safe u = 0' if timed_out else
                   'following u_ref')
         level = ifc.LEVEL_WARN if timed_out or self._last_rejection else ifc.LEVEL_OK
+        recorder = ('stalled: not waited for' if self._recording.stalled else
+                    'following' if self._recording.following else 'none')
         values = {'sim_time_s': self._t_ns * 1e-9, 'depth_m': float(self._x[0]),
                   'velocity_mps': float(self._x[1]), 'acceleration_mps2': float(self._x[2]),
                   'u_applied': u_held, 'command': status,
@@ -314,10 +356,13 @@ class PlantNode(LeanNode):
                   'missed_answers': self._sync.missed,
                   'plan_in_force_until_s': self._plan_end_ns * 1e-9,
                   'clock_held_for_plan': str(self._sync.plan_expected).lower(),
-                  'rejected_inputs': self._rejected, 'last_rejection': self._last_rejection}
+                  'rejected_inputs': self._rejected, 'last_rejection': self._last_rejection,
+                  'recorder': recorder, 'recorder_waits': self._recording.waits}
         commanders = '; '.join(f'{topic}: {", ".join(nodes)}'
                                for topic, nodes in self._commanders.items())
         values['second_commanders'] = commanders
+        if self._recording.stalled:
+            level, status = max(level, ifc.LEVEL_WARN), f'{status}; recorder stalled'
         if commanders:
             level, status = ifc.LEVEL_ERROR, f'{status}; second commander on {commanders}'
         self._diag_pub.publish(ifc.diagnostics_to_msg(
@@ -328,6 +373,7 @@ class PlantNode(LeanNode):
         """Stop ticking: wake every wait of the handshake for good."""
         self._stop.set()
         self._sync.stop()
+        self._recording.stop()
 
     def destroy_node(self):
         """Stop the tick thread, then destroy the node."""

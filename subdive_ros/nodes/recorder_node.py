@@ -31,6 +31,11 @@ the RIHS01 type hash of the rosbags Jazzy typestore, and the QoS the publishers 
 - A stream silent for ``gap_timeout_s`` wall seconds (a cut link) is reported (WARN,
   ``silent_topics``); once it resumes, ``gaps`` says where the gap is in the bag. The
   recorder's status is itself recorded (``/diagnostics``), so the bag says it too.
+- Progress on ``/recorder_progress``: every ``PROGRESS_EVERY`` samples of a stamped
+  topic (``state``, ``reference``), the stamp of the newest one received. A simulated
+  plant keeps within a window of it (``control/recording_window.py``), so a recorder
+  that falls behind slows the simulation down instead of losing samples. After a write
+  error the progress stops (the plant soon stops waiting).
 - SIGINT / SIGTERM close the bag (``metadata.yaml`` written), so it is always readable.
 """
 
@@ -44,13 +49,16 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import InvalidTopicNameException
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
                                 QosReliability, QosTime)
 from rosbags.rosbag2 import WriterError
 from rosbags.typesys import get_typestore, Stores
+from sensor_msgs.msg import JointState
 
 from .interfaces import (DEPTH_TOPIC, DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, PLAN_IN_FORCE_TOPIC,
-                         PLAN_TOPIC, REFERENCE_TOPIC, STATE_TOPIC, U_REF_TOPIC)
+                         PLAN_TOPIC, PROGRESS_EVERY, PROGRESS_QOS, RECORDER_PROGRESS_TOPIC,
+                         REFERENCE_TOPIC, STATE_TOPIC, U_REF_TOPIC)
 from .node_runtime import declare, LeanNode, run_node
 from ..bag import DEFAULT_CHUNK_SIZE_BYTES, open_bag, RecordingThread, STORAGES
 from ..control.stream_gaps import StreamGaps
@@ -159,6 +167,8 @@ class RecorderNode(LeanNode):
             self._discovery_timer = self.create_timer(period_s, self._discover, clock=steady)
             self._diagnostics = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC,
                                                       DIAGNOSTICS_QOS)
+            self._progress = self.create_publisher(JointState, RECORDER_PROGRESS_TOPIC,
+                                                   PROGRESS_QOS)
             self.create_timer(status_period_s, self._publish_status, clock=steady)
             self._discover()
             self.get_logger().info(f'recording {", ".join(self.counts)} to '
@@ -183,8 +193,10 @@ class RecorderNode(LeanNode):
             offered = [info for info in offered if info.topic_type == type_name]
             connection = self._writer.add_connection(
                 topic, type_name, [bag_qos(info.qos_profile) for info in offered])
+            cls = message_class(type_name)
+            stamped = 'header' in cls.get_fields_and_field_types()
             self._recorded[topic] = self.create_subscription(
-                message_class(type_name), topic, self._writer_callback(topic, connection),
+                cls, topic, self._writer_callback(topic, connection, cls if stamped else None),
                 subscription_qos([info.qos_profile for info in offered], self._queue_depth),
                 raw=True)
             self._waiting.remove(topic)
@@ -193,14 +205,24 @@ class RecorderNode(LeanNode):
         if not self._waiting:
             self._discovery_timer.cancel()
 
-    def _writer_callback(self, topic, connection):
+    def _writer_callback(self, topic, connection, stamped_class):
+        """Return the callback that writes ``topic``'s samples (and reports the stamped)."""
         def record(data):
             if self._writer is not None:
                 stamp_ns = self.get_clock().now().nanoseconds
                 self._writer.write(connection, stamp_ns, data)
                 self.counts[topic] += 1
                 self._gaps.on_message(topic, stamp_ns, time.monotonic())
+                if (stamped_class is not None and self.counts[topic] % PROGRESS_EVERY == 0
+                        and self._recording.error is None):
+                    self._report_progress(topic, deserialize_message(data, stamped_class))
         return record
+
+    def _report_progress(self, topic, msg):
+        """Publish that every sample of ``topic`` up to ``msg``'s stamp is received."""
+        progress = JointState(name=[topic])
+        progress.header.stamp = msg.header.stamp
+        self._progress.publish(progress)
 
     @property
     def ready(self):
