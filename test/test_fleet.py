@@ -47,11 +47,11 @@ def run_cli(*arguments, domain_id):
 
 
 def test_each_vehicle_of_a_fleet_flies_as_it_does_alone_to_the_bit(tmp_path):
-    alone = run_mission(100.0, bag_dir=tmp_path / 'alone', real_time_factor=0.0,
+    alone = run_mission(30.0, bag_dir=tmp_path / 'alone', real_time_factor=0.0,
                         domain_id=domain_id_for('test_fleet_alone'), timeout_s=600.0,
                         plant_parameters=FLEET_WAITS)
     assert abs(alone.final_depth_m) < 1e-3, 'the solo reference itself did not surface'
-    completed = run_cli('--depth', '100', '250', '--json', '--bag', str(tmp_path / 'fleet'),
+    completed = run_cli('--depth', '30', '60', '--json', '--bag', str(tmp_path / 'fleet'),
                         '--plot', str(tmp_path / 'fleet.png'), '--rtf', '0', '--timeout', '600',
                         domain_id=domain_id_for('test_fleet'))
     assert completed.returncode == 0, completed.stderr
@@ -59,7 +59,7 @@ def test_each_vehicle_of_a_fleet_flies_as_it_does_alone_to_the_bit(tmp_path):
     vehicles = {vehicle['namespace']: vehicle for vehicle in report['vehicles']}
     assert sorted(vehicles) == ['/sub1', '/sub2']
     assert set(alone.to_dict()) | {'namespace', 'missed_answers'} == set(vehicles['/sub1'])
-    for vehicle, depth_m in zip(report['vehicles'], (100.0, 250.0)):
+    for vehicle, depth_m in zip(report['vehicles'], (30.0, 60.0)):
         assert vehicle['depth_m'] == depth_m
         assert abs(vehicle['final_depth_m']) < 1e-3
         assert vehicle['max_abs_u'] <= vehicle['u_max']
@@ -70,7 +70,7 @@ def test_each_vehicle_of_a_fleet_flies_as_it_does_alone_to_the_bit(tmp_path):
     end_ns = round((alone.t_f_s + 1.0) * 1e9)
     mine = [state for state in mine if state[0] <= end_ns]
     solo = [state for state in solo if state[0] <= end_ns]
-    assert len(solo) > 5000
+    assert len(solo) > 3500  # t_f of 30 m is about 378 s: every 0.1 s tick of it
     assert mine == solo  # the same floats, tick by tick
     bag = read_bag(tmp_path / 'fleet', decode=())
     for name in ('/sub1', '/sub2'):

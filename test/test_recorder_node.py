@@ -235,17 +235,19 @@ class RecorderRig:
     """
     The recorder as its own process (``python -m subdive_ros.nodes.recorder_node``).
 
+    ``prefix`` goes before the command (``setpriv`` to run it without root's override).
+
     Beside it, the test's own node in a private context: a publisher of ``seq``
     (``Float64`` counting up), an independent subscriber that keeps ``(value, arrival
     time)`` of every message, and a ``StatusWatcher`` of ``/diagnostics``.
     """
 
-    def __init__(self, request, tmp_path, bag_path, **params):
+    def __init__(self, request, tmp_path, bag_path, prefix=(), **params):
         from ros_helpers import MatchedPublisher
         domain_id = domain_id_for(request.node.name)
         params = {'topics': '[seq]', 'status_period_s': 0.05, **params}
-        command = [sys.executable, '-m', 'subdive_ros.nodes.recorder_node', '--ros-args',
-                   '-p', f'bag_path:={bag_path}']
+        command = [*prefix, sys.executable, '-m', 'subdive_ros.nodes.recorder_node',
+                   '--ros-args', '-p', f'bag_path:={bag_path}']
         for name, value in params.items():
             command += ['-p', f'{name}:={value}']
         self.log_path = tmp_path / 'recorder.log'
@@ -311,8 +313,8 @@ def rig_factory(request, tmp_path):
     """Yield ``make(bag_path, **params)`` for ``RecorderRig``s, closed in every outcome."""
     rigs = []
 
-    def make(bag_path, **params):
-        rigs.append(RecorderRig(request, tmp_path, bag_path, **params))
+    def make(bag_path, prefix=(), **params):
+        rigs.append(RecorderRig(request, tmp_path, bag_path, prefix, **params))
         return rigs[-1]
 
     yield make
@@ -448,3 +450,27 @@ def test_a_removed_directory_is_an_error_on_diagnostics(rig_factory, tmp_path):
     rig.wait_status(seq=50, flushed=50)
     shutil.rmtree(bag_path)
     assert_error_reported_and_survived(rig, 'removed')
+
+
+WITHOUT_PERMISSION_OVERRIDE = ('setpriv', '--bounding-set=-dac_override,-dac_read_search', '--')
+"""Run as root without the capabilities that ignore file permissions (as a user would)."""
+
+
+def test_a_lost_write_permission_is_an_error_on_diagnostics(rig_factory, tmp_path):
+    import shutil
+    if os.geteuid() != 0 or shutil.which('setpriv') is None:
+        pytest.skip('taking the permission away needs root and setpriv')
+    bag_path = tmp_path / 'bag'
+    rig = rig_factory(bag_path, WITHOUT_PERMISSION_OVERRIDE, flush_period_s=0.1,
+                      max_bag_size_bytes=1500)
+    rig.wait_ready()
+    rig.publish(50)
+    rig.wait_status(seq=50, flushed=50)
+    bag_path.chmod(0o500)  # the next split file cannot be created
+    try:
+        flushed = assert_error_reported_and_survived(rig, 'Permission denied')
+    finally:
+        bag_path.chmod(0o700)
+    values = recovered_values(bag_path)
+    assert len(values) >= flushed >= 50
+    assert values == [v for v, _ in rig.received[:len(values)]]

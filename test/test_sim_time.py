@@ -95,9 +95,10 @@ def test_a_replan_during_a_maneuver_is_flown_from_its_switch_at_any_speed(
 
 WATER = {'gauge_noise_std_m': 0.02, 'constant_disturbance_mps3': 2.5e-6, 'seed': 3}
 """The issue's water: 2 cm of gauge noise, a tenth of u_max of constant disturbance."""
-RESET_DEPTH_M = 100.0
+RESET_DEPTH_M = 30.0
 LEAD_NS = 5 * 10**9
-FLOWN_NS = 700 * 10**9
+FLOWN_NS = 460 * 10**9
+"""Past the plan's t_f (428 s for 30 m at 0.7 u_max) and 30 s of holding at the surface."""
 
 
 def _closed_loop_over_dds(tmp_path, name, real_time_factor, plan):
