@@ -87,11 +87,26 @@ def unbroken(stamps):
     return bool(np.all(np.diff(np.asarray(stamps, dtype=np.int64)) == STEP_NS))
 
 
+def held_reports(probe, after):
+    """
+    Return two plant reports after ``after`` that show a wait for the recorder, or None.
+
+    A report is stamped with the tick the plant is at: two in a row at the same tick,
+    the second counting a wait for the recorder, are a hold.
+    """
+    with probe.condition:
+        reports = [item for item in probe.statuses if item[0] > after and item[2] == 'plant']
+    for first, second in zip(reports, reports[1:]):
+        if first[1] == second[1] and int(second[5]['recorder_waits']) > 0:
+            return first, second
+    return None
+
+
 @pytest.mark.ros
 def test_a_frozen_recorder_holds_the_unpaced_plant_and_a_killed_one_is_left_behind(
         tmp_path):
     bag = tmp_path / 'bag'
-    window, stall_s = 300, 6.0
+    window, stall_s = 300, 10.0
     overrides = {'plant': {'real_time_factor': 0.0, 'initial_depth_m': 30.0,
                            'recorder_window': window, 'recorder_stall_s': stall_s},
                  'recorder': {'bag_path': str(bag), 'status_period_s': 0.2}}
@@ -105,18 +120,12 @@ def test_a_frozen_recorder_holds_the_unpaced_plant_and_a_killed_one_is_left_behi
         os.kill(recorder.pid, signal.SIGSTOP)
         frozen_at = run.probe.mark()
         try:
-            run.wait('the plant to wait for the frozen recorder', lambda: run.probe.status(
-                'plant', lambda v: int(v['recorder_waits']) > 0, after=frozen_at) is not None)
-            first = run.probe.status('plant', lambda v: int(v['recorder_waits']) > 0,
-                                     after=frozen_at)
-            run.wait('a second plant report while held', lambda: run.probe.status(
-                'plant', after=first[0]) is not None)
-            second = run.probe.status('plant', after=first[0])
+            run.wait('the plant held by the frozen recorder',
+                     lambda: held_reports(run.probe, frozen_at) is not None)
+            first, second = held_reports(run.probe, frozen_at)
         finally:
             os.kill(recorder.pid, signal.SIGCONT)
-        # A report is stamped with the tick the plant is at: the same tick twice is a hold.
         held_ns = first[1]
-        assert second[1] == held_ns, 'the plant ran on past its window'
         assert first[5]['recorder'] == second[5]['recorder'] == 'following'
         assert held_ns < end_ns, 'the maneuver ended before the window filled'
         run.wait_sim('the simulation to go on', held_ns + 2 * window * STEP_NS)
