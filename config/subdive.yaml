@@ -22,6 +22,12 @@ planner:
                                   # plan in force is learnt (plan, plan_in_force) or this passed
     trusted_operator: ''          # read-only: node whose initial_depth/target_depth are taken;
                                   # '' = from any node (README, Security)
+    depth_source: depth           # read-only: the vehicle state a target_depth plans from:
+                                  # depth (the state topic) | pressure | odometry (at rest)
+    surface_pressure_pa: 101325.0 # read-only: absolute pressure at depth 0 [Pa]
+    water_density_kg_m3: 1025.0   # read-only: rho [kg/m^3] (fresh water 1000)
+    gravity_mps2: 9.80665         # read-only: g [m/s^2]
+    odometry_frame_convention: enu  # read-only: enu (z up: depth = -z) | ned (z down)
 
 controller:
   ros__parameters:
@@ -36,6 +42,12 @@ controller:
                                   # stale too: reports a dead plant, whose clock has stopped
     filter_gauge_noise_std_m: 0.05  # gauge noise the feedback filter assumes [m], read-only
     trusted_planner: planner      # read-only: plans from any other node are refused
+    depth_source: depth           # read-only: depth (std_msgs/Float64) | pressure
+                                  # (sensor_msgs/FluidPressure) | odometry (nav_msgs/Odometry)
+    surface_pressure_pa: 101325.0 # read-only: absolute pressure at depth 0 [Pa] (~/zero_depth)
+    water_density_kg_m3: 1025.0   # read-only: rho [kg/m^3] (fresh water 1000)
+    gravity_mps2: 9.80665         # read-only: g [m/s^2]
+    odometry_frame_convention: enu  # read-only: enu (z up: depth = -z) | ned (z down)
 
 plant:
   ros__parameters:

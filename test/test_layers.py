@@ -19,7 +19,8 @@ MAY_IMPORT = {
 """Which other layers each layer may import (its own always)."""
 NO_RCLPY = ('core', 'control', 'studies')
 NO_MATPLOTLIB = ('core', 'control', 'bag', 'nodes')
-ROS_MODULES = {'rclpy', 'std_msgs', 'sensor_msgs', 'diagnostic_msgs', 'trajectory_msgs'}
+ROS_MODULES = {'rclpy', 'std_msgs', 'sensor_msgs', 'diagnostic_msgs', 'trajectory_msgs',
+               'nav_msgs', 'geometry_msgs', 'std_srvs'}
 
 
 def imports_of(path):

@@ -5,7 +5,8 @@
   (test/test_security.py checks it against the running nodes). Relative names resolve in
   the profile's ns, "~/" names under the node. For a namespaced vehicle (__ns:=/sub1) set
   ns="/sub1" in every profile; add a trusted_operator node's own enclave to let it publish
-  initial_depth / target_depth. Usage: README, "Security".
+  initial_depth / target_depth; with depth_source pressure or odometry, grant that topic to
+  controller and planner_state_reader instead of depth and state. Usage: README, "Security".
 -->
 <policy version="0.2.0">
   <enclaves>
@@ -83,6 +84,7 @@
             <topic>/clock</topic>
           </topics>
           <services reply="ALLOW">
+            <service>~/zero_depth</service>
             <service>~/describe_parameters</service>
             <service>~/get_parameter_types</service>
             <service>~/get_parameters</service>

@@ -223,19 +223,22 @@ class ControlLoop:
                     'left for the feedback (plan with the planner margin, e.g. 0.3)')
         return None
 
-    def on_depth(self, depth_m, now_ns, wall_s=None):
+    def on_depth(self, depth_m, now_ns, wall_s=None, stamp_ns=None, noise_std_m=None):
         """
         Take a gauge reading received at ``now_ns``; return why it is refused, or ``None``.
 
         ``wall_s``: the steady clock [s] at receipt, for ``watch_wall`` (``None``: not
-        judged on the wall clock).
+        judged on the wall clock). ``stamp_ns``: the time the sensor took it (a stamped
+        message, ``depth_sources``), from which its age is judged (``None``: ``now_ns``);
+        ``noise_std_m``: the sensor's own noise [m] for the filter (``None``: the filter's).
         """
         if not (isinstance(depth_m, float) and np.isfinite(depth_m)
                 and MIN_DEPTH_M <= depth_m <= MAX_DEPTH_M):
             self.refused_readings += 1
             return (f'depth reading {depth_m!r} refused: not a finite depth in '
                     f'[{MIN_DEPTH_M:g}, {MAX_DEPTH_M:g}] m')
-        self._reading, self._last_depth_ns = depth_m, now_ns
+        self._reading = (depth_m, noise_std_m)
+        self._last_depth_ns = now_ns if stamp_ns is None else stamp_ns
         if wall_s is not None:
             self._last_depth_wall_s, self.depth_wall_age_s = wall_s, 0.0
             self._wall_stale = False  # reported as back by the next judgement
@@ -361,7 +364,7 @@ class ControlLoop:
             self._filter = self._new_filter(reference)
             return self._filter.estimate
         self._filter.predict(self._last_u, gap_ns * 1e-9)
-        if reading is not None and not self._filter.update(reading):
+        if reading is not None and not self._filter.update(*reading):
             self.gated_readings += 1
         estimate = self._filter.estimate
         if not np.all(np.isfinite(estimate)):

@@ -186,18 +186,22 @@ class DepthKalmanFilter:
         self._p = transition @ self._p @ transition.T + process
         self.steps_since_reading += 1
 
-    def update(self, depth_m):
+    def update(self, depth_m, noise_std_m=None):
         """
         Correct the estimate with a depth reading [m]; return whether it was accepted.
 
         A reading (or, in lockstep, a batch of them) that is not finite, or whose
         innovation is beyond the gate, is refused: the estimate is left as predicted.
+        ``noise_std_m``: the reading's own noise [m] (a sensor that states its variance);
+        ``None``: the filter's ``gauge_noise_std_m``.
         """
         depth = np.asarray(depth_m, dtype=float)
         if depth.shape != self._z.shape[1:] or not np.all(np.isfinite(depth)):
             return False
+        noise_variance = (self.noise.gauge_noise_std_m if noise_std_m is None
+                          else noise_std_m) ** 2
         innovation = depth - self._z[0]
-        variance = self._p[0, 0] + self.noise.gauge_noise_std_m ** 2
+        variance = self._p[0, 0] + noise_variance
         gate = self.noise.gate_sigmas
         if gate is not None and np.any(np.abs(innovation) > gate * np.sqrt(variance)):
             return False
@@ -205,7 +209,7 @@ class DepthKalmanFilter:
         self._z = self._z + np.multiply.outer(gain, innovation)
         joseph = np.eye(N_STATES) - np.outer(gain, np.eye(N_STATES)[0])
         self._p = (joseph @ self._p @ joseph.T
-                   + np.outer(gain, gain) * self.noise.gauge_noise_std_m ** 2)
+                   + np.outer(gain, gain) * noise_variance)
         self.steps_since_reading = 0
         return True
 

@@ -1,5 +1,5 @@
 """
-The controller node: the latched ``plan`` (and the ``depth`` gauge) in, ``u_ref`` out on a timer.
+The controller node: the latched ``plan`` (and the vehicle's depth) in, ``u_ref`` out on a timer.
 
 A thin wrapper of ``control_loop.ControlLoop`` (the per-tick logic, free of rclpy: plans
 in force and pending, feedforward or feedback, depth watchdog, the final clamp). Each
@@ -20,6 +20,14 @@ feedforward alone until readings return; the age is also judged on the steady cl
 older than ``depth_timeout_wall_s`` wall seconds is stale too, so a dead plant (the clock)
 is reported. A restarted controller picks up the latched plan and flies it from
 ``t - plan start``.
+
+The depth comes from ``depth_source`` (``depth_input``, ``control/depth_sources.py``):
+``depth`` (``std_msgs/Float64``, the default), ``pressure`` (``sensor_msgs/FluidPressure``)
+or ``odometry`` (``nav_msgs/Odometry``). A stamped reading's age is judged from its stamp;
+one older than the last, from the future, or of a hostile value is refused and counted
+(``refused_values``, ``refused_older``, ``refused_future`` on ``/diagnostics``), and
+nothing changes. ``~/zero_depth`` (``std_srvs/Trigger``) takes the last pressure reading
+as the surface.
 
 Until the latched plan is delivered (a restart: discovery takes a while) the controller
 publishes the idle command 0, which is also the plant's safe command. A plan that would
@@ -49,13 +57,16 @@ from rclpy.clock import Clock, ClockType
 from rclpy.time import Time
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
+from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from . import interfaces as ifc
 from .clock_guard import ClockGuard
+from .depth_input import declare_depth_source, reading_of, SENSOR_TOPICS
 from .node_runtime import ChangeChecks, declare, LeanNode, run_node
 from .trust import fully_qualified, PublisherWatch, TrustedSubscription
 from ..control.control_loop import check_depth_timeout, ControlLoop, MODES
+from ..control.depth_sources import ReadingRefused
 from ..control.limits import LOWER
 from ..control.state_estimator import FilterNoise
 from ..core.model import DEFAULT_DAMPING_PER_S, DEFAULT_U_MAX, DepthModel
@@ -111,7 +122,13 @@ class ControllerNode(LeanNode):
         self._untrusted, self._commanders = 0, {}
         self._watches = [PublisherWatch(self, self._plans.topic),
                          PublisherWatch(self, self.resolve_topic_name(ifc.U_REF_TOPIC))]
-        self.create_subscription(Float64, ifc.DEPTH_TOPIC, self._on_depth, ifc.STREAM_QOS)
+        self._source = declare_depth_source(self, period_ns)
+        if self._source.kind == 'depth':
+            self.create_subscription(Float64, ifc.DEPTH_TOPIC, self._on_depth, ifc.STREAM_QOS)
+        else:
+            msg_type, topic = SENSOR_TOPICS[self._source.kind]
+            self.create_subscription(msg_type, topic, self._on_sensor, ifc.SENSOR_QOS)
+        self.create_service(Trigger, ifc.ZERO_DEPTH_SERVICE, self._on_zero_depth)
         self._state, self._refused, self._last_refusal, self._last_u = 'idle', 0, '', 0.0
         self._last_event = ('info', '')
         self._latched = None
@@ -157,6 +174,31 @@ class ControllerNode(LeanNode):
                                      time.monotonic())
         if reason is not None:
             self.get_logger().error(reason, throttle_duration_sec=THROTTLE_S)
+
+    def _on_sensor(self, msg):
+        """Convert and check a stamped pressure or odometry reading, then pass it on."""
+        now_ns = self.get_clock().now().nanoseconds
+        try:
+            reading = reading_of(self._source, msg, now_ns)
+        except ReadingRefused as error:
+            self.get_logger().error(str(error), throttle_duration_sec=THROTTLE_S)
+            return
+        reason = self._loop.on_depth(reading.depth_m, now_ns, time.monotonic(),
+                                     reading.stamp_ns, reading.noise_std_m)
+        if reason is not None:
+            self.get_logger().error(reason, throttle_duration_sec=THROTTLE_S)
+
+    def _on_zero_depth(self, request, response):
+        """Take the last pressure reading as the surface; answer what was done, or why not."""
+        try:
+            response.message = self._source.zero_depth()
+            response.success = True
+            self.get_logger().info(response.message)
+        except ReadingRefused as error:
+            response.success, response.message = False, f'zero_depth refused: {error}'
+            self.get_logger().error(response.message)
+        self._publish_diagnostics()
+        return response
 
     def _on_clock_events(self, events, backward):
         """Report what the clock guard saw; on a backward jump, drop the plans at once."""
@@ -260,6 +302,7 @@ class ControllerNode(LeanNode):
                   'u_max': loop.u_max, 'period_s': loop.period_s,
                   'last_event': self._last_event[1]}
         values.update(loop.status())
+        values.update(self._source.status())
         values.update(self._clock_guard.status())
         if loop.active is not None:
             values.update({'t_f_s': loop.active.trajectory.duration_s,

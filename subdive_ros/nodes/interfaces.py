@@ -16,6 +16,12 @@ are global by ROS convention.
   ``depth``, and one point: positions = [depth m], velocities = [m/s],
   accelerations = [m/s^2], effort = [u m/s^3]; ``header.stamp`` is the time of the state,
   the point's ``time_from_start`` the time since the plan started (reference only).
+- ``pressure`` (``sensor_msgs/FluidPressure``, absolute Pa) and ``odometry``
+  (``nav_msgs/Odometry``, ENU: z up) are the depth sensors of a real vehicle; the
+  simulated plant publishes both, stamped at its tick (``control/depth_sources.py``).
+- ``setpoint_pose``, ``setpoint_twist``, ``setpoint_accel`` (``geometry_msgs``
+  ``PoseStamped``, ``TwistStamped``, ``AccelStamped``): the controller's reference in
+  ENU (z = -depth), for vehicles with a depth loop of their own (MAVROS setpoints).
 - ``/clock`` (``rosgraph_msgs/Clock``) is published by the simulated plant only.
 - ``/recorder_progress`` (``sensor_msgs/JointState``, ``PROGRESS_QOS``), from the
   recorder: ``name[0]`` is a recorded topic, ``header.stamp`` the stamp of the newest
@@ -41,6 +47,14 @@ PLAN_IN_FORCE_TOPIC = 'plan_in_force'
 U_REF_TOPIC = 'u_ref'
 REFERENCE_TOPIC = 'reference'
 DEPTH_TOPIC = 'depth'
+PRESSURE_TOPIC = 'pressure'
+ODOMETRY_TOPIC = 'odometry'
+SETPOINT_POSE_TOPIC = 'setpoint_pose'
+SETPOINT_TWIST_TOPIC = 'setpoint_twist'
+SETPOINT_ACCEL_TOPIC = 'setpoint_accel'
+ZERO_DEPTH_SERVICE = '~/zero_depth'
+HOLD_SERVICE = '~/hold'
+SURFACE_SERVICE = '~/surface'
 STATE_TOPIC = 'state'
 DIAGNOSTICS_TOPIC = '/diagnostics'
 CLOCK_TOPIC = '/clock'
@@ -71,6 +85,16 @@ of two lost 53 samples of one vehicle's depth and state to a recorder behind by 
 during a full test run. Depth alone makes a loss rarer, not impossible: the simulated
 plant therefore keeps within ``RecordingWindow`` samples (far fewer than 5000) of what
 the recorder reports (``/recorder_progress``), so a recorded stream loses nothing.
+"""
+
+SENSOR_QOS = QoSProfile(depth=STREAM_QOS.depth, reliability=ReliabilityPolicy.BEST_EFFORT,
+                        durability=DurabilityPolicy.VOLATILE,
+                        history=HistoryPolicy.KEEP_LAST)
+"""
+Subscriptions to ``pressure`` and ``odometry``: best effort, which matches a driver's
+sensor-data publisher (best effort, as MAVROS's) as well as a reliable one (the simulated
+plant publishes them with ``STREAM_QOS``); a reliable subscription would not match the
+former at all.
 """
 
 PROGRESS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,

@@ -8,7 +8,8 @@ The planner node: ``initial_depth`` / ``target_depth`` requests in, a latched ``
   process): the vehicle is not at rest there; ``target_depth`` changes course.
 - ``target_depth`` (m, 0 = the surface): with no maneuver in force, a plan from the last
   ``state`` received (read when planning and reporting, not at each of its messages;
-  refused if there is none, or it is older than ``max_state_age_s``);
+  refused if there is none, or it is older than ``max_state_age_s``; with ``depth_source``
+  ``pressure`` or ``odometry``, from that sensor's stamped reading instead, at rest);
   during a maneuver, a replan (``planner.replan`` with ``method``: min-time ramps from the
   command in force, the other methods use the 8-term exponential family) from
   the reference of the plan in force at the switch, ``now + start_delay_s`` (never before
@@ -54,8 +55,10 @@ from trajectory_msgs.msg import JointTrajectory
 
 from . import interfaces as ifc
 from .clock_guard import ClockGuard
+from .depth_input import declare_depth_source, reading_of, SENSOR_TOPICS
 from .node_runtime import ChangeChecks, declare, LatestMessage, LeanNode, run_node
 from .trust import TrustedSubscription
+from ..control.depth_sources import ReadingRefused
 from ..control.limits import HIGHER, LOWER
 from ..control.request_queue import DepthRequest
 from ..control.request_queue import INITIAL_DEPTH, RequestQueue, StartupGrace, TARGET_DEPTH
@@ -69,6 +72,14 @@ LOG_THROTTLE_S = 1.0
 """At most one refusal line per this many seconds in the log (all are counted)."""
 TIGHTEN_ONLY = {'max_operating_depth_m': LOWER, 'margin': HIGHER, 'max_state_age_s': LOWER}
 """Safety limits and their safer direction: the other way is refused at run time."""
+SENSOR_AHEAD_S = 1.0
+"""
+How far ahead of the planner's clock a sensor reading may be stamped [s].
+
+The planner is not in the plant's lockstep: its clock may lag the plant's by a few ticks
+when it reads the newest reading (it reads it when it plans); further ahead is a sensor on
+another clock, refused.
+"""
 REPLAN_ATTEMPTS = 4
 """Replans tried, each with a longer lead, before a request is refused as too slow."""
 
@@ -126,8 +137,12 @@ class PlannerNode(LeanNode):
                 continue
             self.create_subscription(Float64, topic, lambda msg, kind=kind: self._on_request(
                 kind, msg.data), ifc.COMMAND_QOS, event_callbacks=SubscriptionEventCallbacks())
-        self._state_reader = LatestMessage(self, JointTrajectory, ifc.STATE_TOPIC,
-                                           ifc.STREAM_QOS, 'state_reader')
+        self._source = declare_depth_source(self, round(SENSOR_AHEAD_S * 1e9))
+        msg_type, self._state_topic = SENSOR_TOPICS.get(
+            self._source.kind, (JointTrajectory, ifc.STATE_TOPIC))
+        self._state_reader = LatestMessage(self, msg_type, self._state_topic,
+                                           ifc.STREAM_QOS if self._source.kind == 'depth'
+                                           else ifc.SENSOR_QOS, 'state_reader')
         for topic in (ifc.PLAN_TOPIC, ifc.PLAN_IN_FORCE_TOPIC):
             self.create_subscription(JointState, topic, lambda msg, topic=topic:
                                      self._on_plan_seen(msg, topic), ifc.LATCHED_QOS)
@@ -164,6 +179,8 @@ class PlannerNode(LeanNode):
         msg = self._state_reader.take()
         if msg is None:
             return
+        if self._source.kind != 'depth':
+            return self._read_sensor(msg)
         try:
             state, _ = ifc.msg_to_state(msg)
             state = tuple(float(x) for x in state)
@@ -173,6 +190,22 @@ class PlannerNode(LeanNode):
             self._state = (state, ifc.stamp_to_ns(msg.header.stamp))
         else:
             self._bad_states += 1
+
+    def _read_sensor(self, msg):
+        """
+        Keep the vehicle's state from a pressure or odometry reading, or count it refused.
+
+        Pressure gives the depth alone and odometry no acceleration: the missing ones are
+        taken as 0, i.e. the vehicle at rest, which it is between maneuvers (the controller
+        holds the last target); during a maneuver the planner replans from the plan in
+        force, not from the sensor.
+        """
+        try:
+            reading = reading_of(self._source, msg, self.get_clock().now().nanoseconds)
+        except ReadingRefused:
+            self._bad_states += 1
+            return
+        self._state = ((reading.depth_m, reading.velocity_mps or 0.0, 0.0), reading.stamp_ns)
 
     def _process(self):
         """Plan the pending request, if any (at most one per period)."""
@@ -228,7 +261,7 @@ class PlannerNode(LeanNode):
             return self._replan_ahead(active, request.depth_m, limit, now_ns, delay_ns)
         self._read_state()
         if self._state is None:
-            raise ValueError(f'no vehicle state received yet on {ifc.STATE_TOPIC}')
+            raise ValueError(f'no vehicle state received yet on {self._state_topic}')
         (depth, velocity, acceleration), stamp_ns = self._state
         if now_ns - stamp_ns > self._p['max_state_age_s'] * 1e9:
             raise ValueError(f'the vehicle state is {(now_ns - stamp_ns) * 1e-9:.3f} s old '
@@ -346,6 +379,7 @@ class PlannerNode(LeanNode):
                        'u_limit': (1.0 - self._p['margin']) * self._model.u_max,
                        'fitted_laws': 'loaded' if self._laws is not None else 'none',
                        'clock': 'running' if self._clock_running else 'waiting for /clock'})
+        values.update(self._source.status())
         if self._state is not None:
             values['state_age_s'] = (self.get_clock().now().nanoseconds
                                      - self._state[1]) * 1e-9
