@@ -66,6 +66,10 @@ plant:
     slow_disturbance_time_constant_s: 300.0  # its correlation time [s]
     plant_damping_per_s: 0.005    # the true plant's a [1/s]; = damping_per_s: no mismatch
     seed: 0                       # seed of the noise and the slow disturbance
+    # The pressure it publishes: surface_pressure_pa + water_density_kg_m3 * gravity_mps2 * depth
+    surface_pressure_pa: 101325.0 # read-only: absolute pressure at depth 0 [Pa]
+    water_density_kg_m3: 1025.0   # read-only: rho [kg/m^3]
+    gravity_mps2: 9.80665         # read-only: g [m/s^2]
 
 recorder:
   ros__parameters:

@@ -5,12 +5,13 @@ A test "controller" answers each ``/clock`` tick with a ``u_ref`` of its choice;
 plant's published states are then checked against ``DepthModel.step_held``.
 """
 
+from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
 from rclpy.time import Time
 import ros_helpers as rh
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import FluidPressure, JointState
 from std_msgs.msg import Float64
 from subdive_ros.control.lockstep import Lockstep
 from subdive_ros.core.model import DepthModel
@@ -171,3 +172,38 @@ def test_a_second_commander_on_u_ref_is_reported_as_an_error():
         error = [s for s in rh.statuses(diagnostics, 'plant')
                  if ifc.diagnostic_values(s)['second_commanders']][-1]
         assert error.level == ifc.LEVEL_ERROR and '/intruder, /probe' in error.message
+
+
+def test_plant_publishes_pressure_and_odometry_of_its_gauge_stamped_at_the_tick():
+    with rh.ros_session() as session:
+        _, probe, _, states, _ = rh.plant_rig(session, gauge_noise_std_m=0.02,
+                                              initial_depth_m=50.0)
+        pressures = rh.subscribe(probe, FluidPressure, ifc.PRESSURE_TOPIC, ifc.SENSOR_QOS)
+        odometries = rh.subscribe(probe, Odometry, ifc.ODOMETRY_TOPIC, ifc.SENSOR_QOS)
+        assert pressures.wait_for(lambda m: len(m) >= 30)
+        assert odometries.wait_for(lambda m: len(m) >= 30)
+        assert states.wait_for(lambda m: len(m) >= 30)
+        true = {ifc.stamp_to_ns(m.header.stamp): ifc.msg_to_state(m)[0]
+                for m in states.snapshot()}
+        gauge = {ifc.stamp_to_ns(m.header.stamp): m for m in odometries.snapshot()}
+        matched = 0
+        for msg in pressures.snapshot():
+            stamp_ns = ifc.stamp_to_ns(msg.header.stamp)
+            assert stamp_ns % round(STEP_S * 1e9) == 0
+            # 0.02 m of gauge noise is (0.02 m x 1025 kg/m^3 x 9.80665 m/s^2)^2 Pa^2
+            assert msg.variance == pytest.approx(201.036325 ** 2, rel=1e-12)
+            if stamp_ns not in gauge or stamp_ns not in true:
+                continue
+            matched += 1
+            odometry = gauge[stamp_ns]
+            depth_m = -odometry.pose.pose.position.z
+            assert msg.fluid_pressure == pytest.approx(101325.0 + 10051.81625 * depth_m,
+                                                       abs=1e-6)
+            assert abs(depth_m - true[stamp_ns][0]) < 0.2  # 10 sigma of the gauge
+            assert odometry.twist.twist.linear.z == -true[stamp_ns][1]
+            assert odometry.pose.covariance[14] == pytest.approx(0.0004, rel=1e-12)
+            assert (odometry.header.frame_id, odometry.child_frame_id) == ('odom', 'base_link')
+        assert matched >= 20
+        noisy = [-m.pose.pose.position.z - true[ifc.stamp_to_ns(m.header.stamp)][0]
+                 for m in odometries.snapshot() if ifc.stamp_to_ns(m.header.stamp) in true]
+        assert np.std(noisy) > 0.005

@@ -102,6 +102,8 @@
         <profile ns="/" node="plant">
           <topics publish="ALLOW">
             <topic>depth</topic>
+            <topic>pressure</topic>
+            <topic>odometry</topic>
             <topic>state</topic>
             <topic>/clock</topic>
             <topic>/diagnostics</topic>

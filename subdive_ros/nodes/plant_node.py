@@ -31,7 +31,12 @@ Water (``disturbances.WaterPlant``), each off by default and read-only: gauge no
 as ``damping_per_s``) and the ``seed`` of the noise. The disturbance is held over each step
 like the command (exact ZOH); with all of it off the plant is exactly the ideal model.
 ``depth`` is the gauge (noisy); ``state`` is the TRUE state -- a simulator's ground truth,
-for recording and checking, never for control.
+for recording and checking, never for control. With ``depth``, at the same tick and stamped
+with it, the plant publishes what a vehicle's drivers would: ``pressure``
+(``sensor_msgs/FluidPressure``: the gauge's depth as absolute pressure,
+``surface_pressure_pa + water_density_kg_m3 * gravity_mps2 * depth``, its ``variance`` the
+gauge noise in Pa^2) and ``odometry`` (``nav_msgs/Odometry``, ENU: z = -the gauge's depth,
+twist z = -the true velocity, z covariance the gauge noise in m^2).
 
 Recording: once a recorder reports its progress on ``/recorder_progress`` (for this
 plant's resolved ``state`` topic), the ticks keep within ``recorder_window`` state
@@ -50,16 +55,18 @@ import threading
 
 from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray
+from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.parameter import Parameter
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock as ClockMsg
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import FluidPressure, JointState
 from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory
 
 from . import interfaces as ifc
+from .depth_input import declare_gauge
 from .node_runtime import ChangeChecks, declare, LeanNode, run_node
 from .trust import PublisherWatch
 from ..control.limits import LOWER
@@ -68,6 +75,11 @@ from ..control.pacing import WallPacer
 from ..control.recording_window import RecordingWindow
 from ..core.disturbances import WaterConditions, WaterPlant
 from ..core.model import DEFAULT_DAMPING_PER_S, DepthModel
+
+ODOMETRY_FRAME = 'odom'
+"""``odometry``'s world frame (REP-105), ENU."""
+ODOMETRY_CHILD_FRAME = 'base_link'
+"""The vehicle's frame: of ``odometry``'s twist, and where the pressure gauge is."""
 
 
 class PlantNode(LeanNode):
@@ -118,6 +130,11 @@ class PlantNode(LeanNode):
         self._rejected, self._last_rejection = 0, ''
         self._depth_pub = self.create_publisher(Float64, ifc.DEPTH_TOPIC, ifc.STREAM_QOS)
         self._state_pub = self.create_publisher(JointTrajectory, ifc.STATE_TOPIC, ifc.STREAM_QOS)
+        self._pressure_pub = self.create_publisher(FluidPressure, ifc.PRESSURE_TOPIC,
+                                                   ifc.STREAM_QOS)
+        self._odometry_pub = self.create_publisher(Odometry, ifc.ODOMETRY_TOPIC, ifc.STREAM_QOS)
+        self._gauge = declare_gauge(self)
+        self._pressure_msg, self._odometry_msg = self._sensor_messages(water.gauge_noise_std_m)
         self._diag_pub = self.create_publisher(DiagnosticArray, ifc.DIAGNOSTICS_TOPIC,
                                                ifc.DIAGNOSTICS_QOS)
         self.create_subscription(Float64, ifc.U_REF_TOPIC, self._on_command, ifc.COMMAND_QOS)
@@ -158,6 +175,20 @@ class PlantNode(LeanNode):
         declare(self, 'seed', 0, 'Seed of the noise and the slow disturbance', 0, 2 ** 31 - 1,
                 read_only=True)
         return WaterConditions(**values)
+
+    def _sensor_messages(self, noise_std_m):
+        """
+        Return the ``pressure`` and ``odometry`` messages that every tick fills in.
+
+        Made once, with what does not change (the noise as their variance, the frames):
+        a tick sets only the stamp and the numbers, for it is in the lockstep's hot path.
+        """
+        pressure = FluidPressure(variance=self._gauge.variance_pa2(noise_std_m))
+        pressure.header.frame_id = ODOMETRY_CHILD_FRAME
+        odometry = Odometry(child_frame_id=ODOMETRY_CHILD_FRAME)
+        odometry.header.frame_id = ODOMETRY_FRAME
+        odometry.pose.covariance[14] = noise_std_m ** 2
+        return pressure, odometry
 
     @property
     def _x(self):
@@ -230,7 +261,16 @@ class PlantNode(LeanNode):
             self.get_logger().info(f'at rest at {reset_to:g} m')
         self._sync.begin_tick(self._t_ns)
         if self._ticks % max(1, round(self._p['publish_period_s'] * 1e9 / self._step_ns)) == 0:
-            self._depth_pub.publish(Float64(data=self._water.measure_depth_m()))
+            depth_m = self._water.measure_depth_m()
+            stamp = Time(nanoseconds=self._t_ns).to_msg()
+            self._depth_pub.publish(Float64(data=depth_m))
+            pressure, odometry = self._pressure_msg, self._odometry_msg
+            pressure.header.stamp = odometry.header.stamp = stamp
+            pressure.fluid_pressure = self._gauge.pressure_pa(depth_m)
+            self._pressure_pub.publish(pressure)
+            odometry.pose.pose.position.z = -depth_m
+            odometry.twist.twist.linear.z = -float(self._x[1])
+            self._odometry_pub.publish(odometry)
             self._state_pub.publish(ifc.state_to_msg(Time(nanoseconds=self._t_ns), self._x,
                                                      self._u_held))
             self._recording.published(self._t_ns)
