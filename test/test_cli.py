@@ -232,3 +232,11 @@ def test_every_subcommand_reads_a_negative_number_as_a_value_and_says_what_is_wr
     completed = run(*arguments)
     assert completed.returncode == 2
     assert reason in completed.stderr and 'expected one argument' not in completed.stderr
+
+
+def test_mission_depth_source_is_parsed_and_an_unknown_one_refused():
+    from subdive_ros.cli.commands import build_parser
+    assert build_parser().parse_args(['mission', '--depth-source', 'pressure']).depth_source == (
+        'pressure')
+    completed = run('mission', '--depth-source', 'sonar')
+    assert completed.returncode == 2 and "invalid choice: 'sonar'" in completed.stderr

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 from subdive_ros.control.control_loop import ControlLoop
-from subdive_ros.control.depth_sources import DepthSource, PressureGauge, ReadingRefused
+from subdive_ros.control.depth_sources import DepthSource, PressureGauge, ReadingRefused, SOURCES
 from subdive_ros.control.state_estimator import DepthKalmanFilter, FilterNoise
 from subdive_ros.core.model import DepthModel
 
@@ -135,3 +135,8 @@ def test_a_stated_noise_weighs_the_reading_in_the_filter():
     assert corrected(0.05) == corrected(None)
     assert 10.0 < corrected(1.0) < corrected(None) < corrected(0.001) < 10.1
     assert np.isfinite(corrected(1e-6))
+
+
+def test_the_mission_runner_offers_the_sources_the_nodes_read():
+    from subdive_ros.mission.runner import DEPTH_SOURCES
+    assert DEPTH_SOURCES == SOURCES

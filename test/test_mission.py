@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from rclpy.serialization import deserialize_message
 from std_msgs.msg import Float64
+from subdive_ros.core.model import DEFAULT_U_MAX
 from subdive_ros.mission import MissionError, NODES, read_bag, run_mission, state_series
 from trajectory_msgs.msg import JointTrajectory
 
@@ -145,3 +146,23 @@ def test_a_min_time_mission_surfaces_within_a_millimetre():
     assert summary.max_abs_u <= summary.u_max
     assert 'k =' not in summary.report()
     assert_gone(summary.node_pids)
+
+
+@pytest.mark.parametrize(('source', 'noise_m'), [('pressure', 0.02), ('odometry', 0.0)])
+def test_a_feedback_mission_through_a_sensor_source_surfaces(source, noise_m):
+    # A disturbance of a tenth of u_max: flown open loop (no reading used) it ends metres off
+    # the surface; only a feedback that reads the sensor brings the vehicle up.
+    water = {'gauge_noise_std_m': noise_m, 'constant_disturbance_mps3': 0.1 * DEFAULT_U_MAX}
+    summary = run_mission(30.0, real_time_factor=0.0, depth_source=source,
+                          domain_id=domain_id_for(f'test_mission_{source}'), timeout_s=600.0,
+                          plant_parameters=water, parameters={
+                              'controller': {'mode': 'feedback'}, 'planner': {'margin': 0.3}})
+    assert abs(summary.final_depth_m) < 0.1  # the rough-water tolerance (test_plant_water)
+    assert summary.max_abs_u <= DEFAULT_U_MAX  # the plan's limit (u_max) plus the feedback
+    assert 0.0 < summary.surfacing_time_s <= summary.t_f_s
+    assert_gone(summary.node_pids)
+
+
+def test_an_unknown_depth_source_is_refused_before_starting_anything():
+    with pytest.raises(ValueError, match='depth source must be one of depth, pressure'):
+        run_mission(30.0, depth_source='sonar')

@@ -4,6 +4,7 @@ import json
 import sys
 
 from .arguments import depth_arg, domain_id_arg, positive_arg, real_time_factor_arg
+from ..control.depth_sources import SOURCES
 from ..core.plan import METHODS
 from ..mission import (DEFAULT_REAL_TIME_FACTOR, DEFAULT_TIMEOUT_S, MAX_FLEET, MissionError,
                        run_fleet, run_mission)
@@ -27,6 +28,10 @@ def add_mission_arguments(parser):
                         f'default {DEFAULT_REAL_TIME_FACTOR:g})')
     parser.add_argument('--method', choices=METHODS, default='fitted',
                         help='planning method (default fitted)')
+    parser.add_argument('--depth-source', choices=SOURCES, default='depth',
+                        help='where controller and planner read the depth: depth '
+                        '(std_msgs/Float64), pressure (sensor_msgs/FluidPressure) or odometry '
+                        '(nav_msgs/Odometry), all published by the plant (default depth)')
     parser.add_argument('--domain-id', type=domain_id_arg, default=None,
                         help='ROS_DOMAIN_ID of the mission (default: $ROS_DOMAIN_ID, else '
                         'one from the pid)')
@@ -39,7 +44,8 @@ def add_mission_arguments(parser):
 def mission_command(args):
     """Run ``subdive mission``: print the summary (or JSON); return the exit status."""
     options = {'bag_dir': args.bag, 'plot_path': args.plot, 'real_time_factor': args.rtf,
-               'domain_id': args.domain_id, 'method': args.method, 'timeout_s': args.timeout}
+               'domain_id': args.domain_id, 'method': args.method, 'timeout_s': args.timeout,
+               'depth_source': args.depth_source}
     try:  # a ValueError or OSError is the CLI's to report (exit 2), as for every command
         if len(args.depth) == 1 and args.namespace is None:
             summary = run_mission(args.depth[0], **options)

@@ -27,7 +27,7 @@ import time
 
 from .plot import plot_bag
 from .processes import pick_domain_id, start_node, stop_together, write_params_file
-from .runner import _check_depth, DEFAULT_REAL_TIME_FACTOR, DEFAULT_TIMEOUT_S
+from .runner import _check_depth, check_depth_source, DEFAULT_REAL_TIME_FACTOR, DEFAULT_TIMEOUT_S
 from .summary import summarize
 from .witness import MissionError, MissionWitness, STARTUP_TIMEOUT_S
 from ..core.plan import METHODS
@@ -116,11 +116,13 @@ class FleetSummary:
         return json.dumps(self.to_dict())
 
 
-def fleet_params_file(path, namespaces, depths_m, real_time_factor, method, bag_path):
+def fleet_params_file(path, namespaces, depths_m, real_time_factor, method, bag_path,
+                      depth_source='depth'):
     """Write the fleet's parameter file: the config, per-node sections as ``/**/<node>``."""
     import yaml
     topics = [f'/{name}/{topic}' for name in namespaces for topic in VEHICLE_TOPICS]
-    write_params_file(path, {'planner': {'method': method},
+    write_params_file(path, {'planner': {'method': method, 'depth_source': depth_source},
+                             'controller': {'depth_source': depth_source},
                              'plant': {'command_wait_s': FLEET_COMMAND_WAIT_S,
                                        'plan_wait_s': FLEET_PLAN_WAIT_S},
                              'recorder': {'bag_path': str(bag_path), 'status_period_s': 0.1,
@@ -140,7 +142,7 @@ def fleet_params_file(path, namespaces, depths_m, real_time_factor, method, bag_
 
 def run_fleet(depths_m, namespaces=None, bag_dir=None, plot_path=None,
               real_time_factor=DEFAULT_REAL_TIME_FACTOR, domain_id=None, method='fitted',
-              timeout_s=DEFAULT_TIMEOUT_S, settle_s=1.0, log_dir=None):
+              timeout_s=DEFAULT_TIMEOUT_S, settle_s=1.0, log_dir=None, depth_source='depth'):
     """
     Fly one vehicle per depth of ``depths_m`` in one world; return a ``FleetSummary``.
 
@@ -153,6 +155,7 @@ def run_fleet(depths_m, namespaces=None, bag_dir=None, plot_path=None,
     names = fleet_namespaces(len(depths_m), namespaces)
     if method not in METHODS:
         raise ValueError(f'method must be one of {", ".join(METHODS)}, not {method!r}')
+    check_depth_source(depth_source)
     wall_start = time.monotonic()
     domain_id = pick_domain_id() if domain_id is None else int(domain_id)
     scratch = Path(tempfile.mkdtemp(prefix='subdive_fleet_'))
@@ -163,7 +166,7 @@ def run_fleet(depths_m, namespaces=None, bag_dir=None, plot_path=None,
         log_path = Path(log_dir) if log_dir is not None else scratch / 'logs'
         log_path.mkdir(parents=True, exist_ok=True)
         params_file = fleet_params_file(scratch / 'fleet.yaml', names, depths_m,
-                                        real_time_factor, method, bag_path)
+                                        real_time_factor, method, bag_path, depth_source)
         outcomes = _fly(names, depths_m, params_file, domain_id, log_path, timeout_s,
                         settle_s, wall_start)
         summaries = [summarize(outcome, bag_path, depth_m, real_time_factor, wall_start,

@@ -39,12 +39,15 @@ from ..core.model import DEEPEST_OCEAN_M
 from ..core.plan import METHODS
 
 DEFAULT_REAL_TIME_FACTOR = 200.0
+DEPTH_SOURCES = ('depth', 'pressure', 'odometry')
+"""The nodes' ``depth_source`` values (``control.depth_sources.SOURCES``, below this layer)."""
 DEFAULT_TIMEOUT_S = 300.0
 
 
 def run_mission(depth_m=100.0, bag_dir=None, plot_path=None,
                 real_time_factor=DEFAULT_REAL_TIME_FACTOR, domain_id=None, method='fitted',
-                timeout_s=DEFAULT_TIMEOUT_S, settle_s=1.0, log_dir=None, plant_parameters=None):
+                timeout_s=DEFAULT_TIMEOUT_S, settle_s=1.0, log_dir=None, plant_parameters=None,
+                depth_source='depth', parameters=None):
     """
     Fly one surfacing maneuver from ``depth_m`` [m] in the four-node pipeline.
 
@@ -53,12 +56,16 @@ def run_mission(depth_m=100.0, bag_dir=None, plot_path=None,
     bag; ``real_time_factor``: the plant's pacing (0: as fast as the handshake allows);
     ``domain_id``: default ``pick_domain_id()``; ``timeout_s``: wall bound for the whole
     run; ``log_dir``: where the nodes' output goes (default: temporary);
-    ``plant_parameters``: more plant parameters (a fleet's waits, to compare). Raises
+    ``plant_parameters``: more plant parameters (a fleet's waits, to compare);
+    ``depth_source``: where controller and planner read the depth (``depth``, ``pressure``
+    or ``odometry``, all of which the plant publishes); ``parameters``: more
+    ``{node: {parameter: value}}`` for the params file (e.g. the controller's ``mode``). Raises
     ``MissionError`` if the mission does not complete; every process is stopped anyway.
     """
     _check_depth(depth_m)
     if method not in METHODS:
         raise ValueError(f'method must be one of {", ".join(METHODS)}, not {method!r}')
+    check_depth_source(depth_source)
     wall_start = time.monotonic()
     domain_id = pick_domain_id() if domain_id is None else int(domain_id)
     if bag_dir is not None and Path(bag_dir).exists():
@@ -69,11 +76,15 @@ def run_mission(depth_m=100.0, bag_dir=None, plot_path=None,
         bag_path = Path(bag_dir) if bag_dir is not None else scratch / 'bag'
         log_path = Path(log_dir) if log_dir is not None else scratch / 'logs'
         log_path.mkdir(parents=True, exist_ok=True)
-        params_file = write_params_file(scratch / 'mission.yaml', {
+        overrides = {
             'plant': {'real_time_factor': float(real_time_factor),
                       'initial_depth_m': float(depth_m), **(plant_parameters or {})},
-            'planner': {'method': method},
-            'recorder': {'bag_path': str(bag_path), 'status_period_s': 0.1}})
+            'planner': {'method': method, 'depth_source': depth_source},
+            'controller': {'depth_source': depth_source},
+            'recorder': {'bag_path': str(bag_path), 'status_period_s': 0.1}}
+        for node, values in (parameters or {}).items():
+            overrides.setdefault(node, {}).update(values)
+        params_file = write_params_file(scratch / 'mission.yaml', overrides)
         with MissionWitness(domain_id) as runner:
             runner.processes = processes
             startup = wall_start + min(STARTUP_TIMEOUT_S, timeout_s)
@@ -97,6 +108,13 @@ def run_mission(depth_m=100.0, bag_dir=None, plot_path=None,
     finally:
         stop_nodes(processes)
         shutil.rmtree(scratch, ignore_errors=True)
+
+
+def check_depth_source(depth_source):
+    """Raise ``ValueError`` unless ``depth_source`` is one the nodes read."""
+    if depth_source not in DEPTH_SOURCES:
+        raise ValueError(f'depth source must be one of {", ".join(DEPTH_SOURCES)}, '
+                         f'not {depth_source!r}')
 
 
 def _check_depth(depth_m):
