@@ -48,6 +48,7 @@ controller:
     water_density_kg_m3: 1025.0   # read-only: rho [kg/m^3] (fresh water 1000)
     gravity_mps2: 9.80665         # read-only: g [m/s^2]
     odometry_frame_convention: enu  # read-only: enu (z up: depth = -z) | ned (z down)
+    setpoint_frame: map           # read-only: frame_id of setpoint_pose/_twist/_accel (ENU)
 
 plant:
   ros__parameters:

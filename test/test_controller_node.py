@@ -8,6 +8,7 @@ time of every command is known exactly.
 import math
 
 from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
@@ -379,3 +380,30 @@ def test_depth_timeout_wall_s_is_checked():
             assert not result.successful and result.reason
         assert rig.controller.set_parameters([Parameter('depth_timeout_wall_s',
                                                         value=1.0)])[0].successful
+
+
+def test_setpoints_are_the_reference_in_enu_at_every_tick_of_a_plan():
+    with rh.ros_session() as session:
+        rig = Rig(session, setpoint_frame='odom')
+        listeners = [rh.subscribe(rig.probe, msg_type, topic, ifc.STREAM_QOS)
+                     for msg_type, topic in ((PoseStamped, ifc.SETPOINT_POSE_TOPIC),
+                                             (TwistStamped, ifc.SETPOINT_TWIST_TOPIC),
+                                             (AccelStamped, ifc.SETPOINT_ACCEL_TOPIC))]
+        assert rig.tick(0.1) == 0.0
+        rig.send_plan(rig.plan.to_fields())
+        times = [0.5, 1.0, 60.0, 250.0, 400.0]
+        for t_s in times:
+            rig.tick(t_s)
+        assert rig.references.wait_for(lambda messages: len(messages) == len(times))
+        for listener in listeners:
+            assert listener.wait_for(lambda messages: len(messages) == len(times))
+        poses, twists, accels = (listener.snapshot() for listener in listeners)
+        for t_s, pose, twist, accel in zip(times, poses, twists, accels):
+            depth, velocity, acceleration = rig.flown.states(_since_start_s(t_s))
+            for msg in (pose, twist, accel):
+                assert ifc.stamp_to_ns(msg.header.stamp) == round(t_s * 1e9)
+                assert msg.header.frame_id == 'odom'
+            assert pose.pose.position.z == -depth and pose.pose.orientation.w == 1.0
+            assert twist.twist.linear.z == -velocity and accel.accel.linear.z == -acceleration
+        assert poses[-1].pose.position.z < 0.0 < twists[-1].twist.linear.z  # below, rising
+        assert (pose.pose.position.x, twist.twist.linear.x, accel.accel.linear.y) == (0, 0, 0)

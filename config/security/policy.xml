@@ -73,6 +73,9 @@
           <topics publish="ALLOW">
             <topic>u_ref</topic>
             <topic>reference</topic>
+            <topic>setpoint_pose</topic>
+            <topic>setpoint_twist</topic>
+            <topic>setpoint_accel</topic>
             <topic>plan_in_force</topic>
             <topic>/diagnostics</topic>
             <topic>/parameter_events</topic>

@@ -9,7 +9,9 @@ one in force is pending until its start (a replan's switch time), then flown; a 
 plan replaces a pending one. At every tick ``t_k`` (``rate_hz``, on the node's clock:
 simulated time with ``use_sim_time``) it publishes the command to hold over
 ``[t_k, t_k + period]``, clamped to ``+-u_max`` as the last step (never NaN), and, once a
-plan is known, the reference state at ``t_k`` (effort = the published command).
+plan is known, the reference state at ``t_k`` (effort = the published command), also as
+the setpoints of a vehicle with a depth loop of its own: ``setpoint_pose``,
+``setpoint_twist``, ``setpoint_accel`` (``interfaces.Setpoints``, ENU: z = -depth).
 
 ``mode``: ``feedforward`` (default, the paper's open loop: the exact mean of ``u_ref`` over
 the period) or ``feedback`` (Kalman filter on ``depth`` plus LQR state feedback; plans
@@ -112,6 +114,9 @@ class ControllerNode(LeanNode):
                                                     ifc.STREAM_QOS)
         self._in_force_pub = self.create_publisher(JointState, ifc.PLAN_IN_FORCE_TOPIC,
                                                    ifc.LATCHED_QOS)
+        self._setpoints = ifc.Setpoints(self, declare(
+            self, 'setpoint_frame', 'map', 'frame_id of the setpoint_* messages (ENU, z up)',
+            read_only=True))
         self._diag_pub = self.create_publisher(DiagnosticArray, ifc.DIAGNOSTICS_TOPIC,
                                                ifc.DIAGNOSTICS_QOS)
         self._plans = TrustedSubscription(
@@ -227,6 +232,7 @@ class ControllerNode(LeanNode):
         if result.reference is not None:
             self._reference_pub.publish(ifc.state_to_msg(now, result.reference, result.u,
                                                          result.since_start_s))
+            self._setpoints.publish(now, result.reference)
         self._last_u = result.u
         if not self._report(result.events) and self._loop.depth_stale:
             self.get_logger().warning(f'depth stream stale for {self._loop.depth_ages()}',

@@ -36,6 +36,7 @@ import math
 
 from builtin_interfaces.msg import Duration
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -182,6 +183,36 @@ def plan_duration_s(fields):
     if not (math.isfinite(duration) and duration > 0.0):
         raise ValueError(f'plan has no finite duration > 0 (got {duration!r})')
     return duration
+
+
+class Setpoints:
+    """
+    The reference as ``geometry_msgs`` setpoints in ENU (REP-103, z up), for an autopilot.
+
+    ``setpoint_pose`` (``PoseStamped``: position z = -depth, identity orientation),
+    ``setpoint_twist`` (``TwistStamped``: linear z = -velocity) and ``setpoint_accel``
+    (``AccelStamped``: linear z = -acceleration), stamped with the tick, ``frame_id`` the
+    given frame. The messages are made once and refilled: they go out at every tick.
+    """
+
+    def __init__(self, node, frame_id):
+        self._pose, self._twist, self._accel = PoseStamped(), TwistStamped(), AccelStamped()
+        self._pose.pose.orientation.w = 1.0
+        self._publishers = []
+        for msg, topic in ((self._pose, SETPOINT_POSE_TOPIC), (self._twist, SETPOINT_TWIST_TOPIC),
+                           (self._accel, SETPOINT_ACCEL_TOPIC)):
+            msg.header.frame_id = frame_id
+            self._publishers.append((node.create_publisher(type(msg), topic, STREAM_QOS), msg))
+
+    def publish(self, stamp, state):
+        """Publish the setpoints of ``state`` (depth m, velocity m/s, acceleration m/s^2)."""
+        stamp = stamp.to_msg()
+        self._pose.pose.position.z = -float(state[0])
+        self._twist.twist.linear.z = -float(state[1])
+        self._accel.accel.linear.z = -float(state[2])
+        for publisher, msg in self._publishers:
+            msg.header.stamp = stamp
+            publisher.publish(msg)
 
 
 def stamp_to_ns(stamp):
