@@ -66,3 +66,58 @@ def test_a_mid_maneuver_target_depth_gives_a_continuous_min_time_replan_flown_to
     assert abs(final_depth_m - NEW_TARGET_M) < 1e-3
     assert np.all(np.abs(u_refs) <= DepthModel().u_max)
     assert diagnostics is not None and float(diagnostics[5]['plan_command_jump']) == 0.0
+
+
+def _trigger(run, service):
+    """Call a ``std_srvs/Trigger`` service from the probe's own client; return the answer."""
+    import threading
+
+    from std_srvs.srv import Trigger
+    client = run.probe.node.create_client(Trigger, service)
+    assert client.wait_for_service(timeout_sec=60.0), f'no {service}'
+    done = threading.Event()
+    future = client.call_async(Trigger.Request())
+    future.add_done_callback(lambda _: done.set())
+    assert done.wait(60.0), f'{service} did not answer'
+    return future.result()
+
+
+def _flown_to_rest(run, fields, start_ns):
+    """Wait past the end of a plan; return the depths of the states after its end [m]."""
+    end_ns = start_ns + round(ifc.plan_duration_s(fields) * 1e9)
+    run.wait_sim('the end of the maneuver', end_ns + 2_000_000_000, timeout=600.0)
+    with run.probe.condition:
+        return np.array([depth for _, stamp, _, depth in run.probe.states if stamp >= end_ns])
+
+
+def test_hold_mid_maneuver_comes_to_rest_and_surface_then_surfaces(tmp_path):
+    overrides = {'plant': {'initial_depth_m': START_M, 'real_time_factor': 0.0,
+                           'command_wait_s': 10.0},
+                 'planner': {'start_delay_s': START_DELAY_S}}
+    with Pipeline(tmp_path, 'planner_process_hold_surface', overrides) as run:
+        run.wait_ready()
+        refused = _trigger(run, '/planner/hold')
+        assert not refused.success and 'no plan known' in refused.message
+        first_fields, first_start_ns = run.fly(START_M)
+        first = plan_from_fields(first_fields, DepthModel()).trajectory
+        run.wait_sim('the maneuver under way', first_start_ns + round(INTO_MANEUVER_S * 1e9))
+        answer = _trigger(run, '/planner/hold')
+        run.wait('the hold plan', lambda: len(run.probe.plans) >= 2)
+        _, hold, hold_start_ns = run.probe.plans[-1]
+        assert answer.success and f't_f={hold["t_f"]:.3f} s' in answer.message
+        switch_s = (hold_start_ns - first_start_ns) * 1e-9
+        assert INTO_MANEUVER_S + START_DELAY_S <= switch_s < first.duration_s
+        np.testing.assert_allclose(plan_from_fields(hold, DepthModel()).trajectory.states(0.0),
+                                   first.states(switch_s), rtol=1e-9, atol=1e-9)
+        depths = _flown_to_rest(run, hold, hold_start_ns)
+        assert depths.size >= 10 and np.ptp(depths) < 1e-5  # at rest
+        assert abs(depths[-1] - hold['target_depth']) < 1e-3 and 1.0 < depths[-1] < START_M
+        answer = _trigger(run, '/planner/surface')
+        run.wait('the surfacing plan', lambda: len(run.probe.plans) >= 3)
+        _, surface, surface_start_ns = run.probe.plans[-1]
+        assert answer.success and f't_f={surface["t_f"]:.3f} s' in answer.message
+        assert surface['start_depth'] == pytest.approx(hold['target_depth'], abs=1e-9)
+        depths = _flown_to_rest(run, surface, surface_start_ns)
+        assert depths.size >= 10 and np.max(np.abs(depths)) < 1e-3
+        refused = _trigger(run, '/planner/hold')
+        assert not refused.success and 'at rest at 0 m already' in refused.message

@@ -28,6 +28,8 @@
             <topic>/clock</topic>
           </topics>
           <services reply="ALLOW">
+            <service>~/hold</service>
+            <service>~/surface</service>
             <service>~/describe_parameters</service>
             <service>~/get_parameter_types</service>
             <service>~/get_parameters</service>

@@ -24,6 +24,11 @@ The planner node: ``initial_depth`` / ``target_depth`` requests in, a latched ``
   are refused while the clock is ambiguous, and a jump back forgets the plan in force.
 - Every plan keeps ``|u| <= (1 - margin) u_max``; the rest is left to feedback.
 
+Services (``std_srvs/Trigger``): ``~/hold`` brings the vehicle to rest as fast as the limit
+allows, ``~/surface`` takes it to the surface by the fastest admissible maneuver; both from
+the reference state of the plan in force, published like a ``target_depth`` replan (the
+command continuous), answering success with the new plan's ``t_f``, or the reason.
+
 Storms: callbacks only check the number and keep the latest valid request
 (``request_queue``); a steady-clock timer plans at most one every ``request_period_s``.
 Refusals (bad numbers, a maneuver in force, no admissible maneuver) change nothing, are
@@ -51,6 +56,7 @@ from rclpy.time import Time
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
+from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from . import interfaces as ifc
@@ -65,7 +71,7 @@ from ..control.request_queue import INITIAL_DEPTH, RequestQueue, StartupGrace, T
 from ..core.fitted_laws import load_laws
 from ..core.model import DEFAULT_DAMPING_PER_S, DEFAULT_U_MAX, DepthModel
 from ..core.plan import METHODS, plan_from_fields
-from ..core.planner import plan_maneuver, replan
+from ..core.planner import plan_maneuver, plan_to_rest, plan_to_surface, replan
 from ..core.search import ManeuverRequest
 
 LOG_THROTTLE_S = 1.0
@@ -154,6 +160,11 @@ class PlannerNode(LeanNode):
                                            'clock_reader')
         self._clock_seen_ns = 0
         self._clock_guard = ClockGuard(self, self._on_clock_events)
+        self._last_service = ''
+        self.create_service(Trigger, ifc.HOLD_SERVICE, lambda request, response: self._serve(
+            response, 'hold', plan_to_rest))
+        self.create_service(Trigger, ifc.SURFACE_SERVICE, lambda request, response: self._serve(
+            response, 'surface', plan_to_surface))
 
     def _subscribe_trusted(self, kind, topic):
         """Take requests of ``kind`` only from ``trusted_operator``; refuse everyone else's."""
@@ -228,25 +239,69 @@ class PlannerNode(LeanNode):
             self._log_refusal(self._queue.refuse(request, str(error)))
             self._publish_diagnostics()
             return
+        self._queue.note_planned()
+        self._publish_plan(start_ns, plan, jump, request.describe())
+
+    def _publish_plan(self, start_ns, plan, jump, what):
+        """Publish a plan (latched), take it as the plan in force, log and report it."""
         fields = plan.to_fields()
         self._own.append((start_ns, plan.trajectory.duration_s))
         self._plan_pub.publish(ifc.plan_to_msg(fields, Time(nanoseconds=start_ns)))
-        self._queue.note_planned()
         self._note_plan(plan, fields, start_ns, plan.note, jump)
         self.get_logger().info(
-            f'plan for {request.describe()}: from {fields["start_depth"]:g} m, '
+            f'plan for {what}: from {fields["start_depth"]:g} m, '
             f'{plan.trajectory.duration_s:.3f} s, method {plan.method} ({plan.note}), '
             f'starts at t={start_ns * 1e-9:.3f} s')
         self._publish_diagnostics()
 
+    def _serve(self, response, what, plan_switch):
+        """
+        Answer ``~/hold`` or ``~/surface``: plan with ``plan_switch`` from the plan in force.
+
+        ``plan_switch`` is ``planner.plan_to_rest`` or ``plan_to_surface``, called from the
+        reference state of the plan in force (the one the controller flies and latches on
+        ``plan_in_force``) at a switch far enough ahead (``_replan_ahead``), the command
+        continuous. Once that plan has ended the vehicle is held at rest at its target, from
+        where ``surface`` plans (``replan`` starts from rest there). The plan is published as
+        a ``target_depth`` replan is. Refused, with the reason and nothing published, before
+        the plan in force is known, on an ambiguous clock, with no plan known, for a hold
+        when the vehicle is already at rest, or when no admissible maneuver exists.
+        """
+        now_ns = self.get_clock().now().nanoseconds
+        active = self._active
+        try:
+            if not self._grace.over:
+                raise ValueError('starting up: the plan in force is not known yet')
+            self._check_clock(now_ns)
+            if active is None:
+                raise ValueError(f'no plan known to {what} from (send initial_depth or '
+                                 'target_depth)')
+            target_m = active['fields']['target_depth']
+            if now_ns >= active['end_ns'] and (what == 'hold' or target_m == 0.0):
+                raise ValueError(f'the maneuver has ended: the vehicle is at rest at '
+                                 f'{target_m:g} m already')
+            limit = (1.0 - self._p['margin']) * self._model.u_max
+            start_ns, plan, jump = self._replan_ahead(
+                active, lambda trajectory, since_s: plan_switch(trajectory, since_s, limit,
+                                                                self._method),
+                now_ns, round(self._p['start_delay_s'] * 1e9))
+        except ValueError as error:  # incl. NoAdmissibleProfile
+            response.success, response.message = False, f'{what} refused: {error}'
+            self.get_logger().error(response.message)
+            self._last_service = response.message
+            self._publish_diagnostics()
+            return response
+        self._publish_plan(start_ns, plan, jump, f'~/{what}')
+        response.success = True
+        response.message = (f'{what}: plan t_f={plan.trajectory.duration_s:.3f} s from '
+                            f'{plan.to_fields()["start_depth"]:g} m, switch at '
+                            f't={start_ns * 1e-9:.3f} s ({plan.note})')
+        self._last_service = response.message
+        return response
+
     def _plan_for(self, request, now_ns):
         """Return ``(start_ns, plan, command_jump)`` for a request, or raise with the reason."""
-        if now_ns == 0:
-            raise ValueError('the clock has not started (no /clock received yet with '
-                             'use_sim_time)')
-        fault = self._clock_guard.fault()
-        if fault is not None:
-            raise ValueError(f'the clock is ambiguous ({fault})')
+        self._check_clock(now_ns)
         delay_ns = round(self._p['start_delay_s'] * 1e9)
         limit = (1.0 - self._p['margin']) * self._model.u_max
         active = self._active if self._active and now_ns < self._active['end_ns'] else None
@@ -258,7 +313,8 @@ class PlannerNode(LeanNode):
                                                  u_limit=limit), self._method, self._laws)
             return self._sim_now_ns() + delay_ns, plan, 0.0
         if active is not None:
-            return self._replan_ahead(active, request.depth_m, limit, now_ns, delay_ns)
+            return self._replan_ahead(active, lambda trajectory, since_s: replan(
+                trajectory, since_s, request.depth_m, limit, self._method), now_ns, delay_ns)
         self._read_state()
         if self._state is None:
             raise ValueError(f'no vehicle state received yet on {self._state_topic}')
@@ -271,9 +327,21 @@ class PlannerNode(LeanNode):
                              self._method, self._laws)
         return self._sim_now_ns() + delay_ns, plan, 0.0
 
-    def _replan_ahead(self, active, target_m, limit, now_ns, delay_ns):
+    def _check_clock(self, now_ns):
+        """Raise ``ValueError`` unless the clock runs and is not ambiguous."""
+        if now_ns == 0:
+            raise ValueError('the clock has not started (no /clock received yet with '
+                             'use_sim_time)')
+        fault = self._clock_guard.fault()
+        if fault is not None:
+            raise ValueError(f'the clock is ambiguous ({fault})')
+
+    def _replan_ahead(self, active, plan_switch, now_ns, delay_ns):
         """
         Return ``(switch_ns, plan, command_jump)`` of a replan whose switch is still ahead.
+
+        ``plan_switch(trajectory, since_start_s)`` returns the ``planner.Replan`` from the
+        plan in force at that time (to a target depth, to rest or to the surface).
 
         Planning takes wall time, during which simulated time runs on (about 2.7 s of it
         for a 60 ms replan at the lockstep's ~45x). The clock is read again after planning
@@ -287,8 +355,7 @@ class PlannerNode(LeanNode):
         lead_ns = delay_ns
         for _ in range(REPLAN_ATTEMPTS):
             since_start_s = max(0.0, (now_ns + lead_ns - active['start_ns']) * 1e-9)
-            switch = replan(active['plan'].trajectory, since_start_s, target_m, limit,
-                            self._method)
+            switch = plan_switch(active['plan'].trajectory, since_start_s)
             switch_ns = active['start_ns'] + round(switch.switch_after_start_s * 1e9)
             after_ns = self._sim_now_ns()
             if switch_ns - after_ns >= delay_ns:
@@ -380,6 +447,7 @@ class PlannerNode(LeanNode):
                        'fitted_laws': 'loaded' if self._laws is not None else 'none',
                        'clock': 'running' if self._clock_running else 'waiting for /clock'})
         values.update(self._source.status())
+        values['last_service'] = self._last_service
         if self._state is not None:
             values['state_age_s'] = (self.get_clock().now().nanoseconds
                                      - self._state[1]) * 1e-9
