@@ -5,7 +5,8 @@ A controller process alone, on simulated time from the test's own ``/clock`` (he
 ``NOW_S``, published every 0.1 s wall); the probe
 (a private context) publishes ``FluidPressure`` or ``Odometry`` messages and reads what
 the controller made of them on ``/diagnostics`` (``last_depth_m``, the refusal counts),
-and calls ``~/zero_depth`` with an rclpy client of its own.
+and calls ``~/zero_depth`` with an rclpy client of its own. A planner process plans a
+``target_depth`` from the pressure the probe publishes.
 """
 
 import math
@@ -17,6 +18,7 @@ from nav_msgs.msg import Odometry
 import pytest
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import FluidPressure
+from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 from subdive_ros.nodes import interfaces as ifc
 
@@ -165,3 +167,24 @@ def test_odometry_in_enu_and_ned_gives_the_depth(tmp_path, convention, z_m):
         assert values['depth_source'] == 'odometry'
         answer = controller.zero_depth()
         assert not answer.success and 'only a pressure source' in answer.message
+
+
+def test_the_planner_plans_a_target_depth_from_the_pressure_reading(tmp_path):
+    with Pipeline(tmp_path, 'depth_input_planner', {'planner': {'depth_source': 'pressure'}},
+                  nodes=('planner',), topics=('plan', '/diagnostics')) as run:
+        clock = run.probe.publisher(Clock, ifc.CLOCK_TOPIC, ifc.CLOCK_QOS)
+        gauge = run.probe.publisher(FluidPressure, ifc.PRESSURE_TOPIC, ifc.STREAM_QOS)
+        target = run.probe.publisher(Float64, ifc.TARGET_DEPTH_TOPIC, ifc.COMMAND_QOS)
+        run.wait('the planner on /clock, pressure and target_depth', lambda: all(
+            run.probe.matched(topic) for topic in (
+                ifc.CLOCK_TOPIC, ifc.PRESSURE_TOPIC, ifc.TARGET_DEPTH_TOPIC)))
+        held = Clock(clock=stamp(NOW_S))
+        reading = pressure(151584.08125, NOW_S - 0.5)  # 5 m, by hand (above)
+        run.probe.node.create_timer(0.1, lambda: (clock.publish(held), gauge.publish(reading)))
+        run.wait('the planner clocked', lambda: run.probe.status(
+            'planner', lambda values: values.get('clock') == 'running') is not None)
+        target.publish(Float64(data=2.0))
+        run.wait('the plan', lambda: run.probe.plans)
+        _, fields, _ = run.probe.plans[-1]
+        assert fields['start_depth'] == pytest.approx(5.0, abs=1e-9)
+        assert (fields['start_velocity'], fields['target_depth']) == (0.0, 2.0)
