@@ -22,6 +22,12 @@ planner:
                                   # plan in force is learnt (plan, plan_in_force) or this passed
     trusted_operator: ''          # read-only: node whose initial_depth/target_depth are taken;
                                   # '' = from any node (README, Security)
+    depth_source: depth           # read-only: the vehicle state a target_depth plans from:
+                                  # depth (the state topic) | pressure | odometry (at rest)
+    surface_pressure_pa: 101325.0 # read-only: absolute pressure at depth 0 [Pa]
+    water_density_kg_m3: 1025.0   # read-only: rho [kg/m^3] (fresh water 1000)
+    gravity_mps2: 9.80665         # read-only: g [m/s^2]
+    odometry_frame_convention: enu  # read-only: enu (z up: depth = -z) | ned (z down)
 
 controller:
   ros__parameters:
@@ -36,6 +42,13 @@ controller:
                                   # stale too: reports a dead plant, whose clock has stopped
     filter_gauge_noise_std_m: 0.05  # gauge noise the feedback filter assumes [m], read-only
     trusted_planner: planner      # read-only: plans from any other node are refused
+    depth_source: depth           # read-only: depth (std_msgs/Float64) | pressure
+                                  # (sensor_msgs/FluidPressure) | odometry (nav_msgs/Odometry)
+    surface_pressure_pa: 101325.0 # read-only: absolute pressure at depth 0 [Pa] (~/zero_depth)
+    water_density_kg_m3: 1025.0   # read-only: rho [kg/m^3] (fresh water 1000)
+    gravity_mps2: 9.80665         # read-only: g [m/s^2]
+    odometry_frame_convention: enu  # read-only: enu (z up: depth = -z) | ned (z down)
+    setpoint_frame: map           # read-only: frame_id of setpoint_pose/_twist/_accel (ENU)
 
 plant:
   ros__parameters:
@@ -54,6 +67,10 @@ plant:
     slow_disturbance_time_constant_s: 300.0  # its correlation time [s]
     plant_damping_per_s: 0.005    # the true plant's a [1/s]; = damping_per_s: no mismatch
     seed: 0                       # seed of the noise and the slow disturbance
+    # The pressure it publishes: surface_pressure_pa + water_density_kg_m3 * gravity_mps2 * depth
+    surface_pressure_pa: 101325.0 # read-only: absolute pressure at depth 0 [Pa]
+    water_density_kg_m3: 1025.0   # read-only: rho [kg/m^3]
+    gravity_mps2: 9.80665         # read-only: g [m/s^2]
 
 recorder:
   ros__parameters:
