@@ -72,9 +72,13 @@ def test_lockstep_runs_equal_single_filters():
         for i, single in enumerate(singles):
             single.update(readings[i])
             single.predict(u[i])
+    # The batch multiplies (4, 4) by (4, n) where a single filter multiplies by (4,): the
+    # sums run in another order (another SIMD kernel on another CPU), and the bias, a
+    # difference of larger terms, differed by 6e-12 relative on one machine. A filter
+    # that mixed up its runs would be off by orders of magnitude more.
     for i, single in enumerate(singles):
-        np.testing.assert_allclose(batch.estimate[:, i], single.estimate, rtol=1e-12)
-    np.testing.assert_allclose(batch.covariance, singles[0].covariance, rtol=1e-12)
+        np.testing.assert_allclose(batch.estimate[:, i], single.estimate, rtol=1e-9)
+    np.testing.assert_allclose(batch.covariance, singles[0].covariance, rtol=1e-9)
 
 
 def test_irregular_steps_are_exact_for_the_mean():
