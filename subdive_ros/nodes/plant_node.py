@@ -13,11 +13,12 @@ same at any real-time factor, as long as no wait runs out: hence the generous de
 (``command_wait_s`` 5 s, ``plan_wait_s`` 10 s; 0.5 s and 2 s ran out under load, and the
 plant free-ran a tick on the last command or a plan was flown from its middle). Only a
 dead controller or planner makes the plant wait them, once. A change of lockstep
-(``on``: the controller answers; ``free-run``) is reported on ``/diagnostics`` at once. The plant is the time source: its
-own node clock stays on system time (``use_sim_time`` is forced false). Without
-``drive_clock`` a timer on the node's clock integrates each ``step_s`` with the last
-command, without handshake. In a world of several vehicles (``world_node.py``) the world ticks
-the plant (``ticked_by_world``: no thread, no timer, no ``/clock`` of its own).
+(``on``: the controller answers; ``free-run``) is reported on ``/diagnostics`` at once.
+The plant is the time source: its own node clock stays on system time (``use_sim_time``
+is forced false). Without ``drive_clock`` a timer on the node's clock integrates each
+``step_s`` with the last command, without handshake. In a world of several vehicles
+(``world_node.py``) the world ticks the plant (``ticked_by_world``: no thread, no timer,
+no ``/clock`` of its own).
 
 Simulation convenience: an ``initial_depth`` message puts the plant at rest at that
 depth (at the next tick) unless a plan is in force: from the plan's receipt until its
