@@ -22,6 +22,7 @@ import time
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
 from subdive_ros.mission import read_bag, run_fleet, run_mission  # noqa: E402
+from subdive_ros.mission.fleet import FLEET_COMMAND_WAIT_S, FLEET_PLAN_WAIT_S  # noqa: E402
 
 DEPTH_M = 100.0
 FLEETS = (1, 2, 4, 8)
@@ -56,7 +57,9 @@ def main():
           f'({os.cpu_count()} cores, shared)')
     with tempfile.TemporaryDirectory(prefix='bench_fleet_') as scratch:
         solo = run_mission(DEPTH_M, bag_dir=f'{scratch}/solo', domain_id=DOMAIN_ID,
-                           timeout_s=900.0)
+                           timeout_s=900.0, plant_parameters={
+                               'command_wait_s': FLEET_COMMAND_WAIT_S,
+                               'plan_wait_s': FLEET_PLAN_WAIT_S})
         end_s = solo.t_f_s + 1.0
         reference = relative_states(f'{scratch}/solo', solo.plan_start_s,
                                     solo.plan_start_s + end_s)

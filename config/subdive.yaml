@@ -59,8 +59,7 @@ plant:
     drive_clock: true             # publish /clock, read-only
     real_time_factor: 20.0        # simulated s per wall s; 0 = as fast as the handshake allows
     command_timeout_s: 1.0        # simulated s without u_ref before the safe u = 0 [s]
-    command_wait_s: 5.0           # wall s to wait for the controller's answer per tick
-    plan_wait_s: 10.0             # wall s the clock is held for a plan after initial_depth
+    command_wait_s: 0.5           # wall s to wait for the controller's answer per tick
     # Water, read-only, all off by default (the paper's ideal plant):
     gauge_noise_std_m: 0.0        # depth-gauge noise, std per reading [m] (state stays true)
     constant_disturbance_mps3: 0.0  # buoyancy error added to u [m/s^3]

@@ -19,6 +19,10 @@ from subdive_ros.mission import fleet as fleet_module
 from subdive_ros.mission import MAX_FLEET, MissionError, read_bag, run_fleet, run_mission
 
 pytestmark = pytest.mark.ros
+FLEET_WAITS = {'command_wait_s': fleet_module.FLEET_COMMAND_WAIT_S,
+               'plan_wait_s': fleet_module.FLEET_PLAN_WAIT_S}
+"""The solo reference waits as a fleet's plants do (the lone plant's 0.5 s and 2 s were
+exceeded at a load average of 30: a plan flown from its middle, 40 m off at the end)."""
 
 
 def relative_states(bag_path, start_s, namespace=''):
@@ -44,7 +48,8 @@ def run_cli(*arguments, domain_id):
 
 def test_each_vehicle_of_a_fleet_flies_as_it_does_alone_to_the_bit(tmp_path):
     alone = run_mission(30.0, bag_dir=tmp_path / 'alone', real_time_factor=0.0,
-                        domain_id=domain_id_for('test_fleet_alone'), timeout_s=600.0)
+                        domain_id=domain_id_for('test_fleet_alone'), timeout_s=600.0,
+                        plant_parameters=FLEET_WAITS)
     assert abs(alone.final_depth_m) < 1e-3, 'the solo reference itself did not surface'
     completed = run_cli('--depth', '30', '60', '--json', '--bag', str(tmp_path / 'fleet'),
                         '--plot', str(tmp_path / 'fleet.png'), '--rtf', '0', '--timeout', '600',

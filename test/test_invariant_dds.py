@@ -103,7 +103,7 @@ def hostile_number(rng, topic):
 
 
 def test_hostile_inputs_over_dds_never_break_the_invariant(tmp_path):
-    # A generous wait per tick: a controller descheduled for more than the former 0.5 s
+    # A generous wait per tick: a controller descheduled for more than the default 0.5 s
     # (seen under load) made the lockstep free-run, and the command timeout then coasted
     # the vehicle off its plan (3.5 m off at the end).
     overrides = {'plant': {'real_time_factor': 0.0, 'initial_depth_m': DEPTH_M,

@@ -5,7 +5,7 @@ The plant, controller and planner run as separate processes
 (``subdive_ros.mission.start_nodes``), unpaced (real-time factor 0: the plant steps in
 lockstep with the controller, waiting up to ``command_wait_s`` = 10 s wall for each
 answer, so that a controller descheduled on a loaded machine does not make the plant
-free-run and coast: seen with the former default 0.5 s, 12 m off). The test is an outsider:
+free-run and coast: seen with the default 0.5 s, 12 m off). The test is an outsider:
 its own node publishes ``initial_depth`` and, mid-maneuver, ``target_depth``, and checks
 what comes over DDS. No fixed sleeps, no retries; DDS on loopback, in a
 domain of the test's own.

@@ -34,6 +34,15 @@ from ..core.plan import METHODS
 
 MAX_FLEET = 8
 """Most vehicles ``subdive mission`` flies: two processes each, on a 2-core machine."""
+FLEET_COMMAND_WAIT_S = 2.0
+"""Wall seconds each vehicle's plant waits for its controller's answer (0.5 s alone): with
+two processes per vehicle on 2 cores a controller may wait longer than 0.5 s for the CPU
+(seen at a load average of 17: one missed answer, and the plant free-ran a tick on the
+last command, which broke the bit-identity). Only a dead controller makes anyone wait it."""
+FLEET_PLAN_WAIT_S = 10.0
+"""Wall seconds the world holds the clock for a plan after an ``initial_depth`` (2 s
+alone): at a load average of 30 a plan took longer than 2 s, the clock ran on past its
+start and the vehicle flew it from its middle. Only a dead planner makes anyone wait it."""
 FLEET_RECORDER_QUEUE = 20000
 """The recorder's queue per topic [messages] (1000 alone): one recorder serves every
 vehicle, and on a loaded machine (load average 23, 4 vehicles) a queue of 1000 overflowed
@@ -114,6 +123,8 @@ def fleet_params_file(path, namespaces, depths_m, real_time_factor, method, bag_
     topics = [f'/{name}/{topic}' for name in namespaces for topic in VEHICLE_TOPICS]
     write_params_file(path, {'planner': {'method': method, 'depth_source': depth_source},
                              'controller': {'depth_source': depth_source},
+                             'plant': {'command_wait_s': FLEET_COMMAND_WAIT_S,
+                                       'plan_wait_s': FLEET_PLAN_WAIT_S},
                              'recorder': {'bag_path': str(bag_path), 'status_period_s': 0.1,
                                           'queue_depth': FLEET_RECORDER_QUEUE,
                                           'topics': topics + ['/diagnostics']}})

@@ -56,7 +56,7 @@ def run_mission(depth_m=100.0, bag_dir=None, plot_path=None,
     bag; ``real_time_factor``: the plant's pacing (0: as fast as the handshake allows);
     ``domain_id``: default ``pick_domain_id()``; ``timeout_s``: wall bound for the whole
     run; ``log_dir``: where the nodes' output goes (default: temporary);
-    ``plant_parameters``: more plant parameters (its water, say);
+    ``plant_parameters``: more plant parameters (a fleet's waits, to compare);
     ``depth_source``: where controller and planner read the depth (``depth``, ``pressure``
     or ``odometry``, all of which the plant publishes); ``parameters``: more
     ``{node: {parameter: value}}`` for the params file (e.g. the controller's ``mode``). Raises

@@ -9,16 +9,12 @@ over the step that ended at ``t_k``), publish ``/clock = t_k``, wait (at most
 ``command_wait_s`` wall) for the controller's answer, integrate ``[t_k, t_k + step_s]``
 exactly (``Phi x + Gamma u``). No ``u_ref`` for ``command_timeout_s`` simulated seconds:
 the safe command ``u = 0`` applies (reported) until commands return. The result is the
-same at any real-time factor, as long as no wait runs out: hence the generous defaults
-(``command_wait_s`` 5 s, ``plan_wait_s`` 10 s; 0.5 s and 2 s ran out under load, and the
-plant free-ran a tick on the last command or a plan was flown from its middle). Only a
-dead controller or planner makes the plant wait them, once. A change of lockstep
-(``on``: the controller answers; ``free-run``) is reported on ``/diagnostics`` at once.
-The plant is the time source: its own node clock stays on system time (``use_sim_time``
-is forced false). Without ``drive_clock`` a timer on the node's clock integrates each
-``step_s`` with the last command, without handshake. In a world of several vehicles
-(``world_node.py``) the world ticks the plant (``ticked_by_world``: no thread, no timer,
-no ``/clock`` of its own).
+same at any real-time factor. A change of lockstep (``on``: the controller answers;
+``free-run``) is reported on ``/diagnostics`` at once. The plant is the time source: its
+own node clock stays on system time (``use_sim_time`` is forced false). Without
+``drive_clock`` a timer on the node's clock integrates each ``step_s`` with the last
+command, without handshake. In a world of several vehicles (``world_node.py``) the world ticks
+the plant (``ticked_by_world``: no thread, no timer, no ``/clock`` of its own).
 
 Simulation convenience: an ``initial_depth`` message puts the plant at rest at that
 depth (at the next tick) unless a plan is in force: from the plan's receipt until its
@@ -106,8 +102,8 @@ class PlantNode(LeanNode):
             ('publish_period_s', 0.1, 'depth/state period, whole steps [s]', 1e-3, 3600.0),
             ('real_time_factor', 20.0, 'Simulated s per wall s (0: unpaced)', 0.0, 1e5),
             ('command_timeout_s', 1.0, 'Simulated s without u_ref before u = 0', 1e-3, 3600.0),
-            ('command_wait_s', 5.0, 'Wall s to wait for the answer to a tick', 0.0, 10.0),
-            ('plan_wait_s', 10.0, 'Wall s to wait for a plan after initial_depth', 0.0, 60.0))}
+            ('command_wait_s', 0.5, 'Wall s to wait for the answer to a tick', 0.0, 10.0),
+            ('plan_wait_s', 2.0, 'Wall s to wait for a plan after initial_depth', 0.0, 60.0))}
         self._recording = RecordingWindow(
             declare(self, 'recorder_window', 1000, 'state samples the plant may run ahead of '
                     "the recorder's progress [samples]", 2 * ifc.PROGRESS_EVERY,
