@@ -9,6 +9,7 @@
 
 planner:
   ros__parameters:
+    autostart: true               # read-only: configure and activate at start (false: lifecycle)
     method: fitted                # fitted | search | min-time
     laws_file: ''                 # '' = the installed config/fitted_laws.yaml
     damping_per_s: 0.005          # a [1/s], read-only
@@ -31,6 +32,7 @@ planner:
 
 controller:
   ros__parameters:
+    autostart: true               # read-only: configure and activate at start (false: lifecycle)
     rate_hz: 10.0                 # command rate [Hz], read-only; = 1 / plant step_s
     damping_per_s: 0.005          # a [1/s], read-only
     u_max: 2.5e-05                # |u| limit [m/s^3]; plans beyond it refused, commands clamped

@@ -44,6 +44,7 @@ TOPIC_TYPES = {'plan': 'sensor_msgs/msg/JointState', 'u_ref': 'std_msgs/msg/Floa
                'reference': 'trajectory_msgs/msg/JointTrajectory',
                'state': 'trajectory_msgs/msg/JointTrajectory',
                'depth': 'std_msgs/msg/Float64',
+               'setpoint_pose': 'geometry_msgs/msg/PoseStamped',
                '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray'}
 DEFAULT_TOPICS = ('plan', 'u_ref', 'reference', 'state', '/diagnostics')
 
@@ -68,7 +69,8 @@ class Probe(SpunNode):
     can ask for what came after a mark (``mark()``). Kept, per topic: ``plans``
     ``[(seq, fields, start_ns)]``, ``u_refs`` ``[(seq, u)]``, ``references`` and ``states``
     ``[(seq, stamp_ns, effort, since_start_s or depth)]``, ``depths`` ``[(seq, depth)]``,
-    ``statuses`` ``[(seq, stamp_ns, name, level, message, values)]``.
+    ``setpoints`` ``[(seq, stamp_ns, z)]`` (``setpoint_pose``), ``statuses``
+    ``[(seq, stamp_ns, name, level, message, values)]``.
     """
 
     def __init__(self, domain_id, topics=DEFAULT_TOPICS):
@@ -77,7 +79,7 @@ class Probe(SpunNode):
         self.condition = threading.Condition()
         self.seq = 0
         self.plans, self.u_refs, self.references, self.states = [], [], [], []
-        self.depths, self.statuses = [], []
+        self.depths, self.setpoints, self.statuses = [], [], []
         self._matched = {}
 
     def _create_endpoints(self):
@@ -86,7 +88,8 @@ class Probe(SpunNode):
         from subdive_ros.nodes.recorder_node import message_class
         handlers = {'plan': self._on_plan, 'u_ref': self._on_u_ref,
                     'reference': self._on_reference, 'state': self._on_state,
-                    'depth': self._on_depth, '/diagnostics': self._on_diagnostics}
+                    'depth': self._on_depth, 'setpoint_pose': self._on_setpoint,
+                    '/diagnostics': self._on_diagnostics}
         for topic in self.topics:
             base = ifc.LATCHED_QOS if topic == 'plan' else ifc.STREAM_QOS
             qos = QoSProfile(depth=QUEUE_DEPTH, history=HistoryPolicy.KEEP_LAST,
@@ -144,6 +147,10 @@ class Probe(SpunNode):
 
     def _on_depth(self, msg):
         self._keep(self.depths, msg.data)
+
+    def _on_setpoint(self, msg):
+        from subdive_ros.nodes.interfaces import stamp_to_ns
+        self._keep(self.setpoints, stamp_to_ns(msg.header.stamp), msg.pose.position.z)
 
     def _on_diagnostics(self, msg):
         from subdive_ros.nodes.interfaces import diagnostic_values, stamp_to_ns
@@ -246,6 +253,19 @@ class Pipeline:
                     logs = '\n'.join(f'--- {n}:\n{self.log(p, 8)}' for n, p in self.live.items())
                     raise AssertionError(f'timed out ({timeout:g} s) waiting for {what}\n{logs}')
                 self.probe.condition.wait(min(remaining, 0.25))
+
+    def call(self, srv_type, service, request=None, timeout=WAIT_S):
+        """Call ``service`` from the probe's own client; return the response (fail if none)."""
+        done = threading.Event()
+        client = self.probe.node.create_client(srv_type, service)
+        try:
+            assert client.wait_for_service(timeout_sec=timeout), f'no {service}'
+            future = client.call_async(srv_type.Request() if request is None else request)
+            future.add_done_callback(lambda _: done.set())
+            assert done.wait(timeout), f'{service} did not answer in {timeout:g} s'
+            return future.result()
+        finally:
+            self.probe.node.destroy_client(client)
 
     def kill(self, name, signum=None):
         """Send ``signum`` (default SIGKILL) to node ``name`` by its pid; reap it; return it."""

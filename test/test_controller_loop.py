@@ -268,3 +268,51 @@ def test_a_halt_drops_the_plans_commands_0_and_refuses_plans_until_resumed():
     assert loop.halt('again') == []  # nothing left to drop: nothing reported again
     loop.resume()
     assert loop.offer_plan(FITTED.to_fields(), 10 * START_NS) == 'in force'
+
+
+def _fly_on_a_late_clock(plan, late_ns, correct=True):
+    """
+    Fly ``plan`` (feedforward) on ticks late by ``late_ns[k]``; return the final true state.
+
+    The plant is exact and holds each command from its tick to the next, as a vehicle does
+    on the wall clock; a tick that comes more than a period late skips the periods it
+    missed, as rcl's timers do. ``correct=False`` flies the plain feedforward (the
+    correction switched off) to show what the correction is for.
+    """
+    loop = ControlLoop(MODEL, PERIOD_NS)
+    if not correct:
+        loop._realize = lambda now_ns: 0.0
+    loop.offer_plan(plan.to_fields(), START_NS)
+    transitions = {}
+    state, t_ns, u, k = np.array([plan.to_fields()['start_depth'], 0.0, 0.0]), 0, 0.0, 0
+    end_ns = START_NS + round((plan.trajectory.duration_s + 30.0) * 1e9)
+    while t_ns < end_ns:
+        k += 1
+        fire_ns = max(k * PERIOD_NS + int(late_ns[k]), t_ns + 1)
+        k = max(k, fire_ns // PERIOD_NS)
+        interval_ns = fire_ns - t_ns
+        if interval_ns not in transitions:
+            transitions[interval_ns] = MODEL.zoh_matrices(interval_ns * 1e-9)
+        state = transitions[interval_ns][:, :3] @ state + transitions[interval_ns][:, 3] * u
+        t_ns, u = fire_ns, loop.tick(fire_ns).u
+        assert abs(u) <= U_MAX
+    return state
+
+
+def test_late_ticks_are_corrected_and_on_time_ones_give_the_plan_command_bit_for_bit():
+    plan = plan_maneuver(ManeuverRequest(0.5))
+    ticks = round(plan.trajectory.duration_s / PERIOD_S) + 400
+    rng = np.random.default_rng(7)
+    late_ns = np.where(rng.random(ticks) < 0.1, np.round(np.abs(rng.normal(0.0, 2.0, ticks)))
+                       * 1e6, 0.0)  # 10 % of the ticks late by milliseconds ...
+    late_ns += np.where(rng.random(ticks) < 0.01, rng.integers(1, 50, ticks) * 1e7, 0.0)
+    on_time = _fly_on_a_late_clock(plan, np.zeros(ticks))  # ... and 1 % by up to 0.5 s
+    corrected = _fly_on_a_late_clock(plan, late_ns)
+    plain = _fly_on_a_late_clock(plan, late_ns, correct=False)
+    assert abs(corrected[0] - on_time[0]) < 1e-5
+    assert abs(plain[0] - on_time[0]) > 1e-4  # what the correction removes
+    loop = ControlLoop(MODEL, PERIOD_NS)
+    loop.offer_plan(plan.to_fields(), START_NS)
+    for k in range(1, ticks):
+        result = loop.tick(k * PERIOD_NS)
+        assert result.u == result.u_ff  # on time: no correction, not even a round-off

@@ -10,10 +10,9 @@ and calls ``~/zero_depth`` with an rclpy client of its own. A planner process pl
 """
 
 import math
-import threading
 
 from builtin_interfaces.msg import Time as TimeMsg
-from mission_helpers import Pipeline, WAIT_S
+from mission_helpers import Pipeline
 from nav_msgs.msg import Odometry
 import pytest
 from rosgraph_msgs.msg import Clock
@@ -101,13 +100,7 @@ class Controller:
 
     def zero_depth(self):
         """Call ``/controller/zero_depth`` from the probe; return the response."""
-        client = self.run.probe.node.create_client(Trigger, '/controller/zero_depth')
-        assert client.wait_for_service(timeout_sec=WAIT_S)
-        done = threading.Event()
-        future = client.call_async(Trigger.Request())
-        future.add_done_callback(lambda _: done.set())
-        assert done.wait(WAIT_S), 'zero_depth did not answer'
-        return future.result()
+        return self.run.call(Trigger, '/controller/zero_depth')
 
 
 def pressure(pa, at_s, variance=0.0):

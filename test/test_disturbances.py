@@ -66,3 +66,16 @@ def test_gauge_noise_std_and_seeded_reproducibility():
 def test_bad_water_is_refused(field, value):
     with pytest.raises(ValueError):
         WaterConditions(**{field: value})
+
+
+def test_holding_over_any_duration_is_exact_and_one_period_is_a_step():
+    water = WaterConditions(constant_disturbance_mps3=1e-6)
+    stepped = WaterPlant(water, DepthModel(), 0.1, (50.0, -0.2, 1e-4), rng=1)
+    held = WaterPlant(water, DepthModel(), 0.1, (50.0, -0.2, 1e-4), rng=1)
+    split = WaterPlant(water, DepthModel(), 0.1, (50.0, -0.2, 1e-4), rng=1)
+    np.testing.assert_allclose(held.hold(2e-5, 0.1), stepped.step(2e-5), rtol=1e-13)
+    split.hold(2e-5, 0.0374)
+    np.testing.assert_allclose(split.hold(2e-5, 0.0626), stepped.state, rtol=1e-12)
+    expected = DepthModel().step_held((50.0, -0.2, 1e-4), 2e-5 + 1e-6, 0.1)
+    np.testing.assert_allclose(stepped.state, expected, rtol=1e-13)
+    assert split.time_s == pytest.approx(0.1, abs=1e-15)

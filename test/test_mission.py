@@ -6,9 +6,14 @@ its own node is the test-side subscriber: everything asserted on ``received`` ca
 DDS. DDS stays on loopback, in a domain of this test's own.
 """
 
+import json
 import math
 import os
+from pathlib import Path
+import subprocess
+import sys
 import tempfile
+import time
 
 from mission_helpers import domain_id_for
 import numpy as np
@@ -161,6 +166,24 @@ def test_a_feedback_mission_through_a_sensor_source_surfaces(source, noise_m):
     assert summary.max_abs_u <= DEFAULT_U_MAX  # the plan's limit (u_max) plus the feedback
     assert 0.0 < summary.surfacing_time_s <= summary.t_f_s
     assert_gone(summary.node_pids)
+
+
+def test_a_wall_clock_mission_flies_in_real_time_and_surfaces():
+    # As a user runs it on a vehicle's clock: use_sim_time false everywhere, the plant on
+    # its own timer. 1 cm here: this machine is loaded by the other tests (the 1 mm of
+    # issue 13 is bench/bench_wall_clock.py's, on a quiet machine).
+    command = [str(Path(sys.executable).with_name('subdive')), 'mission', '--depth', '0.2',
+               '--wall-clock', '--json', '--domain-id', str(domain_id_for('test_wall_clock'))]
+    started = time.monotonic()
+    done = subprocess.run(command, capture_output=True, text=True, timeout=400)
+    wall_s = time.monotonic() - started
+    assert done.returncode == 0, done.stderr[-2000:]
+    summary = json.loads(done.stdout)
+    assert summary['clock'] == 'wall' and summary['plan_start_s'] > 1e9  # the epoch, not 0
+    assert wall_s > summary['t_f_s']  # in real time: the maneuver takes its t_f of wall time
+    assert abs(summary['final_depth_m']) < 1e-2
+    assert summary['max_abs_u'] <= summary['u_max']
+    assert sum(summary['lost_messages'].values()) == 0
 
 
 def test_an_unknown_depth_source_is_refused_before_starting_anything():

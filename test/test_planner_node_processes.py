@@ -70,16 +70,8 @@ def test_a_mid_maneuver_target_depth_gives_a_continuous_min_time_replan_flown_to
 
 def _trigger(run, service):
     """Call a ``std_srvs/Trigger`` service from the probe's own client; return the answer."""
-    import threading
-
     from std_srvs.srv import Trigger
-    client = run.probe.node.create_client(Trigger, service)
-    assert client.wait_for_service(timeout_sec=60.0), f'no {service}'
-    done = threading.Event()
-    future = client.call_async(Trigger.Request())
-    future.add_done_callback(lambda _: done.set())
-    assert done.wait(60.0), f'{service} did not answer'
-    return future.result()
+    return run.call(Trigger, service, timeout=60.0)
 
 
 def _flown_to_rest(run, fields, start_ns):

@@ -16,6 +16,7 @@
         <profile ns="/" node="planner">
           <topics publish="ALLOW">
             <topic>plan</topic>
+            <topic>~/transition_event</topic>
             <topic>/diagnostics</topic>
             <topic>/parameter_events</topic>
             <topic>/rosout</topic>
@@ -30,6 +31,11 @@
           <services reply="ALLOW">
             <service>~/hold</service>
             <service>~/surface</service>
+            <service>~/change_state</service>
+            <service>~/get_state</service>
+            <service>~/get_available_states</service>
+            <service>~/get_available_transitions</service>
+            <service>~/get_transition_graph</service>
             <service>~/describe_parameters</service>
             <service>~/get_parameter_types</service>
             <service>~/get_parameters</service>
@@ -79,6 +85,7 @@
             <topic>setpoint_twist</topic>
             <topic>setpoint_accel</topic>
             <topic>plan_in_force</topic>
+            <topic>~/transition_event</topic>
             <topic>/diagnostics</topic>
             <topic>/parameter_events</topic>
             <topic>/rosout</topic>
@@ -90,6 +97,11 @@
           </topics>
           <services reply="ALLOW">
             <service>~/zero_depth</service>
+            <service>~/change_state</service>
+            <service>~/get_state</service>
+            <service>~/get_available_states</service>
+            <service>~/get_available_transitions</service>
+            <service>~/get_transition_graph</service>
             <service>~/describe_parameters</service>
             <service>~/get_parameter_types</service>
             <service>~/get_parameters</service>

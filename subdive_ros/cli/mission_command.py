@@ -26,6 +26,9 @@ def add_mission_arguments(parser):
                         default=DEFAULT_REAL_TIME_FACTOR,
                         help='real-time factor of the simulated plant (0: unpaced; '
                         f'default {DEFAULT_REAL_TIME_FACTOR:g})')
+    parser.add_argument('--wall-clock', action='store_true',
+                        help='fly in real time on the wall clock, as on a vehicle '
+                        '(use_sim_time false, the plant on its own timer); one vehicle')
     parser.add_argument('--method', choices=METHODS, default='fitted',
                         help='planning method (default fitted)')
     parser.add_argument('--depth-source', choices=SOURCES, default='depth',
@@ -48,7 +51,10 @@ def mission_command(args):
                'depth_source': args.depth_source}
     try:  # a ValueError or OSError is the CLI's to report (exit 2), as for every command
         if len(args.depth) == 1 and args.namespace is None:
-            summary = run_mission(args.depth[0], **options)
+            summary = run_mission(args.depth[0], wall_clock=args.wall_clock, **options)
+        elif args.wall_clock:
+            raise ValueError('--wall-clock flies one vehicle: a fleet shares a simulated '
+                             'clock')
         else:
             summary = run_fleet(args.depth, namespaces=args.namespace, **options)
     except MissionError as error:

@@ -62,6 +62,9 @@ MAX_PREDICT_PERIODS = 100
 """A gap between ticks longer than this many periods restarts the filter (clock jump)."""
 NO_MARGIN_SHARE = 0.95
 """A plan above this share of ``u_max`` leaves the feedback no margin (warned)."""
+TIMING_TOLERATED_ERRORS = (1e-3, 1e-4, 1e-5)
+"""Bryson weights of the late-tick correction (``_realize``): depth [m], velocity [m/s],
+acceleration [m/s^2] deviations of the commands' realization, which has no noise."""
 
 
 @dataclass(frozen=True)
@@ -119,6 +122,13 @@ class ControlLoop:
                                                         'depth_timeout_wall_s')
         self._noise = filter_noise
         self._gain = lqr_gain(model, self.period_s) if mode == 'feedback' else None
+        self._timing_gain = (None if mode == 'feedback' else
+                             lqr_gain(model, self.period_s, TIMING_TOLERATED_ERRORS))
+        self._transition = model.zoh_matrices(self.period_s)
+        self._deviation = np.zeros(3)
+        """What the commands issued, as held, put the model off the plan's own sampled
+        realization ``(3,)`` [m, m/s, m/s^2] (feedforward mode; ``_realize``)."""
+        self._flown = None  # (plan in force, pending plan) of the last tick
         self.active = None
         self.pending = None
         self._filter = None
@@ -204,13 +214,17 @@ class ControlLoop:
 
         Returns the events (an ERROR naming ``reason`` when a plan was dropped).
         """
-        dropped = [scheduled for scheduled in (self.active, self.pending) if scheduled]
-        self.active = self.pending = self._filter = None
         self.halted = reason
-        if not dropped:
+        if not self.drop_plans():
             return []
-        self.dropped_plans += len(dropped)
         return [('error', f'{reason}: plan dropped, commanding 0')]
+
+    def drop_plans(self):
+        """Drop the plans in force and pending (and the filter); return how many were dropped."""
+        dropped = sum(scheduled is not None for scheduled in (self.active, self.pending))
+        self.active = self.pending = self._filter = self._flown = None
+        self.dropped_plans += dropped
+        return dropped
 
     def resume(self):
         """Trust the clock again: plans are taken again (none is in force after a halt)."""
@@ -272,9 +286,14 @@ class ControlLoop:
             phase = ('pending' if since_s + self.period_s <= 0.0 else
                      'done' if since_s >= trajectory.duration_s else 'active')
             reference = np.asarray(trajectory.states(since_s), dtype=float)
-            u_ff = self._feedforward(now_ns, since_s, phase == 'active')
+            u_ff = self._feedforward(self.active, self.pending, now_ns, since_s,
+                                     phase == 'active', self.period_ns)
         events.extend(self._watch(now_ns))
         u, used_feedback = u_ff, False
+        if not self.feedback:
+            u = u_ff - self._realize(now_ns)
+            self._flown = (None if self.active is None or self.halted is not None
+                           else (self.active, self.pending))
         if self.feedback and reference is not None and (phase != 'pending'
                                                         or self._filter is not None):
             estimate = self._estimate(now_ns, reference, events)
@@ -288,21 +307,57 @@ class ControlLoop:
                                used_feedback, tuple(events))
         return self.last
 
-    def _feedforward(self, now_ns, since_s, flying):
+    def _realize(self, now_ns):
         """
-        Return the mean ``u_ref`` over the coming period, spliced at a pending switch.
+        Return the correction for the ticks that came late (feedforward mode) [m/s^3].
 
-        ``flying``: whether the plan in force commands anything in the period (exactly 0
-        before its start and after its end, not a round-off of its integral).
+        Each tick's command is the plan's mean over one period, for the vehicle to hold
+        until the next. On simulated time the next tick is exactly one period later, and
+        the correction is exactly 0: the command is the plan's, bit for bit. On the wall
+        clock a timer tick comes milliseconds late, now and then a hundred or more, and
+        the command is held that much longer; the errors add up along the maneuver (seen:
+        3 mm off at the end of a 0.5 m one, the machine under load). The controller knows
+        what it commanded and for how long, so it tracks the deviation this puts the model
+        in, with no sensor: each interval, the exact ZOH of (command issued - the plan's
+        mean over that interval), and returns ``K_t . deviation`` to subtract, ``K_t`` an
+        LQR gain on that noise-free error (``TIMING_TOLERATED_ERRORS``). The wall-clock
+        run then follows the simulated-time one. After the plan's end the correction, if
+        any, brings the deviation to 0; without a plan, or after a gap of more than
+        ``MAX_PREDICT_PERIODS``, it is reset.
         """
-        trajectory = self.active.trajectory
-        switch_ns = None if self.pending is None else self.pending.start_ns - now_ns
-        if switch_ns is None or not 0 < switch_ns < self.period_ns:
-            return held_command(trajectory, since_s, self.period_s) if flying else 0.0
-        before_s, after_s = switch_ns * 1e-9, (self.period_ns - switch_ns) * 1e-9
-        old = held_command(trajectory, since_s, before_s) * before_s if flying else 0.0
-        new = held_command(self.pending.trajectory, 0.0, after_s) * after_s
-        return (old + new) / self.period_s
+        flown, last_ns = self._flown, self._last_tick_ns
+        interval_ns = None if last_ns is None else now_ns - last_ns
+        if (flown is None or self.active is None or interval_ns is None
+                or not 0 < interval_ns <= MAX_PREDICT_PERIODS * self.period_ns):
+            self._deviation = np.zeros(3)
+            return 0.0
+        active, pending = flown
+        since_s = (last_ns - active.start_ns) * 1e-9
+        flying = since_s + interval_ns * 1e-9 > 0.0 and since_s < active.trajectory.duration_s
+        planned = self._feedforward(active, pending, last_ns, since_s, flying, interval_ns)
+        transition = (self._transition if interval_ns == self.period_ns
+                      else self.model.zoh_matrices(interval_ns * 1e-9))
+        self._deviation = (transition[:, :3] @ self._deviation
+                           + transition[:, 3] * (self._last_u - planned))
+        return float(self._timing_gain @ self._deviation)
+
+    def _feedforward(self, active, pending, now_ns, since_s, flying, duration_ns):
+        """
+        Return the mean ``u_ref`` over ``duration_ns`` from ``now_ns``, spliced at a switch.
+
+        ``active``, ``pending``: the plan in force and the pending one (or ``None``);
+        ``since_s``: ``now_ns`` in the plan in force's time; ``flying``: whether that plan
+        commands anything in the period (exactly 0 before its start and after its end, not
+        a round-off of its integral). The tick's command is the mean over one period.
+        """
+        duration_s = duration_ns * 1e-9
+        switch_ns = None if pending is None else pending.start_ns - now_ns
+        if switch_ns is None or not 0 < switch_ns < duration_ns:
+            return held_command(active.trajectory, since_s, duration_s) if flying else 0.0
+        before_s, after_s = switch_ns * 1e-9, (duration_ns - switch_ns) * 1e-9
+        old = held_command(active.trajectory, since_s, before_s) * before_s if flying else 0.0
+        new = held_command(pending.trajectory, 0.0, after_s) * after_s
+        return (old + new) / duration_s
 
     def _watch(self, now_ns):
         """Update the depth watchdog; return its events (stale, back)."""

@@ -92,11 +92,28 @@ class WaterPlant:
 
     def step(self, u):
         """Hold command ``u`` [m/s^3] over one period; return the new true state ``(3,)``."""
-        self.state = self._phi @ self.state + self._gamma * (float(u) + self.disturbance_mps3)
-        self.time_s += self.period_s
+        return self._hold(u, self.period_s, self._phi, self._gamma, self._rho)
+
+    def hold(self, u, duration_s):
+        """
+        Hold command ``u`` [m/s^3] over ``duration_s`` [s] of any length, exactly.
+
+        For a plant on the wall clock, whose intervals between events (timer ticks, commands
+        arriving) are not whole periods: the ZOH transition of that duration, and the
+        Gauss-Markov disturbance advanced by its exact decay over it. Returns the new true
+        state ``(3,)``.
+        """
+        transition = self.model.zoh_matrices(duration_s)
+        rho = np.exp(-duration_s / self.conditions.slow_disturbance_time_constant_s)
+        return self._hold(u, duration_s, transition[:, :3], transition[:, 3], rho)
+
+    def _hold(self, u, duration_s, phi, gamma, rho):
+        """Advance the state and the slow disturbance over ``duration_s`` with ``u`` held."""
+        self.state = phi @ self.state + gamma * (float(u) + self.disturbance_mps3)
+        self.time_s += duration_s
         std = self.conditions.slow_disturbance_std_mps3
         shock = self._rng.standard_normal() if std > 0.0 else 0.0
-        self._slow = self._rho * self._slow + std * np.sqrt(1.0 - self._rho ** 2) * shock
+        self._slow = rho * self._slow + std * np.sqrt(1.0 - rho ** 2) * shock
         return self.state.copy()
 
     def measure_depth_m(self):

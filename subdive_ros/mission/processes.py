@@ -2,7 +2,7 @@
 The mission's node processes: their environment, parameters, start and stop.
 
 Each node runs as its own process (``python -c 'from subdive_ros.nodes.<name>_node import
-main; ...' --ros-args --params-file ... -p use_sim_time:=true``), DDS kept on loopback
+main; ...' --ros-args --params-file ...``; the file sets ``use_sim_time``), DDS kept on loopback
 (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) in a domain of its own. Public for tests and
 benchmarks that run the nodes themselves (fault injection, soak): ``start_node`` /
 ``start_nodes`` and ``stop_node`` / ``stop_nodes``, with ``write_params_file`` for their
@@ -69,19 +69,23 @@ def _node_environment(domain_id):
     return env
 
 
-def write_params_file(path, overrides):
+def write_params_file(path, overrides, use_sim_time=True):
     """
     Write ``config/subdive.yaml`` with ``{node: {parameter: value}}`` overrides to ``path``.
 
     One file rather than ``--params-file`` plus ``-p``: rclpy (Jazzy) gives the file
-    precedence over ``-p``, so a ``-p`` for a parameter the file sets is silently lost.
+    precedence over ``-p`` for the parameters it names under a node, so a ``-p`` for one
+    of them is silently lost. ``use_sim_time`` is set for every node (``/**``): ``False``
+    for the wall clock; ``start_node`` passes no ``-p`` of its own, which would override
+    the wildcard.
     """
     import yaml
     with open(config_file(), encoding='utf-8') as stream:
         params = yaml.safe_load(stream)
     for node, values in overrides.items():
         params.setdefault(node, {}).setdefault('ros__parameters', {}).update(values)
-    params.setdefault('/**', {}).setdefault('ros__parameters', {})['use_sim_time'] = True
+    params.setdefault('/**', {}).setdefault('ros__parameters', {})['use_sim_time'] = (
+        use_sim_time)
     with open(path, 'w', encoding='utf-8') as stream:
         yaml.safe_dump(params, stream, sort_keys=False)
     return path
@@ -101,8 +105,7 @@ def start_node(name, params_file, domain_id, log_path, log_name=None, ros_args=(
     """
     command = [*command_prefix, sys.executable, '-c',
                f'import sys; from subdive_ros.nodes.{name}_node import main; sys.exit(main())',
-               '--ros-args', '--params-file', str(params_file), '-p', 'use_sim_time:=true',
-               *ros_args]
+               '--ros-args', '--params-file', str(params_file), *ros_args]
     log_file = Path(log_path) / (log_name or f'{name}.log')
     log = open(log_file, 'w', encoding='utf-8')
     try:

@@ -3,7 +3,7 @@ The launch-free mission runner: four node processes, one surfacing maneuver, a s
 
 ``run_mission`` starts ``recorder``, ``planner``, ``controller`` and ``plant`` as separate
 processes (``python -c 'from subdive_ros.nodes.<name>_node import main; ...' --ros-args
---params-file config/subdive.yaml -p use_sim_time:=true``), DDS kept on loopback
+--params-file`` of ``config/subdive.yaml`` with the mission's values), DDS kept on loopback
 (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) in a domain of its own. Its own node (a
 private context) waits on events, never on fixed sleeps. The plant, the time source,
 starts last, once the others are in the graph: a clock running from the start would have
@@ -47,7 +47,7 @@ DEFAULT_TIMEOUT_S = 300.0
 def run_mission(depth_m=100.0, bag_dir=None, plot_path=None,
                 real_time_factor=DEFAULT_REAL_TIME_FACTOR, domain_id=None, method='fitted',
                 timeout_s=DEFAULT_TIMEOUT_S, settle_s=1.0, log_dir=None, plant_parameters=None,
-                depth_source='depth', parameters=None):
+                depth_source='depth', parameters=None, wall_clock=False):
     """
     Fly one surfacing maneuver from ``depth_m`` [m] in the four-node pipeline.
 
@@ -59,7 +59,9 @@ def run_mission(depth_m=100.0, bag_dir=None, plot_path=None,
     ``plant_parameters``: more plant parameters (a fleet's waits, to compare);
     ``depth_source``: where controller and planner read the depth (``depth``, ``pressure``
     or ``odometry``, all of which the plant publishes); ``parameters``: more
-    ``{node: {parameter: value}}`` for the params file (e.g. the controller's ``mode``). Raises
+    ``{node: {parameter: value}}`` for the params file (e.g. the controller's ``mode``);
+    ``wall_clock``: fly in real time as on a vehicle (``use_sim_time: false`` everywhere,
+    the plant on its own timer, ``drive_clock: false``; ``real_time_factor`` unused). Raises
     ``MissionError`` if the mission does not complete; every process is stopped anyway.
     """
     _check_depth(depth_m)
@@ -82,9 +84,13 @@ def run_mission(depth_m=100.0, bag_dir=None, plot_path=None,
             'planner': {'method': method, 'depth_source': depth_source},
             'controller': {'depth_source': depth_source},
             'recorder': {'bag_path': str(bag_path), 'status_period_s': 0.1}}
+        if wall_clock:
+            overrides['plant']['drive_clock'] = False
+            real_time_factor = 1.0
         for node, values in (parameters or {}).items():
             overrides.setdefault(node, {}).update(values)
-        params_file = write_params_file(scratch / 'mission.yaml', overrides)
+        params_file = write_params_file(scratch / 'mission.yaml', overrides,
+                                        use_sim_time=not wall_clock)
         with MissionWitness(domain_id) as runner:
             runner.processes = processes
             startup = wall_start + min(STARTUP_TIMEOUT_S, timeout_s)
@@ -95,6 +101,7 @@ def run_mission(depth_m=100.0, bag_dir=None, plot_path=None,
             outcome = runner.fly(depth_m, timeout_s, settle_s, wall_start)
             stop_nodes(processes, runner.finish)
         summary = summarize(outcome, bag_path, depth_m, real_time_factor, wall_start)
+        summary.clock = 'wall' if wall_clock else 'simulated'
         summary.node_pids = {name: process.pid for name, process in processes.items()}
         if bag_dir is not None:
             summary.bag_path = str(bag_path)

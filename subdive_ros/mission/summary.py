@@ -49,6 +49,8 @@ class MissionSummary:
     bag_counts: dict
     received_counts: dict
     lost_messages: dict
+    clock: str = 'simulated'
+    """'simulated' (the plant drives ``/clock``) or 'wall' (real time, as on a vehicle)."""
     bag_path: str = ''
     plot_path: str = ''
     node_pids: dict = field(default_factory=dict)
@@ -73,8 +75,8 @@ class MissionSummary:
             f' m/s, acceleration {self.final_acceleration_mps2:+.3e} m/s^2',
             f'max |u_ref| {self.max_abs_u:.6e} m/s^3 (u_max {self.u_max:.6e})',
             f'wall time {self.wall_time_s:.2f} s (start-up {self.startup_wall_s:.2f} s, '
-            f'maneuver {self.maneuver_wall_s:.2f} s), real-time factor {self.real_time_factor:g}'
-            f' (achieved {self.achieved_real_time_factor:.1f})',
+            f'maneuver {self.maneuver_wall_s:.2f} s), {self.clock} clock, real-time factor '
+            f'{self.real_time_factor:g} (achieved {self.achieved_real_time_factor:.1f})',
             f'bag {self.bag_path or "(temporary)"}: {counts}; lost messages: {lost}'])
 
 

@@ -65,7 +65,8 @@ from trajectory_msgs.msg import JointTrajectory
 from . import interfaces as ifc
 from .clock_guard import ClockGuard
 from .depth_input import declare_depth_source, reading_of, SENSOR_TOPICS
-from .node_runtime import ChangeChecks, declare, LeanNode, run_node
+from .managed_node import ManagedNode
+from .node_runtime import ChangeChecks, declare, run_node
 from .trust import fully_qualified, PublisherWatch, TrustedSubscription
 from ..control.control_loop import check_depth_timeout, ControlLoop, MODES
 from ..control.depth_sources import ReadingRefused
@@ -79,7 +80,7 @@ TIGHTEN_ONLY = ('u_max', 'depth_timeout_s', 'depth_timeout_wall_s')
 """Safety limits that may only be lowered at run time (``limits``)."""
 
 
-class ControllerNode(LeanNode):
+class ControllerNode(ManagedNode):
     """Fly the plan in force, one held command per tick, open or closed loop."""
 
     def __init__(self, *, context=None, parameter_overrides=None, namespace=None):
@@ -104,8 +105,8 @@ class ControllerNode(LeanNode):
                           'Gauge noise the feedback filter assumes [m]', 1e-4, 10.0,
                           read_only=True)
         period_ns = round(1e9 / rate_hz)
-        self._loop = ControlLoop(DepthModel(damping, u_max), period_ns, mode, depth_timeout_s,
-                                 FilterNoise(gauge_noise_std_m=noise_m), wall_timeout_s)
+        self._loop_settings = (damping, period_ns, mode, FilterNoise(gauge_noise_std_m=noise_m))
+        self._loop = self._new_loop(u_max, depth_timeout_s, wall_timeout_s)
         ChangeChecks(self, {name: _refusal(lambda value, name=name: check_depth_timeout(
             value, name)) for name in ('depth_timeout_s', 'depth_timeout_wall_s')},
             self._apply_changes, tighten_only=dict.fromkeys(TIGHTEN_ONLY, LOWER))
@@ -134,16 +135,64 @@ class ControllerNode(LeanNode):
             msg_type, topic = SENSOR_TOPICS[self._source.kind]
             self.create_subscription(msg_type, topic, self._on_sensor, ifc.SENSOR_QOS)
         self.create_service(Trigger, ifc.ZERO_DEPTH_SERVICE, self._on_zero_depth)
-        self._state, self._refused, self._last_refusal, self._last_u = 'idle', 0, '', 0.0
+        self._state, self._refused, self._last_refusal, self._last_u = (
+            self.lifecycle_state, 0, '', 0.0)
         self._last_event = ('info', '')
         self._latched = None
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(period_ns * 1e-9, self._on_tick)
         self.create_timer(1.0, self._on_steady_timer, clock=steady)
         self._clock_guard = ClockGuard(self, self._on_clock_events)
+        self.start_lifecycle()
+
+    def _new_loop(self, u_max, depth_timeout_s, depth_timeout_wall_s):
+        """Return a control loop with no plan, of the read-only settings and these limits."""
+        damping, period_ns, mode, noise = self._loop_settings
+        return ControlLoop(DepthModel(damping, u_max), period_ns, mode, depth_timeout_s,
+                           noise, depth_timeout_wall_s)
+
+    def configure(self):
+        """Start from a fresh loop (no plan, filter unset) with the limits in force now."""
+        self._loop = self._new_loop(*(self.get_parameter(name).value for name in TIGHTEN_ONLY))
+        self._state = 'inactive'
+        return f'configured: {self._loop.mode}, u_max {self._loop.u_max:g} m/s^3'
+
+    def activate(self):
+        """Command from now on: the idle 0 until a plan arrives (plans are taken from now)."""
+        self._state = 'idle'
+        return 'active: commanding (0 until a plan arrives)'
+
+    def deactivate(self):
+        """Stop commanding: drop the plans; the plant's command timeout then applies its own."""
+        dropped = self._loop.drop_plans()
+        self._state = 'inactive'
+        if not dropped:
+            return 'inactive: nothing commanded'
+        self._last_event = ('warn', 'deactivated mid-maneuver: plan dropped, nothing '
+                            'commanded (the plant applies its safe command after its '
+                            'command timeout)')
+        self.get_logger().warning(self._last_event[1])
+        return 'inactive: plan dropped, nothing commanded'
+
+    def cleanup(self):
+        """Forget the loop's state; ``configure`` makes a new one."""
+        self._loop.drop_plans()
+        self._state = 'unconfigured'
+        return 'unconfigured'
+
+    def lifecycle_changed(self):
+        """Report the new lifecycle state on ``/diagnostics`` at once."""
+        self._publish_diagnostics()
 
     def _on_plan(self, msg):
         """Take a checked plan into force (or pending), or refuse it and keep the plan in force."""
+        if not self.active:
+            self._refused += 1
+            self._last_refusal = (f'plan refused: the controller is {self.lifecycle_state} '
+                                  '(plans are taken only when active)')
+            self.get_logger().error(self._last_refusal)
+            self._publish_diagnostics()
+            return
         self._report(self._judge_clock())
         try:
             fields, start_ns = ifc.msg_to_plan_fields(msg)
@@ -174,7 +223,9 @@ class ControllerNode(LeanNode):
                                                        Time(nanoseconds=active.start_ns)))
 
     def _on_depth(self, msg):
-        """Pass a gauge reading to the loop; log (throttled) one it refuses."""
+        """Pass a gauge reading to the loop (when active); log (throttled) one it refuses."""
+        if not self.active:
+            return
         reason = self._loop.on_depth(msg.data, self.get_clock().now().nanoseconds,
                                      time.monotonic())
         if reason is not None:
@@ -182,6 +233,8 @@ class ControllerNode(LeanNode):
 
     def _on_sensor(self, msg):
         """Convert and check a stamped pressure or odometry reading, then pass it on."""
+        if not self.active:
+            return
         now_ns = self.get_clock().now().nanoseconds
         try:
             reading = reading_of(self._source, msg, now_ns)
@@ -220,7 +273,9 @@ class ControllerNode(LeanNode):
         return self._loop.halt(fault)
 
     def _on_tick(self):
-        """Publish the command held over the coming period and the reference now."""
+        """Publish the command held over the coming period and the reference now (if active)."""
+        if not self.active:
+            return
         now = self.get_clock().now()
         self._report(self._judge_clock())
         result = self._loop.tick(now.nanoseconds, time.monotonic())
@@ -241,7 +296,9 @@ class ControllerNode(LeanNode):
     def _on_steady_timer(self):
         """Judge the depth age on the wall clock (sim time may have stopped); report."""
         self._watch_commanders()
-        if not self._report(self._loop.watch_wall(time.monotonic())):
+        if not self.active:
+            self._publish_diagnostics()
+        elif not self._report(self._loop.watch_wall(time.monotonic())):
             self._publish_diagnostics()
 
     def _on_untrusted_plan(self, msg, source, reason):
@@ -310,6 +367,7 @@ class ControllerNode(LeanNode):
         values.update(loop.status())
         values.update(self._source.status())
         values.update(self._clock_guard.status())
+        values['lifecycle_state'] = self.lifecycle_state
         if loop.active is not None:
             values.update({'t_f_s': loop.active.trajectory.duration_s,
                            'plan_max_abs_u': loop.active.trajectory.max_abs_u})

@@ -62,7 +62,8 @@ from trajectory_msgs.msg import JointTrajectory
 from . import interfaces as ifc
 from .clock_guard import ClockGuard
 from .depth_input import declare_depth_source, reading_of, SENSOR_TOPICS
-from .node_runtime import ChangeChecks, declare, LatestMessage, LeanNode, run_node
+from .managed_node import ManagedNode
+from .node_runtime import ChangeChecks, declare, LatestMessage, run_node
 from .trust import TrustedSubscription
 from ..control.depth_sources import ReadingRefused
 from ..control.limits import HIGHER, LOWER
@@ -90,7 +91,7 @@ REPLAN_ATTEMPTS = 4
 """Replans tried, each with a longer lead, before a request is refused as too slow."""
 
 
-class PlannerNode(LeanNode):
+class PlannerNode(ManagedNode):
     """Plan (or replan) a maneuver for each accepted depth request."""
 
     def __init__(self, *, context=None, parameter_overrides=None, namespace=None):
@@ -165,6 +166,27 @@ class PlannerNode(LeanNode):
             response, 'hold', plan_to_rest))
         self.create_service(Trigger, ifc.SURFACE_SERVICE, lambda request, response: self._serve(
             response, 'surface', plan_to_surface))
+        self.start_lifecycle()
+
+    def configure(self):
+        """Say how plans will be made (the parameters are in use as they are set)."""
+        return (f'configured: method {self._method}, margin {self._p["margin"]:g}, '
+                f'fitted laws {"loaded" if self._laws is not None else "none"}')
+
+    def activate(self):
+        """Take requests from now on."""
+        return 'active: taking initial_depth, target_depth, ~/hold and ~/surface'
+
+    def deactivate(self):
+        """Refuse the requests not yet planned; publish no plan until active again."""
+        while (request := self._queue.take()) is not None:
+            self._log_refusal(self._queue.refuse(request, 'the planner was deactivated'))
+        return 'inactive: requests refused, no plan published'
+
+    def lifecycle_changed(self):
+        """Report the new lifecycle state on ``/diagnostics`` at once."""
+        self._dirty = True
+        self._publish_diagnostics()
 
     def _subscribe_trusted(self, kind, topic):
         """Take requests of ``kind`` only from ``trusted_operator``; refuse everyone else's."""
@@ -180,10 +202,19 @@ class PlannerNode(LeanNode):
 
     def _on_request(self, kind, depth):
         """Check a request cheaply and keep it for the timer, or refuse it."""
+        if not self.active:
+            self._log_refusal(self._queue.refuse(DepthRequest(kind, depth), self._inactive()))
+            self._dirty = True
+            return
         reason = self._queue.offer(kind, depth, self._p['max_operating_depth_m'])
         if reason is not None:
             self._log_refusal(reason)
         self._dirty = True
+
+    def _inactive(self):
+        """Return why a request is refused while the planner is not active."""
+        return (f'the planner is {self.lifecycle_state} (requests are taken only when '
+                'active)')
 
     def _read_state(self):
         """Keep the vehicle's newest valid state (depth, velocity, acceleration), its stamp."""
@@ -270,6 +301,8 @@ class PlannerNode(LeanNode):
         now_ns = self.get_clock().now().nanoseconds
         active = self._active
         try:
+            if not self.active:
+                raise ValueError(self._inactive())
             if not self._grace.over:
                 raise ValueError('starting up: the plan in force is not known yet')
             self._check_clock(now_ns)
@@ -459,6 +492,9 @@ class PlannerNode(LeanNode):
             f'plan in force: {values["plan_t_f_s"]:.3f} s ({values["plan_method"]})'
             if active else 'waiting for initial_depth or target_depth')
         values.update(self._clock_guard.status())
+        values['lifecycle_state'] = self.lifecycle_state
+        if not self.active:
+            message = f'{self.lifecycle_state}: requests refused, no plan published'
         fault = self._clock_guard.fault()
         if fault is not None:
             level, message = ifc.LEVEL_ERROR, f'clock ambiguous ({fault}): requests refused'

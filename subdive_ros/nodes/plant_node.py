@@ -12,9 +12,11 @@ the safe command ``u = 0`` applies (reported) until commands return. The result 
 same at any real-time factor. A change of lockstep (``on``: the controller answers;
 ``free-run``) is reported on ``/diagnostics`` at once. The plant is the time source: its
 own node clock stays on system time (``use_sim_time`` is forced false). Without
-``drive_clock`` a timer on the node's clock integrates each ``step_s`` with the last
-command, without handshake. In a world of several vehicles (``world_node.py``) the world ticks
-the plant (``ticked_by_world``: no thread, no timer, no ``/clock`` of its own).
+``drive_clock`` (on the wall clock, as a vehicle) there is no handshake: the plant
+integrates exactly over the real intervals between events on the node's clock, each
+command from its arrival (``_follow_clock``), and publishes every ``step_s``. In a world
+of several vehicles (``world_node.py``) the world ticks the plant (``ticked_by_world``:
+no thread, no timer, no ``/clock`` of its own).
 
 Simulation convenience: an ``initial_depth`` message puts the plant at rest at that
 depth (at the next tick) unless a plan is in force: from the plan's receipt until its
@@ -152,11 +154,13 @@ class PlantNode(LeanNode):
         self.create_timer(1.0, self._on_steady_timer,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._stop, self._thread = threading.Event(), None
+        self._wall_clock, self._following = False, False
         if drive_clock:
             self._clock_pub = self.create_publisher(ClockMsg, ifc.CLOCK_TOPIC, ifc.CLOCK_QOS)
             self._thread = threading.Thread(target=self._run, name='plant_ticks', daemon=True)
             self._thread.start()
         elif not ticked_by_world:
+            self._wall_clock = True
             self.create_timer(step_s, self._on_timer)
 
     def _declare_water(self, damping):
@@ -246,10 +250,29 @@ class PlantNode(LeanNode):
         return self._p['command_wait_s']
 
     def _on_timer(self):
-        """Without ``drive_clock``: one step on the node's clock with the last command."""
-        self._t_ns = self.get_clock().now().nanoseconds
+        """Without ``drive_clock``: catch up with the node's clock, then publish at ``now``."""
+        self._follow_clock()
         self._publish_tick(publish_clock=False)
-        self._advance(self._sync.command)
+        self._ticks += 1
+
+    def _follow_clock(self):
+        """
+        Integrate exactly from the last event to ``now`` on the node's clock, the command held.
+
+        A plant on the wall clock (``drive_clock: false``, as a vehicle's physics): timer
+        ticks come late by milliseconds, now and then by a hundred, and commands arrive
+        between them. Integrating a fixed ``step_s`` per tick would lose or add time at
+        each late tick, and applying a command at the next tick would hold the old one too
+        long: the vehicle ends off its target (seen: 2.2e-4 m above the surface). Instead
+        the state is integrated over the exact interval since the last event (a tick, or a
+        command's arrival: ``_on_command`` calls this first), with the command held then.
+        Nothing is integrated before the clock has started (a simulated clock at 0), from
+        the first event on that clock, or across a jump back.
+        """
+        now_ns = self.get_clock().now().nanoseconds
+        if self._following and now_ns > self._t_ns:
+            self._water.hold(self._command_held(self._sync.command), (now_ns - self._t_ns) * 1e-9)
+        self._t_ns, self._following = now_ns, now_ns > 0
 
     def _publish_tick(self, publish_clock):
         """Apply a pending reset, publish depth/state (when due) and the clock at ``t_k``."""
@@ -300,6 +323,12 @@ class PlantNode(LeanNode):
         The command held is set before a change of status is reported, so that the report
         states the command applied (0 at a timeout).
         """
+        self._water.step(self._command_held(u))
+        self._t_ns += self._step_ns
+        self._ticks += 1
+
+    def _command_held(self, u):
+        """Return (and report a change of) the command to hold: ``u``, or 0 after a timeout."""
         last_ns = self._sync.command_ns
         timed_out = last_ns is not None and (self._t_ns - last_ns
                                              > self._p['command_timeout_s'] * 1e9)
@@ -310,14 +339,14 @@ class PlantNode(LeanNode):
             self.get_logger().warning('no u_ref for command_timeout_s: holding the safe u = 0'
                                       if timed_out else 'u_ref is back: following it')
             self._publish_diagnostics()
-        self._water.step(self._u_held)
-        self._t_ns += self._step_ns
-        self._ticks += 1
+        return self._u_held
 
     def _on_command(self, msg):
         """Take a finite command; refuse anything else."""
         if not math.isfinite(msg.data):
             return self._reject(f'u_ref {msg.data!r} is not finite: ignored')
+        if self._wall_clock:
+            self._follow_clock()
         self._sync.on_command(msg.data)
 
     def _on_reference(self, msg):

@@ -1,0 +1,74 @@
+"""
+Benchmark a mission on the wall clock, as on a vehicle (issue 13): final state and jitter.
+
+``subdive mission --wall-clock`` in-process (``run_mission(wall_clock=True)``):
+``use_sim_time: false`` everywhere and the plant on its own timer (``drive_clock:
+false``), which integrates exactly over the real intervals between its ticks and the
+commands' arrivals. Prints the final state (target: within ``TOLERANCE_M`` of the
+surface, never above it by more than that), the largest |u_ref|, and the jitter of the
+controller's timer (the stamps of ``reference``) and of the plant's (the stamps of
+``state``): mean, standard deviation and worst interval against the 0.1 s period.
+Usage: ``bench_wall_clock.py [DEPTH_M]`` (default 100 m: about ten minutes). Exit status
+1 if a target is missed.
+"""
+
+import os
+import sys
+import tempfile
+
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+
+import numpy as np  # noqa: E402 -- after the environment above
+from subdive_ros.mission import read_bag, run_mission  # noqa: E402
+from subdive_ros.nodes.interfaces import stamp_to_ns  # noqa: E402
+
+DEPTH_M = 100.0
+PERIOD_S = 0.1
+TOLERANCE_M = 1e-3
+DOMAIN_ID = 205 + os.getpid() % 20
+
+
+def intervals_s(bag, topic):
+    """Return the intervals [s] between consecutive stamps of ``topic`` in the bag."""
+    stamps = np.array([stamp_to_ns(message.header.stamp) for _, _, message in bag[topic]])
+    return np.diff(stamps) * 1e-9
+
+
+def jitter_line(name, intervals):
+    """Return one line of a timer's interval statistics [ms]."""
+    error_ms = (intervals - PERIOD_S) * 1e3
+    return (f'{name:<10} {intervals.size:6d} intervals: mean {intervals.mean() * 1e3:8.3f} ms, '
+            f'std {error_ms.std():6.3f} ms, worst {intervals.max() * 1e3:7.1f} ms '
+            f'(late by {error_ms.max():.1f} ms), shortest {intervals.min() * 1e3:.1f} ms')
+
+
+def main():
+    """Fly the mission on the wall clock; print the final state and the jitter."""
+    depth_m = float(sys.argv[1]) if len(sys.argv) > 1 else DEPTH_M
+    with tempfile.TemporaryDirectory() as scratch:
+        bag_dir = os.path.join(scratch, 'bag')
+        summary = run_mission(depth_m, bag_dir=bag_dir, domain_id=DOMAIN_ID,
+                              wall_clock=True, timeout_s=summary_timeout_s(depth_m))
+        bag = read_bag(bag_dir, decode=('/state', '/reference'))
+        print(f'wall-clock mission from {depth_m:g} m: t_f = {summary.t_f_s:.3f} s, '
+              f'{summary.maneuver_wall_s:.1f} s of maneuver wall time')
+        print(f'final depth {summary.final_depth_m:+.3e} m, velocity '
+              f'{summary.final_velocity_mps:+.3e} m/s, acceleration '
+              f'{summary.final_acceleration_mps2:+.3e} m/s^2')
+        print(f'max |u_ref| {summary.max_abs_u:.6e} m/s^3 (u_max {summary.u_max:.6e}); '
+              f'lost messages {sum(summary.lost_messages.values())}')
+        print(jitter_line('controller', intervals_s(bag, '/reference')))
+        print(jitter_line('plant', intervals_s(bag, '/state')))
+    met = (abs(summary.final_depth_m) <= TOLERANCE_M and summary.max_abs_u <= summary.u_max)
+    print(f'target |final depth| <= {TOLERANCE_M:g} m, |u| <= u_max: '
+          f'{"met" if met else "MISSED"}')
+    return 0 if met else 1
+
+
+def summary_timeout_s(depth_m):
+    """Return a wall bound for the mission: t_f grows with depth; 100 m takes ~575 s."""
+    return 300.0 + 8.0 * depth_m
+
+
+if __name__ == '__main__':
+    sys.exit(main())
