@@ -83,14 +83,18 @@ def feedback_law(u_ff, reference_state, state_estimate, bias_estimate, gain, u_m
     Works on one run (states ``(3,)``) or runs in lockstep (``(3, n)``, others ``(n,)``),
     element by element: a run's command does not depend on the others (no BLAS call whose
     rounding changes with ``n``). Where the sum is not finite the clipped ``u_ff`` (or 0) is
-    used instead.
+    used instead. The batch engine calls it once a tick for thousands of runs: the fallback
+    is only computed when it is needed, and ``minimum(maximum())`` is ``clip`` (the same
+    values) without its wrapper's cost.
     """
     error = np.asarray(reference_state, dtype=float) - state_estimate
     with np.errstate(invalid='ignore', over='ignore'):
         feedback = gain[0] * error[0] + gain[1] * error[1] + gain[2] * error[2]
         u = u_ff + feedback - bias_estimate
-    fallback = np.where(np.isfinite(u_ff), u_ff, 0.0)
-    return np.clip(np.where(np.isfinite(u), u, fallback), -u_max, u_max)
+    finite = np.isfinite(u)
+    if not finite.all():
+        u = np.where(finite, u, np.where(np.isfinite(u_ff), u_ff, 0.0))
+    return np.minimum(np.maximum(u, -u_max), u_max)
 
 
 def closed_loop_matrix(model, plant_model, gain, filter_gain, period_s):

@@ -88,21 +88,33 @@ def filter_gains(model, period_s, noise, n_steps):
     Return the update gains ``(n_steps, 4)`` and innovation variances ``(n_steps,)`` [m^2].
 
     The filter's recursion from its start (``DepthKalmanFilter``), every reading accepted:
-    it does not depend on the data, so all runs share it.
+    it does not depend on the data, so all runs share it. It is the same for every chunk
+    of a campaign, so the longest one computed is kept (``_GAINS``) and extended when a
+    chunk flies longer; a prefix of it is what a shorter recursion would give.
     """
-    transition, _, process = discretize(model, noise, period_s)
-    variance_r = noise.gauge_noise_std_m ** 2
-    covariance = np.diag(np.square(noise.initial_std))
-    gains, variances = np.empty((n_steps, N_STATES)), np.empty(n_steps)
-    joseph_base, unit = np.eye(N_STATES), np.eye(N_STATES)[0]
-    for k in range(n_steps):
-        variances[k] = covariance[0, 0] + variance_r
-        gain = covariance[:, 0] / variances[k]
-        gains[k] = gain
-        joseph = joseph_base - np.outer(gain, unit)
-        covariance = joseph @ covariance @ joseph.T + np.outer(gain, gain) * variance_r
-        covariance = transition @ covariance @ transition.T + process
-    return gains, variances
+    key = (model, float(period_s), noise)
+    start = (np.empty((0, N_STATES)), np.empty(0), np.diag(np.square(noise.initial_std)))
+    gains, variances, covariance = _GAINS.get(key, start)
+    done = variances.size
+    if n_steps > done:
+        transition, _, process = discretize(model, noise, period_s)
+        variance_r = noise.gauge_noise_std_m ** 2
+        gains = np.vstack([gains, np.empty((n_steps - done, N_STATES))])
+        variances = np.concatenate([variances, np.empty(n_steps - done)])
+        joseph_base, unit = np.eye(N_STATES), np.eye(N_STATES)[0]
+        for k in range(done, n_steps):
+            variances[k] = covariance[0, 0] + variance_r
+            gain = covariance[:, 0] / variances[k]
+            gains[k] = gain
+            joseph = joseph_base - np.outer(gain, unit)
+            covariance = joseph @ covariance @ joseph.T + np.outer(gain, gain) * variance_r
+            covariance = transition @ covariance @ transition.T + process
+        _GAINS[key] = (gains, variances, covariance)
+    return gains[:n_steps], variances[:n_steps]
+
+
+_GAINS = {}
+"""The longest ``filter_gains`` recursion so far, with its covariance, per filter."""
 
 
 class _Water:
@@ -116,19 +128,24 @@ class _Water:
         self.columns = int(self.noise_std > 0.0) + int(self.slow_std > 0.0)
         self.slow = self.slow_std * np.array([rng.standard_normal() for rng in rngs])
 
-    def block(self, n_steps):
-        """Return gauge errors [m] and slow disturbances [m/s^3], each ``(n_steps, n)``."""
-        runs = len(self.rngs)
-        draws = np.zeros((n_steps, runs, 2))
+    def block(self, n_steps, runs):
+        """
+        Return gauge errors [m] and slow disturbances [m/s^3], each ``(n_steps, runs)``.
+
+        Only the first ``runs`` generators are read: the others' runs have ended.
+        """
+        self.slow = self.slow[:runs]
+        draws = np.zeros((runs, n_steps, 2))
         if self.columns:
-            raw = np.stack([rng.standard_normal((n_steps, self.columns)) for rng in self.rngs],
-                           axis=1)
+            raw = np.empty((runs, n_steps, self.columns))
+            for rng, out in zip(self.rngs[:runs], raw):
+                rng.standard_normal(out=out)
             if self.noise_std > 0.0:
                 draws[:, :, 0] = raw[:, :, 0]
             if self.slow_std > 0.0:
                 draws[:, :, 1] = raw[:, :, -1]
-        noise = self.noise_std * draws[:, :, 0]
-        shocks = self.slow_std * np.sqrt(1.0 - self.rho ** 2) * draws[:, :, 1]
+        noise = self.noise_std * draws[:, :, 0].T
+        shocks = self.slow_std * np.sqrt(1.0 - self.rho ** 2) * draws[:, :, 1].T
         slow = np.empty((n_steps, runs))
         slow[0] = self.slow
         if n_steps > 1:
@@ -136,6 +153,40 @@ class _Water:
                                zi=(self.rho * self.slow)[np.newaxis])[0]
         self.slow = self.rho * slow[-1] + shocks[-1]
         return noise, slow
+
+
+def _diagonals(matrix):
+    """
+    Return the diagonals of the upper triangular ``matrix`` ``(r, r[, n])``: ``(r, r[, n])``.
+
+    Row ``s`` holds ``matrix[i, i + s]`` for ``i < r - s``, zeros after (``ValueError`` if
+    ``matrix`` has an entry below its diagonal: the chain's transitions have none).
+    """
+    size = matrix.shape[0]
+    below = np.tril(np.moveaxis(matrix, (0, 1), (-2, -1)), -1)
+    if np.any(below != 0.0):
+        raise ValueError('the transition is not upper triangular')
+    diagonals = np.zeros(matrix.shape)
+    for s in range(size):
+        diagonals[s, :size - s] = matrix[np.arange(size - s), np.arange(s, size)]
+    return diagonals
+
+
+def _triangular_step(diagonals, inputs, state, drive, out):
+    """
+    Write ``M x + g w`` to ``out`` ``(r, ...)``: ``diagonals`` of ``M``, ``state`` ``x``.
+
+    ``state`` ``(2 r - 1, ...)`` holds ``x`` in its first ``r`` rows and zeros after, so
+    that diagonal ``s`` multiplies ``state[s:s + r]``: ``2 r + 1`` array operations for all
+    rows, where ``(M[:, :, np.newaxis] * x).sum(axis=1) + g w`` takes a ``(r, r, n)``
+    temporary. The sum is taken in the same order, column by column then the input (the
+    entries below the diagonal add ``0 x``): each value is that one's to the bit.
+    """
+    size = diagonals.shape[0]
+    np.multiply(diagonals[0], state[:size], out=out)
+    for s in range(1, size):
+        out += diagonals[s] * state[s:s + size]
+    out += inputs * drive
 
 
 def fly_chunk(plans, start_states, plant_damping_per_s, constant_disturbance_mps3, rngs,
@@ -146,55 +197,101 @@ def fly_chunk(plans, start_states, plant_damping_per_s, constant_disturbance_mps
     ``plans`` ``(open, closed)`` ``batch_planning.ProfileBatch``; ``start_states`` ``(3, n)``;
     ``final_index`` ``(2, n)`` the tick of ``t_final`` per mode; ``gain`` the LQR ``K``;
     ``noise`` the ``FilterNoise``; ``history_stride`` > 0 keeps depth and command every
-    that many ticks. ``gated``
-    ``(n,)`` marks the runs whose filter would have refused a reading.
+    that many ticks. ``gated`` ``(n,)`` marks the runs whose filter would have refused a
+    reading before their ``t_final``.
+
+    The runs are flown longest first (``_fly_sorted``), so that those still flying are the
+    first columns: a block computes only those, not every run up to the longest one's end.
+    """
+    order = np.argsort(-final_index.max(axis=0), kind='stable')
+    opened, closed, gated = _fly_sorted(
+        tuple(plan.take(order) for plan in plans), start_states[:, order],
+        plant_damping_per_s[order], constant_disturbance_mps3[order],
+        [rngs[i] for i in order], conditions, model, period_s, final_index[:, order], gain,
+        noise, history_stride)
+    back = np.argsort(order)
+    return _taken(opened, back), _taken(closed, back), gated[back]
+
+
+def _taken(runs, index):
+    """Return the ``ModeRuns`` of runs ``index`` of ``runs``."""
+    histories = None if runs.histories is None else tuple(h[:, index] for h in runs.histories)
+    return ModeRuns(runs.final_states[:, index], runs.min_depths_m[index],
+                    runs.max_abs_u[index], runs.saturated_samples[index], histories)
+
+
+def _fly_sorted(plans, start_states, plant_damping_per_s, constant_disturbance_mps3, rngs,
+                conditions, model, period_s, final_index, gain, noise, history_stride):
+    """
+    ``fly_chunk`` for runs sorted by their last tick, longest first.
+
+    A block flies the runs whose last tick is at or after its first one (those after are
+    done: their outcomes are kept, nothing they would do later is used).
     """
     runs = start_states.shape[1]
+    last_tick = final_index.max(axis=0)
     phi, gamma = batch_transitions(plant_damping_per_s, period_s)
-    n_steps = int(final_index.max())
+    plant_diagonals = np.repeat(_diagonals(phi)[:, :, np.newaxis], 2, axis=2)
+    plant_inputs = np.repeat(gamma[:, np.newaxis], 2, axis=1)
+    n_steps = int(last_tick[0])
     gains, variances = filter_gains(model, period_s, noise, n_steps)
     transition, input_vector, _ = discretize(model, noise, period_s)
+    filter_diagonals = _diagonals(transition)[:, :, np.newaxis]
+    filter_inputs = input_vector[:, np.newaxis]
     water = _Water(rngs, conditions, period_s)
-    opened, closed = start_states.copy(), start_states.copy()
-    estimate = np.vstack([start_states, np.zeros(runs)])
+    plants = np.zeros((2, 5, 2, runs))
+    plants[0, :3] = start_states[:, np.newaxis]
+    estimates = np.zeros((2, 2 * N_STATES - 1, runs))
+    estimates[0, :3] = start_states
+    drive = np.empty((2, runs))
     stats = [_Statistics(start_states[0], final_index[i], model.u_max, n_steps,
                          history_stride) for i in range(2)]
     gated = np.zeros(runs, dtype=bool)
+    now = 0
     for first in range(0, n_steps, BLOCK_STEPS):
         count = min(BLOCK_STEPS, n_steps - first)
+        active = int(np.count_nonzero(last_tick >= first))
+        plants, estimates, drive = (plants[..., :active], estimates[..., :active],
+                                    drive[:, :active])
+        block_diagonals, block_inputs = plant_diagonals[..., :active], plant_inputs[..., :active]
         times = period_s * np.arange(first, first + count + 1)
-        u_open = np.clip(np.diff(plans[0].held_integrand(times), axis=0) / period_s,
-                         -model.u_max, model.u_max)
-        reference = plans[1].states(times)
+        u_open = np.clip(np.diff(plans[0].take(slice(active)).held_integrand(times), axis=0)
+                         / period_s, -model.u_max, model.u_max)
+        reference = plans[1].take(slice(active)).states(times)
         u_ff = np.diff(reference[2] + model.damping_per_s * reference[1], axis=0) / period_s
-        gauge, slow = water.block(count)
-        disturbance = constant_disturbance_mps3 + slow
-        commands = np.empty((2, count, runs))
-        depths = np.empty((2, count, runs))
-        innovations = np.empty((count, runs))
+        gauge, slow = water.block(count, active)
+        disturbance = constant_disturbance_mps3[:active] + slow
+        commands = np.empty((2, count, active))
+        depths = np.empty((count, 2, active))
+        innovations = np.empty((count, active))
         for j in range(count):
             k = first + j
-            stats[0].keep(k, opened[0], None)
-            stats[1].keep(k, closed[0], None)
-            innovation = closed[0] + gauge[j] - estimate[0]
+            plant, estimate = plants[now], estimates[now]
+            stats[0].keep(k, plant[0, 0], None)
+            stats[1].keep(k, plant[0, 1], None)
+            innovation = plant[0, 1] + gauge[j] - estimate[0]
             innovations[j] = innovation
-            estimate += np.multiply.outer(gains[k], innovation)
+            estimate[:N_STATES] += np.multiply.outer(gains[k], innovation)
             u = feedback_law(u_ff[j], reference[:, j], estimate[:3], estimate[3], gain,
                              model.u_max)
-            closed = (phi * closed).sum(axis=1) + gamma * (u + disturbance[j])
-            opened = (phi * opened).sum(axis=1) + gamma * (u_open[j] + disturbance[j])
-            estimate = ((transition[:, :, np.newaxis] * estimate).sum(axis=1)
-                        + np.multiply.outer(input_vector, u))
-            commands[1, j], depths[0, j], depths[1, j] = u, opened[0], closed[0]
-            for mode, state, command in ((0, opened, u_open[j]), (1, closed, u)):
+            np.add(u_open[j], disturbance[j], out=drive[0])
+            np.add(u, disturbance[j], out=drive[1])
+            now = 1 - now
+            _triangular_step(block_diagonals, block_inputs, plant, drive, plants[now, :3])
+            _triangular_step(filter_diagonals, filter_inputs, estimate, u,
+                             estimates[now, :N_STATES])
+            commands[1, j], depths[j] = u, plants[now, 0]
+            for mode, command in ((0, u_open[j]), (1, u)):
                 stats[mode].keep(k, None, command)
-                stats[mode].final(k + 1, state)
+                stats[mode].final(k + 1, plants[now, :3, mode])
         commands[0] = u_open
         if noise.gate_sigmas is not None:
             bound = noise.gate_sigmas * np.sqrt(variances[first:first + count])
-            gated |= np.any(np.abs(innovations) > bound[:, np.newaxis], axis=0)
+            flying = (first + np.arange(count))[:, np.newaxis] < final_index[1, :active]
+            gated[:active] |= np.any(flying & (np.abs(innovations) > bound[:, np.newaxis]),
+                                     axis=0)
         for mode in (0, 1):
-            stats[mode].block(first, commands[mode], depths[mode])
+            stats[mode].block(first, commands[mode], depths[:, mode])
     return stats[0].result(), stats[1].result(), gated
 
 
@@ -223,24 +320,30 @@ class _Statistics:
             self.final_states[:, done] = state[:, done]
 
     def keep(self, k, depth, u):
-        """Keep the depth (before the step) or the command of tick ``k`` in the history."""
+        """
+        Keep the depth (before the step) or the command of tick ``k`` in the history.
+
+        ``depth`` or ``u`` ``(m,)`` are the first ``m`` runs' (the others have ended).
+        """
         if not self.stride or k % self.stride:
             return
         row = k // self.stride
         if depth is not None:
-            self.history[0][row] = np.where(k <= self.final_index, depth, np.nan)
+            self.history[0][row, :depth.size] = np.where(k <= self.final_index[:depth.size],
+                                                         depth, np.nan)
         if u is not None:
-            self.history[1][row] = np.where(k < self.final_index, u, np.nan)
+            self.history[1][row, :u.size] = np.where(k < self.final_index[:u.size], u, np.nan)
 
     def block(self, first, commands, depths):
-        """Account for ticks ``first..`` of a block: commands and the depths after them."""
+        """Account for ticks ``first..`` of a block: commands and depths ``(ticks, m)``."""
+        runs = commands.shape[1]
         ticks = first + np.arange(commands.shape[0])[:, np.newaxis]
-        active = ticks < self.final_index
+        active = ticks < self.final_index[:runs]
         magnitude = np.where(active, np.abs(commands), 0.0)
-        self.max_abs_u = np.maximum(self.max_abs_u, magnitude.max(axis=0))
-        self.saturated += np.count_nonzero(active & (magnitude >= self.u_max), axis=0)
-        self.min_depth = np.minimum(self.min_depth,
-                                    np.where(active, depths, np.inf).min(axis=0))
+        self.max_abs_u[:runs] = np.maximum(self.max_abs_u[:runs], magnitude.max(axis=0))
+        self.saturated[:runs] += np.count_nonzero(active & (magnitude >= self.u_max), axis=0)
+        self.min_depth[:runs] = np.minimum(self.min_depth[:runs],
+                                           np.where(active, depths, np.inf).min(axis=0))
 
     def result(self):
         """Return the ``ModeRuns``."""

@@ -23,6 +23,8 @@ extremes, no sampling) that every plan of the package passes:
   on the others in the batch.
 """
 
+import copy
+
 import numpy as np
 
 from ..core.exponential_profile import PAPER_TERMS
@@ -38,6 +40,8 @@ SECANT_ITERATIONS = 30
 SECANT_TOLERANCE = 1e-12
 """Converged when the step in ``log t_f`` is below this."""
 MAX_STRETCHES = 20
+CACHED_VALUES = 32768
+"""Values of a profile evaluated together (``ProfileBatch.states``): 256 kB."""
 
 
 def _mu(lam):
@@ -95,6 +99,14 @@ class ProfileBatch:
         self.derivatives = (unit @ conditions[:, np.newaxis, :, np.newaxis])[..., 0]
         self._eps = np.expm1(self.lam)
 
+    def take(self, index):
+        """Return the profiles of runs ``index`` (indexes or a slice), without rebuilding them."""
+        part = copy.copy(self)
+        for name in ('t_f_s', 'k_per_s', 'target_depth_m', 'lam', 'derivatives', '_eps'):
+            setattr(part, name, getattr(self, name)[index])
+        part.start_states = self.start_states[:, index]
+        return part
+
     @property
     def u_polynomial(self):
         """Return ``u_ref`` as power coefficients in ``w`` ``(n, 8)`` [m/s^3]."""
@@ -123,12 +135,15 @@ class ProfileBatch:
 
         Times are clipped to ``[0, t_f]`` of each run (after ``t_f``: the target at rest).
         """
-        w = self._w(times_s)
-        t_f = self.t_f_s
-        out = np.empty((3,) + w.shape)
-        for row, scale in ((0, 1.0), (1, t_f), (2, t_f ** 2)):
-            out[row] = _horner(self.derivatives[:, row] / scale[..., np.newaxis]
-                               if row else self.derivatives[:, row], w)
+        times = np.asarray(times_s, dtype=float)
+        t_f = self.t_f_s[:, np.newaxis]
+        coefficients = (self.derivatives[:, 0], self.derivatives[:, 1] / t_f,
+                        self.derivatives[:, 2] / t_f ** 2)
+        out = np.empty((3, times.size, t_f.size))
+        for rows in self._slices(times.size):
+            w = self._w(times[rows])
+            for row, polynomial in enumerate(coefficients):
+                _horner(polynomial, w, out[row, rows])
         out[0] += self.target_depth_m
         return out
 
@@ -139,19 +154,33 @@ class ProfileBatch:
         Its difference over a period divided by the period is the held command
         (``plan.held_command``), from one polynomial instead of two.
         """
+        times = np.asarray(times_s, dtype=float)
         t_f = self.t_f_s[:, np.newaxis]
         coefficients = (self.derivatives[:, 2] / t_f ** 2
                         + self.model.damping_per_s * self.derivatives[:, 1] / t_f)
-        return _horner(coefficients, self._w(times_s))
+        out = np.empty((times.size, t_f.size))
+        for rows in self._slices(times.size):
+            _horner(coefficients, self._w(times[rows]), out[rows])
+        return out
+
+    def _slices(self, n_times):
+        """
+        Return slices of ``n_times`` times, ``CACHED_VALUES`` values or so each.
+
+        Horner's rule passes over its ``(times, n)`` values twice a coefficient: in slices
+        small enough to stay in the CPU cache, a block of 512 ticks of 2000 runs costs a
+        quarter less (measured).
+        """
+        step = max(CACHED_VALUES // max(self.t_f_s.size, 1), 1)
+        return [slice(first, first + step) for first in range(0, n_times, step)]
 
 
-def _horner(coefficients, w):
-    """Evaluate each run's polynomial ``coefficients`` ``(n, m)`` at ``w`` ``(..., n)``."""
-    value = np.broadcast_to(coefficients[:, -1], w.shape).copy()
+def _horner(coefficients, w, out):
+    """Write each run's polynomial ``coefficients`` ``(n, m)`` at ``w`` ``(..., n)`` to ``out``."""
+    out[...] = coefficients[:, -1]
     for c in coefficients[:, -2::-1].T:
-        value *= w
-        value += c
-    return value
+        out *= w
+        out += c
 
 
 def extreme_batch(coefficients, absolute):
