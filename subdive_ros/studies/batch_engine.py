@@ -22,6 +22,13 @@ depends on how many runs it sees), so a run's numbers are the same to the bit wh
 the chunk. The references and feedforward commands of a block are evaluated for all its
 ticks at once; only the filter, the feedback and the plant step tick by tick. Memory is
 ``O(BLOCK_STEPS x n_runs)``, whatever the maneuver's length.
+
+Where the time goes (``python -m cProfile``, 2000 runs): per tick, a few dozen array
+operations of a few thousand values each, so each operation counts. The runs are flown
+longest first, and a block flies only the runs that have not ended (a chunk's runs last
+from 0.44 to 1 times its longest, 0.77 on average); the plants and the filter step by
+their transitions' diagonals (``_triangular_step``), both plants as one array; the
+filter's gains, the same for every chunk, are computed once a process.
 """
 
 from dataclasses import dataclass
