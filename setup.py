@@ -29,6 +29,7 @@ setup(
             'plant = subdive_ros.nodes.plant_node:main',
             'recorder = subdive_ros.nodes.recorder_node:main',
             'world = subdive_ros.nodes.world_node:main',
+            'vehicle = subdive_ros.nodes.vehicle_node:main',
         ],
     },
 )

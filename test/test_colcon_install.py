@@ -11,7 +11,7 @@ import pytest
 
 pytestmark = pytest.mark.ros
 REPO = Path(__file__).resolve().parent.parent
-EXECUTABLES = ('planner', 'controller', 'plant', 'recorder')
+EXECUTABLES = ('planner', 'controller', 'plant', 'recorder', 'world', 'vehicle')
 SKIP = ('.venv', '.git', 'build', 'install', 'log', 'out', '.pytest_cache', '__pycache__',
         '*.egg-info')
 

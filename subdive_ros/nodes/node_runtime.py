@@ -4,7 +4,7 @@ What every node of the package shares: its base class, parameters, change checks
 Kept free of any one node so that the nodes stay thin: each is a ``LeanNode``, declares
 its parameters with ``declare`` (a descriptor with description, units, range and
 read-only flag), refuses bad run-time changes with ``ChangeChecks`` and runs under
-``run_node``.
+``run_node`` (or, several in one process, ``run_nodes``).
 """
 
 import signal
@@ -151,12 +151,21 @@ def _leave_sigint_to_rclpy(signum, frame):
 
 
 def run_node(node_class, args=None, startup_errors=()):
-    """
-    Run one node until Ctrl-C or SIGTERM, then shut down cleanly (the Jazzy ``main()``).
+    """Run one node until Ctrl-C or SIGTERM (the Jazzy ``main()``); see ``run_nodes``."""
+    return run_nodes((node_class,), args, startup_errors)
 
+
+def run_nodes(node_classes, args=None, startup_errors=()):
+    """
+    Run nodes in one executor until Ctrl-C or SIGTERM, then shut down cleanly.
+
+    One node per process is the usual ``main()``; several (``node_classes``, made in that
+    order, destroyed in the reverse) is what a component container does: one context, so
+    one DDS participant, and one executor for all of them (``nodes/vehicle_node.py``).
+    Every node gets the process's arguments (``--ros-args``: remaps, ``-p``, params file).
     rclpy's signal handlers (SIGINT and SIGTERM, installed by ``rclpy.init``) shut the
     context down, which ends the spin with ``ExternalShutdownException``: both signals
-    take the same clean path, without a traceback. The executor is made before the node,
+    take the same clean path, without a traceback. The executor is made before the nodes,
     first thing after ``init``: a signal that lands while rclpy would otherwise be making
     it inside ``spin`` leaves a half-built executor whose finalizer prints a traceback.
     For the same reason SIGINT gets a Python handler that does nothing before ``init``:
@@ -165,15 +174,17 @@ def run_node(node_class, args=None, startup_errors=()):
     constructor (whose finalizer then prints ``AttributeError``); with the no-op, the
     shutdown arrives only as ``ExternalShutdownException`` from the spin.
     A node that cannot start (a bad parameter in a params file, or one of
-    ``startup_errors``) exits with status 1 and one line of error. Returns the exit status.
+    ``startup_errors``) ends the process with status 1 and one line of error naming it;
+    the nodes made before it are destroyed. Returns the exit status.
     """
     signal.signal(signal.SIGINT, _leave_sigint_to_rclpy)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.ALL)
-    node = None
+    nodes, node_class = [], node_classes[0]
     try:
         executor = SingleThreadedExecutor()
-        node = node_class()
-        executor.add_node(node)
+        for node_class in node_classes:
+            nodes.append(node_class())
+            executor.add_node(nodes[-1])
         executor.spin()
     except ExternalShutdownException:
         pass
@@ -185,7 +196,7 @@ def run_node(node_class, args=None, startup_errors=()):
         if rclpy.ok():
             raise
     finally:
-        if node is not None:
+        for node in reversed(nodes):
             node.destroy_node()
         rclpy.try_shutdown()
     return 0
