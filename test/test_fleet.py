@@ -3,8 +3,9 @@ The fleet mission: ``subdive mission --depth A B`` over DDS, against the same ve
 
 A vehicle flown in a fleet (one world, one clock, a planner and a controller per vehicle
 in its namespace) must give the states it gives alone, to the bit, from its plan start
-on. Bad input is refused in one line, before anything starts; a vehicle whose node cannot
-start is named, and every process is stopped.
+on, whether its planner and controller share one ``vehicle`` process or run as two. Bad
+input is refused in one line, before anything starts; a vehicle whose node cannot start
+is named, and every process is stopped.
 """
 
 import json
@@ -79,6 +80,24 @@ def test_each_vehicle_of_a_fleet_flies_as_it_does_alone_to_the_bit(tmp_path):
     assert Path(tmp_path / 'fleet.png').stat().st_size > 10000
 
 
+def test_a_fleet_in_one_process_per_vehicle_flies_as_in_two_to_the_bit(tmp_path):
+    flown = {}
+    for layout in ('separate', 'combined'):
+        fleet = run_fleet([30.0, 30.0], bag_dir=tmp_path / layout, real_time_factor=0.0,
+                          domain_id=domain_id_for(f'test_fleet_{layout}'), timeout_s=600.0,
+                          vehicle_process=layout)
+        assert fleet.missed_answers == [0, 0], layout
+        flown[layout] = [relative_states(tmp_path / layout, vehicle.plan_start_s, f'/{name}')
+                         for name, vehicle in zip(fleet.namespaces, fleet.vehicles)]
+        assert all(abs(vehicle.final_depth_m) < 1e-3 for vehicle in fleet.vehicles), layout
+        assert all(sum(vehicle.lost_messages.values()) == 0 for vehicle in fleet.vehicles)
+    separate, combined = flown['separate'], flown['combined']
+    assert all(len(states) > 3500 for states in separate + combined)
+    end = min(len(states) for states in separate + combined)  # the settle after t_f varies
+    assert [states[:end] for states in combined] == [states[:end] for states in separate]
+    assert combined[0][:end] == combined[1][:end]  # the same 30 m, whichever vehicle
+
+
 @pytest.mark.parametrize('arguments, reason', [
     (('--depth', '100', '-5'), 'depth'),
     (('--depth', '100', '200', '--namespace', 'a', 'a'), 'namespace repeated: a'),
@@ -96,8 +115,10 @@ def test_bad_fleet_input_gets_one_line_exit_code_2_and_starts_nothing(
     assert not (tmp_path / 'bag').exists()  # the recorder never started
 
 
-def test_a_vehicle_that_cannot_start_is_named_and_every_process_stopped(tmp_path,
-                                                                        monkeypatch):
+@pytest.mark.parametrize('layout, process', [('separate', 'planner'),
+                                             ('combined', 'vehicle')])
+def test_a_vehicle_that_cannot_start_is_named_and_every_process_stopped(tmp_path, monkeypatch,
+                                                                        layout, process):
     write = fleet_module.fleet_params_file
     started = []
 
@@ -115,10 +136,11 @@ def test_a_vehicle_that_cannot_start_is_named_and_every_process_stopped(tmp_path
     start = fleet_module.start_node
     monkeypatch.setattr(fleet_module, 'fleet_params_file', broken_second_planner)
     monkeypatch.setattr(fleet_module, 'start_node', recording_start)
-    with pytest.raises(MissionError, match='/sub2/planner exited'):
-        run_fleet([100.0, 200.0], domain_id=domain_id_for('test_fleet_broken'),
-                  timeout_s=120.0, log_dir=tmp_path)
-    assert len(started) >= 5
+    with pytest.raises(MissionError, match=f'vehicle /sub2: /sub2/{process} exited') as error:
+        run_fleet([100.0, 200.0], domain_id=domain_id_for(f'test_fleet_broken_{layout}'),
+                  timeout_s=120.0, log_dir=tmp_path, vehicle_process=layout)
+    assert 'PlannerNode: cannot start' in str(error.value)  # the log's last lines
+    assert len(started) >= 1 + len(fleet_module.VEHICLE_PROCESSES[layout]) * 2
     for process in started:
         assert process.poll() is not None
         with pytest.raises(ProcessLookupError):

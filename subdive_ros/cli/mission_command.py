@@ -8,6 +8,7 @@ from ..control.depth_sources import SOURCES
 from ..core.plan import METHODS
 from ..mission import (DEFAULT_REAL_TIME_FACTOR, DEFAULT_TIMEOUT_S, MAX_FLEET, MissionError,
                        run_fleet, run_mission)
+from ..mission.fleet import DEFAULT_VEHICLE_PROCESS, VEHICLE_PROCESSES
 
 
 def add_mission_arguments(parser):
@@ -17,6 +18,11 @@ def add_mission_arguments(parser):
                         f'several: one vehicle each in one world (at most {MAX_FLEET})')
     parser.add_argument('--namespace', nargs='+', metavar='NS', default=None,
                         help='namespaces of the vehicles, one per depth (default sub1 .. subN)')
+    parser.add_argument('--vehicle-process', choices=VEHICLE_PROCESSES, default=None,
+                        help="a fleet vehicle's planner and controller: combined (one "
+                        '`vehicle` process, one executor) or separate (two processes); '
+                        f'default {DEFAULT_VEHICLE_PROCESS}; with one depth, flies it as a '
+                        'fleet of one')
     parser.add_argument('--json', action='store_true', help='print one JSON object')
     parser.add_argument('--bag', metavar='DIR', default=None,
                         help='keep the rosbag2 (MCAP) bag in DIR (must not exist)')
@@ -47,10 +53,12 @@ def mission_command(args):
                'domain_id': args.domain_id, 'method': args.method, 'timeout_s': args.timeout,
                'depth_source': args.depth_source}
     try:  # a ValueError or OSError is the CLI's to report (exit 2), as for every command
-        if len(args.depth) == 1 and args.namespace is None:
+        if len(args.depth) == 1 and args.namespace is None and args.vehicle_process is None:
             summary = run_mission(args.depth[0], **options)
         else:
-            summary = run_fleet(args.depth, namespaces=args.namespace, **options)
+            summary = run_fleet(args.depth, namespaces=args.namespace,
+                                vehicle_process=args.vehicle_process or DEFAULT_VEHICLE_PROCESS,
+                                **options)
     except MissionError as error:
         print(f'subdive mission: failed: {error}', file=sys.stderr)
         return 1

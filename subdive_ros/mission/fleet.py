@@ -1,15 +1,16 @@
 """
 A fleet mission: one vehicle per depth, one simulated world, one bag.
 
-``run_fleet`` starts the recorder (every vehicle's topics and ``/diagnostics``), a
-``planner`` and a ``controller`` per vehicle in its namespace (``-r __ns:=/sub1``), and,
-once they are all in the graph, the ``world`` node (``nodes/world_node.py``), which
-simulates every vehicle and drives the one ``/clock``. One ``MissionWitness`` per
-vehicle, in the vehicle's namespace, flies it as ``run_mission`` flies one (each in a
-thread of its own, all at once); the summary of each is read from the one bag. The
-nodes' parameters come from ``config/subdive.yaml``, its sections renamed ``/**/<node>``
-so that they reach the namespaced nodes (a section named ``planner`` only reaches
-``/planner``).
+``run_fleet`` starts the recorder (every vehicle's topics and ``/diagnostics``), each
+vehicle's planner and controller in its namespace (``-r __ns:=/sub1``; ``vehicle_process``
+``combined``: both in one ``vehicle`` process, ``separate``: a ``planner`` and a
+``controller`` process), and, once they are all in the graph, the ``world`` node
+(``nodes/world_node.py``), which simulates every vehicle and drives the one ``/clock``.
+One ``MissionWitness`` per vehicle, in the vehicle's namespace, flies it as
+``run_mission`` flies one (each in a thread of its own, all at once); the summary of each
+is read from the one bag. The nodes' parameters come from ``config/subdive.yaml``, its
+sections renamed ``/**/<node>`` so that they reach the namespaced nodes (a section named
+``planner`` only reaches ``/planner``).
 
 Bad input (a bad depth, a repeated or invalid namespace, more than ``MAX_FLEET``
 vehicles) raises ``ValueError`` before anything starts. Every process is stopped in
@@ -50,6 +51,12 @@ while it was descheduled (2 messages lost); 20000 is about 4 minutes at 4 vehicl
 RECORDER_DRAIN_S = 120.0
 """Wall seconds the runner gives the recorder to write what it has queued (30 s alone)."""
 VEHICLE_NODES = ('planner', 'controller')
+VEHICLE_PROCESSES = {'combined': ('vehicle',), 'separate': VEHICLE_NODES}
+"""The node processes of one vehicle per layout: ``vehicle`` runs both nodes in one."""
+DEFAULT_VEHICLE_PROCESS = 'combined'
+"""The layout ``subdive mission`` uses: one DDS participant per vehicle instead of two, the
+same results to the bit, and 8-21 % less CPU per vehicle tick in ``bench/bench_fleet.py``'s
+alternating runs (README, Scaling)."""
 VEHICLE_TOPICS = ('depth', 'state', 'u_ref', 'reference', 'plan', 'plan_in_force')
 _NAMESPACE = re.compile(r'^[A-Za-z][A-Za-z0-9_]*$')
 
@@ -142,11 +149,13 @@ def fleet_params_file(path, namespaces, depths_m, real_time_factor, method, bag_
 
 def run_fleet(depths_m, namespaces=None, bag_dir=None, plot_path=None,
               real_time_factor=DEFAULT_REAL_TIME_FACTOR, domain_id=None, method='fitted',
-              timeout_s=DEFAULT_TIMEOUT_S, settle_s=1.0, log_dir=None, depth_source='depth'):
+              timeout_s=DEFAULT_TIMEOUT_S, settle_s=1.0, log_dir=None, depth_source='depth',
+              vehicle_process=DEFAULT_VEHICLE_PROCESS):
     """
     Fly one vehicle per depth of ``depths_m`` in one world; return a ``FleetSummary``.
 
-    Arguments as ``run_mission``'s; ``namespaces`` default ``sub1`` .. ``subN``. Raises
+    Arguments as ``run_mission``'s; ``namespaces`` default ``sub1`` .. ``subN``;
+    ``vehicle_process`` one of ``VEHICLE_PROCESSES`` (the result is the same). Raises
     ``ValueError`` for bad input (nothing started), ``MissionError`` if a vehicle's
     mission does not complete (every process stopped anyway).
     """
@@ -156,6 +165,9 @@ def run_fleet(depths_m, namespaces=None, bag_dir=None, plot_path=None,
     if method not in METHODS:
         raise ValueError(f'method must be one of {", ".join(METHODS)}, not {method!r}')
     check_depth_source(depth_source)
+    if vehicle_process not in VEHICLE_PROCESSES:
+        raise ValueError(f'vehicle_process must be one of {", ".join(VEHICLE_PROCESSES)}, '
+                         f'not {vehicle_process!r}')
     wall_start = time.monotonic()
     domain_id = pick_domain_id() if domain_id is None else int(domain_id)
     scratch = Path(tempfile.mkdtemp(prefix='subdive_fleet_'))
@@ -167,8 +179,8 @@ def run_fleet(depths_m, namespaces=None, bag_dir=None, plot_path=None,
         log_path.mkdir(parents=True, exist_ok=True)
         params_file = fleet_params_file(scratch / 'fleet.yaml', names, depths_m,
                                         real_time_factor, method, bag_path, depth_source)
-        outcomes = _fly(names, depths_m, params_file, domain_id, log_path, timeout_s,
-                        settle_s, wall_start)
+        outcomes = _fly(names, VEHICLE_PROCESSES[vehicle_process], depths_m, params_file,
+                        domain_id, log_path, timeout_s, settle_s, wall_start)
         summaries = [summarize(outcome, bag_path, depth_m, real_time_factor, wall_start,
                                namespace=f'/{name}')
                      for name, depth_m, outcome in zip(names, depths_m, outcomes)]
@@ -185,14 +197,15 @@ def run_fleet(depths_m, namespaces=None, bag_dir=None, plot_path=None,
         shutil.rmtree(scratch, ignore_errors=True)
 
 
-def _fly(names, depths_m, params_file, domain_id, log_path, timeout_s, settle_s, wall_start):
-    """Start the fleet's processes, fly every vehicle at once, stop them all; the outcomes."""
+def _fly(names, vehicle_nodes, depths_m, params_file, domain_id, log_path, timeout_s, settle_s,
+         wall_start):
+    """Start the fleet's processes (``vehicle_nodes`` per vehicle), fly, stop; the outcomes."""
     processes = {}
     witnesses = []
     try:
         processes['recorder'] = start_node('recorder', params_file, domain_id, log_path)
         for name in names:
-            for node in VEHICLE_NODES:
+            for node in vehicle_nodes:
                 processes[f'/{name}/{node}'] = start_node(
                     node, params_file, domain_id, log_path, log_name=f'{name}_{node}.log',
                     ros_args=('-r', f'__ns:=/{name}'))
@@ -208,7 +221,7 @@ def _fly(names, depths_m, params_file, domain_id, log_path, timeout_s, settle_s,
                             lambda: stop_together([processes['world']]))
         stop_together([processes['world']])
         stop_together([processes[f'/{name}/{node}'] for name in names
-                       for node in VEHICLE_NODES])
+                       for node in vehicle_nodes])
         witnesses[0].wait_recorder_drained(timeout_s=RECORDER_DRAIN_S)
         for witness in witnesses:
             witness.take_witnessed()
