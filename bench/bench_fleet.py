@@ -1,35 +1,74 @@
 """
-Benchmark fleets of 1, 2, 4 and 8 vehicles of 100 m in one world (issue 12 targets).
+Benchmark fleets of 1, 2, 4 and 8 vehicles of 100 m in one world, in both process layouts.
 
-Each fleet is flown as ``subdive mission --depth 100 100 ...`` flies it (``run_fleet``, the
-CLI's default real-time factor). Prints per fleet: wall seconds (all of it, start-up
-included), wall seconds per simulated second during the maneuver, CPU seconds of all the
-node processes per vehicle tick (start-up included), the DDS participants (one per
-process: the world carries every vehicle's plant in one; the runner adds one witness per
-vehicle), messages lost, answers the plants missed (a broken lockstep), and whether every
-vehicle's states equal, to the bit, those of the same vehicle flown alone
-(``run_mission``). The load average is printed before and after: the machine is shared.
-Exit status 1 if a target is missed: 4 vehicles under 60 s of wall time, every result
-bit-identical to the solo run, 0 messages lost.
+Each fleet is flown as ``subdive mission --depth 100 100 ... --rtf 0`` flies it
+(``run_fleet``, unpaced: the figures are what the pipeline costs, not the pacing), once
+with each vehicle's planner and controller in one ``vehicle`` process (``combined``) and
+once as two processes (``separate``), the layouts alternating so that a change of the
+machine's load hits both alike. Prints per fleet and layout:
+
+- wall seconds (all of it, start-up included) and wall seconds per simulated second
+  during the maneuver;
+- CPU milliseconds per vehicle tick: the node processes' CPU (user + system of the reaped
+  children, ``RUSAGE_CHILDREN``: world, recorder, planners, controllers, start-up
+  included) over vehicles x ticks; the runner's own (its witnesses, ``RUSAGE_SELF``)
+  apart;
+- DDS participants, counted, not inferred: the metatraffic unicast ports Fast DDS binds in
+  the domain (``7400 + 250 d + 10 + 2 i`` for participant ``i``, ``/proc/net/udp``),
+  sampled while the fleet flies, the runner's own (one witness per vehicle, and this
+  benchmark's graph probe) taken off; and the ROS nodes in the graph
+  (``get_node_names_and_namespaces``), the runner's taken off;
+- bytes on ``lo`` during the run (``/proc/net/dev``): discovery, and whatever of the
+  streams and their acknowledgements Fast DDS sends over UDP; then, apart, discovery
+  alone: the fleet's node processes started without the world (no clock, so no streams),
+  the bytes on ``lo`` until the graph has every node, and the rate over
+  ``IDLE_WINDOW_S`` after that (announcements, heartbeats, 1 Hz reports). Reliable only in
+  a network namespace of the benchmark's own (``unshare -n sh -c 'ip link set lo up &&
+  .venv/bin/python bench/bench_fleet.py'``, as root): it says whether ``lo`` is the only
+  interface it sees; elsewhere ``lo`` carries every other process's traffic as well;
+- messages lost, answers the plants missed (a broken lockstep), and whether every
+  vehicle's states equal, to the bit, those of the same vehicle flown alone
+  (``run_mission``).
+
+The load average is printed before and after: the machine is shared. Exit status 1 if a
+target is missed: 4 vehicles of 100 m under 60 s of wall time, every result bit-identical
+to the solo run, 0 messages lost. ``--depth``, ``--fleets`` and ``--layouts`` pick a
+smaller run (per tick the figures change little with the depth, start-up being spread
+over fewer ticks; the wall-time target is checked at 100 m only).
 """
 
+import argparse
+import gc
 import os
 import resource
 import sys
 import tempfile
+import threading
 import time
 
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
-from subdive_ros.mission import read_bag, run_fleet, run_mission  # noqa: E402
+from subdive_ros.mission import read_bag, run_fleet, run_mission, SpunNode  # noqa: E402
 from subdive_ros.mission.fleet import FLEET_COMMAND_WAIT_S, FLEET_PLAN_WAIT_S  # noqa: E402
+from subdive_ros.mission.fleet import fleet_namespaces, fleet_params_file  # noqa: E402
+from subdive_ros.mission.fleet import VEHICLE_PROCESSES  # noqa: E402
+from subdive_ros.mission.processes import start_node, stop_together  # noqa: E402
 
-DEPTH_M = 100.0
 FLEETS = (1, 2, 4, 8)
 STEP_S = 0.1
 WALL_TARGET_S = 60.0
 TARGET_FLEET = 4
-DOMAIN_ID = 200 + os.getpid() % 30
+TARGET_DEPTH_M = 100.0
+"""The wall-time target is for 4 vehicles of 100 m; a shorter run only reports its time."""
+DOMAIN_ID = 120 + os.getpid() % 21
+"""A domain in 120 .. 140, as every process this project starts by hand."""
+RUNNER_NODES = ('mission_runner', 'mission_witness', 'bench_probe')
+SAMPLE_S = 0.5
+IDLE_WINDOW_S = 10.0
+"""Wall seconds over which the discovery traffic of an idle fleet is measured."""
+NODES_PER_VEHICLE = 4
+"""planner, its two readers (``planner_state_reader``, ``planner_clock_reader``), controller."""
+GRAPH_TIMEOUT_S = 120.0
 
 
 def relative_states(bag_path, start_s, end_s, namespace=''):
@@ -45,53 +84,177 @@ def relative_states(bag_path, start_s, end_s, namespace=''):
     return states
 
 
-def children_cpu_s():
-    """Return the CPU seconds (user + system) of every reaped child process so far."""
-    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+def cpu_s(who):
+    """Return the CPU seconds (user + system) of ``RUSAGE_CHILDREN`` or ``RUSAGE_SELF``."""
+    usage = resource.getrusage(who)
     return usage.ru_utime + usage.ru_stime
 
 
-def main():
-    """Fly the solo reference, then each fleet; print the figures; return the exit status."""
+def participants_in_domain(domain_id):
+    """
+    Return how many DDS participants have bound their metatraffic port in the domain.
+
+    The runner's finished witnesses hold theirs until the garbage collector frees them
+    (reference cycles): ``gc.collect()`` first, or count them too.
+    """
+    base = 7400 + 250 * domain_id + 10
+    ports = set()
+    for table in ('/proc/net/udp', '/proc/net/udp6'):
+        with open(table, encoding='ascii') as lines:
+            for line in list(lines)[1:]:
+                port = int(line.split()[1].rpartition(':')[2], 16) - base
+                if 0 <= port < 240 and port % 2 == 0:
+                    ports.add(port)
+    return len(ports)
+
+
+def lo_bytes():
+    """Return the bytes received on ``lo`` so far, and whether ``lo`` is the only interface."""
+    with open('/proc/net/dev', encoding='ascii') as lines:
+        rows = {line.split(':')[0].strip(): line.split(':')[1].split()
+                for line in list(lines)[2:]}
+    return int(rows['lo'][0]), list(rows) == ['lo']
+
+
+class GraphSampler(SpunNode):
+    """This benchmark's probe in the domain: the most participants and nodes seen at once."""
+
+    def __init__(self, domain_id):
+        super().__init__('bench_probe', domain_id)
+        self.participants, self.nodes = 0, 0
+        self.changed = threading.Condition()
+        self._stop = threading.Event()
+
+    def _create_endpoints(self):
+        self._sampler = threading.Thread(target=self._sample, daemon=True)
+
+    def _sample(self):
+        while not self._stop.wait(SAMPLE_S):
+            names = self.node.get_node_names_and_namespaces()
+            with self.changed:
+                self.nodes = max(self.nodes, sum(name not in RUNNER_NODES for name, _ in names))
+                self.participants = max(self.participants,
+                                        participants_in_domain(self.domain_id))
+                self.changed.notify_all()
+
+    def __enter__(self):
+        """Start the probe and its sampling thread."""
+        super().__enter__()
+        self._sampler.start()
+        return self
+
+    def __exit__(self, *exc_info):
+        """Stop sampling, then the probe."""
+        self._stop.set()
+        self._sampler.join()
+        return super().__exit__(*exc_info)
+
+
+def fly_fleet(count, layout, depth_m, bag, end_s, reference):
+    """Fly one fleet; return its row of figures and whether it met the targets."""
+    gc.collect()
+    children_before, self_before = cpu_s(resource.RUSAGE_CHILDREN), cpu_s(resource.RUSAGE_SELF)
+    lo_before, _ = lo_bytes()
+    with GraphSampler(DOMAIN_ID) as sampler:
+        fleet = run_fleet([depth_m] * count, bag_dir=bag, domain_id=DOMAIN_ID,
+                          timeout_s=1800.0, real_time_factor=0.0, vehicle_process=layout)
+    lo_after, _ = lo_bytes()
+    children = cpu_s(resource.RUSAGE_CHILDREN) - children_before
+    runner = cpu_s(resource.RUSAGE_SELF) - self_before
+    vehicles = fleet.vehicles
+    sim_s = max(v.plan_start_s for v in vehicles) + end_s
+    vehicle_ticks = count * sim_s / STEP_S
+    lost = sum(sum(v.lost_messages.values()) for v in vehicles)
+    identical = sum(relative_states(bag, v.plan_start_s, v.plan_start_s + end_s,
+                                    f'/{name}') == reference
+                    for name, v in zip(fleet.namespaces, vehicles))
+    print(f'{count:8d}  {layout:8s}  {fleet.wall_time_s:6.1f}  '
+          f'{max(v.maneuver_wall_s for v in vehicles) / end_s:12.4f}  '
+          f'{children * 1e3 / vehicle_ticks:25.2f}  {runner * 1e3 / vehicle_ticks:6.2f}  '
+          f'{sampler.participants - count - 1:12d}  {sampler.nodes:5d}  '
+          f'{(lo_after - lo_before) / 1e6:5.2f}  {lost:4d}  {sum(fleet.missed_answers):6d}  '
+          f'{identical:>11d}/{count}', flush=True)
+    ok = lost == 0 and identical == count
+    if (count, depth_m) == (TARGET_FLEET, TARGET_DEPTH_M) and fleet.wall_time_s >= WALL_TARGET_S:
+        print(f'MISSED: {count} vehicles ({layout}) took {fleet.wall_time_s:.1f} s '
+              f'(target {WALL_TARGET_S:g} s)')
+        ok = False
+    return ok
+
+
+def idle_discovery(count, layout, scratch):
+    """Start a fleet's nodes without its world; print the discovery bytes on ``lo``."""
+    gc.collect()
+    names = fleet_namespaces(count)
+    params = fleet_params_file(f'{scratch}/idle.yaml', names, [1.0] * count, 0.0, 'fitted',
+                               f'{scratch}/idle_bag_{count}_{layout}')
+    expected_nodes = 1 + NODES_PER_VEHICLE * count
+    processes = []
+    lo_before, _ = lo_bytes()
+    start = time.monotonic()
+    try:
+        with GraphSampler(DOMAIN_ID) as sampler:
+            processes.append(start_node('recorder', params, DOMAIN_ID, scratch,
+                                        log_name='idle_recorder.log'))
+            for name in names:
+                for node in VEHICLE_PROCESSES[layout]:
+                    processes.append(start_node(node, params, DOMAIN_ID, scratch,
+                                                log_name=f'idle_{name}_{node}.log',
+                                                ros_args=('-r', f'__ns:=/{name}')))
+            with sampler.changed:
+                while sampler.nodes < expected_nodes:
+                    if time.monotonic() - start > GRAPH_TIMEOUT_S or any(
+                            process.poll() is not None for process in processes):
+                        raise RuntimeError(f'{count} {layout}: the graph never had every node')
+                    sampler.changed.wait(GRAPH_TIMEOUT_S)
+            up_s, lo_up = time.monotonic() - start, lo_bytes()[0]
+            time.sleep(IDLE_WINDOW_S)  # the measurement window itself
+            lo_idle = lo_bytes()[0]
+            participants = sampler.participants
+    finally:
+        stop_together(processes)
+    print(f'{count:8d}  {layout:8s}  {participants:12d}  {up_s:6.1f}  '
+          f'{(lo_up - lo_before) / 1e3:12.1f}  {(lo_idle - lo_up) / IDLE_WINDOW_S / 1e3:10.1f}',
+          flush=True)
+
+
+def main(argv=None):
+    """Fly the solo reference, then each fleet in each layout; print; return the status."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    parser.add_argument('--depth', type=float, default=100.0, help='m (default 100)')
+    parser.add_argument('--fleets', type=int, nargs='+', default=FLEETS)
+    parser.add_argument('--layouts', nargs='+', choices=VEHICLE_PROCESSES,
+                        default=list(VEHICLE_PROCESSES))
+    args = parser.parse_args(argv)
+    _, private = lo_bytes()
     print(f'load average before: {" ".join(f"{v:.2f}" for v in os.getloadavg())} '
-          f'({os.cpu_count()} cores, shared)')
+          f'({os.cpu_count()} cores, shared); domain {DOMAIN_ID}; lo '
+          + ("in a network namespace of its own: its bytes are this benchmark's" if private
+             else "shared with the host: its bytes include other processes'"))
     with tempfile.TemporaryDirectory(prefix='bench_fleet_') as scratch:
-        solo = run_mission(DEPTH_M, bag_dir=f'{scratch}/solo', domain_id=DOMAIN_ID,
-                           timeout_s=900.0, plant_parameters={
+        solo = run_mission(args.depth, bag_dir=f'{scratch}/solo', domain_id=DOMAIN_ID,
+                           timeout_s=900.0, real_time_factor=0.0, plant_parameters={
                                'command_wait_s': FLEET_COMMAND_WAIT_S,
                                'plan_wait_s': FLEET_PLAN_WAIT_S})
         end_s = solo.t_f_s + 1.0
         reference = relative_states(f'{scratch}/solo', solo.plan_start_s,
                                     solo.plan_start_s + end_s)
-        print(f'solo 100 m (plant node): wall {solo.wall_time_s:.1f} s, '
+        print(f'solo {args.depth:g} m (plant node): wall {solo.wall_time_s:.1f} s, '
               f'{len(reference)} states from the plan start')
+        print('vehicles  layout    wall_s  wall_s/sim_s  cpu_ms/vehicle_tick:nodes  runner'
+              '  participants  nodes  lo_MB  lost  missed  bit_identical')
         ok = True
-        print('vehicles  wall_s  wall_s/sim_s  cpu_ms/vehicle_tick  participants  '
-              'lost  missed  bit_identical')
-        for count in FLEETS:
-            cpu_before = children_cpu_s()
-            bag = f'{scratch}/fleet{count}'
-            fleet = run_fleet([DEPTH_M] * count, bag_dir=bag, domain_id=DOMAIN_ID,
-                              timeout_s=900.0)
-            cpu_s = children_cpu_s() - cpu_before
-            vehicles = fleet.vehicles
-            sim_s = max(v.plan_start_s for v in vehicles) + end_s
-            maneuver_wall_s = max(v.maneuver_wall_s for v in vehicles)
-            lost = sum(sum(v.lost_messages.values()) for v in vehicles)
-            missed = sum(fleet.missed_answers)
-            identical = sum(relative_states(bag, v.plan_start_s, v.plan_start_s + end_s,
-                                            f'/{name}') == reference
-                            for name, v in zip(fleet.namespaces, vehicles))
-            participants = 2 * count + 2  # planners, controllers, the world, the recorder
-            print(f'{count:8d}  {fleet.wall_time_s:6.1f}  {maneuver_wall_s / end_s:12.4f}  '
-                  f'{cpu_s * 1e3 / (count * sim_s / STEP_S):19.3f}  '
-                  f'{participants:5d} (+{count} runner)  {lost:4d}  {missed:6d}  '
-                  f'{identical}/{count}', flush=True)
-            ok = ok and lost == 0 and identical == count
-            if count == TARGET_FLEET and fleet.wall_time_s >= WALL_TARGET_S:
-                print(f'MISSED: {count} vehicles took {fleet.wall_time_s:.1f} s '
-                      f'(target {WALL_TARGET_S:g} s)')
-                ok = False
+        for count in args.fleets:
+            for layout in args.layouts:
+                ok = fly_fleet(count, layout, args.depth, f'{scratch}/fleet{count}_{layout}',
+                               end_s, reference) and ok
+        print('discovery alone (no world): participants (this probe included), wall s until '
+              'the graph has every node,\nkB on lo until then, kB/s on lo over the next '
+              f'{IDLE_WINDOW_S:g} s')
+        print('vehicles  layout    participants  up_s  kB_until_up  kB/s_idle')
+        for count in args.fleets:
+            for layout in args.layouts:
+                idle_discovery(count, layout, scratch)
     print(f'load average after: {" ".join(f"{v:.2f}" for v in os.getloadavg())}')
     print('targets met' if ok else 'TARGET MISSED')
     return 0 if ok else 1
