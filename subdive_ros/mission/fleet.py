@@ -34,7 +34,7 @@ from .witness import MissionError, MissionWitness, STARTUP_TIMEOUT_S
 from ..core.plan import METHODS
 
 MAX_FLEET = 8
-"""Most vehicles ``subdive mission`` flies: two processes each, on a 2-core machine."""
+"""Most vehicles ``subdive mission`` flies: one or two processes each, on a 2-core machine."""
 FLEET_COMMAND_WAIT_S = 2.0
 """Wall seconds each vehicle's plant waits for its controller's answer (0.5 s alone): with
 two processes per vehicle on 2 cores a controller may wait longer than 0.5 s for the CPU
@@ -55,7 +55,7 @@ VEHICLE_PROCESSES = {'combined': ('vehicle',), 'separate': VEHICLE_NODES}
 """The node processes of one vehicle per layout: ``vehicle`` runs both nodes in one."""
 DEFAULT_VEHICLE_PROCESS = 'combined'
 """The layout ``subdive mission`` uses: one DDS participant per vehicle instead of two, the
-same results to the bit, and 8-21 % less CPU per vehicle tick in ``bench/bench_fleet.py``'s
+same results to the bit, and 8-32 % less CPU per vehicle tick in ``bench/bench_fleet.py``'s
 alternating runs (README, Scaling)."""
 VEHICLE_TOPICS = ('depth', 'state', 'u_ref', 'reference', 'plan', 'plan_in_force')
 _NAMESPACE = re.compile(r'^[A-Za-z][A-Za-z0-9_]*$')
