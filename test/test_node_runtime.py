@@ -1,5 +1,6 @@
 """Tests of the nodes' shared base: endpoints without event handlers, the on-demand reader."""
 
+import pytest
 from rclpy.duration import Duration
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from std_msgs.msg import Float64
@@ -40,3 +41,17 @@ def test_latest_message_takes_the_newest_message_once_and_is_not_spun():
             assert 'owner_reader' in owner.get_node_names()
         finally:
             reader.destroy()
+
+
+@pytest.mark.parametrize('name', ['planner', 'controller', 'plant', 'vehicle'])
+def test_a_node_that_cannot_start_exits_1_with_one_line(tmp_path, name):
+    from mission_helpers import domain_id_for
+    from subdive_ros.mission import start_node, stop_node, write_params_file
+    params = write_params_file(tmp_path / 'params.yaml', {
+        node: {'damping_per_s': -1.0} for node in ('planner', 'controller', 'plant')})
+    process = start_node(name, params, domain_id_for(f'node_runtime_{name}'), tmp_path)
+    try:
+        assert process.wait(60.0) == 1
+    finally:
+        stop_node(process)
+    assert 'cannot start' in process.log_path.read_text(encoding='utf-8')

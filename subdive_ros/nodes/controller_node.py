@@ -411,5 +411,5 @@ def _refusal(check):
 
 
 def main(args=None):
-    """Run the controller node until Ctrl-C or SIGTERM."""
-    run_node(ControllerNode, args)
+    """Run the controller node until Ctrl-C or SIGTERM; return the exit status."""
+    return run_node(ControllerNode, args)

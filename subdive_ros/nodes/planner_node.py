@@ -544,8 +544,8 @@ def _default_laws():
 
 
 def main(args=None):
-    """Run the planner node until Ctrl-C or SIGTERM."""
-    run_node(PlannerNode, args)
+    """Run the planner node until Ctrl-C or SIGTERM; return the exit status."""
+    return run_node(PlannerNode, args)
 
 
 if __name__ == '__main__':

@@ -453,5 +453,5 @@ class PlantNode(LeanNode):
 
 
 def main(args=None):
-    """Run the plant node until Ctrl-C or SIGTERM."""
-    run_node(PlantNode, args)
+    """Run the plant node until Ctrl-C or SIGTERM; return the exit status."""
+    return run_node(PlantNode, args)

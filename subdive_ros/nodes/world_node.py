@@ -188,5 +188,5 @@ class WorldNode(LeanNode):
 
 
 def main(args=None):
-    """Run the world until Ctrl-C or SIGTERM."""
-    run_node(WorldNode, args)
+    """Run the world until Ctrl-C or SIGTERM; return the exit status."""
+    return run_node(WorldNode, args)
