@@ -277,11 +277,9 @@ def _fly_on_a_late_clock(plan, late_ns, correct=True):
     The plant is exact and holds each command from its tick to the next, as a vehicle does
     on the wall clock; a tick that comes more than a period late skips the periods it
     missed, as rcl's timers do. ``correct=False`` flies the plain feedforward (the
-    correction switched off) to show what the correction is for.
+    correction off, as on simulated time) to show what the correction is for.
     """
-    loop = ControlLoop(MODEL, PERIOD_NS)
-    if not correct:
-        loop._realize = lambda now_ns: 0.0
+    loop = ControlLoop(MODEL, PERIOD_NS, correct_late_ticks=correct)
     loop.offer_plan(plan.to_fields(), START_NS)
     transitions = {}
     state, t_ns, u, k = np.array([plan.to_fields()['start_depth'], 0.0, 0.0]), 0, 0.0, 0
@@ -311,7 +309,7 @@ def test_late_ticks_are_corrected_and_on_time_ones_give_the_plan_command_bit_for
     plain = _fly_on_a_late_clock(plan, late_ns, correct=False)
     assert abs(corrected[0] - on_time[0]) < 1e-5
     assert abs(plain[0] - on_time[0]) > 1e-4  # what the correction removes
-    loop = ControlLoop(MODEL, PERIOD_NS)
+    loop = ControlLoop(MODEL, PERIOD_NS, correct_late_ticks=True)
     loop.offer_plan(plan.to_fields(), START_NS)
     for k in range(1, ticks):
         result = loop.tick(k * PERIOD_NS)

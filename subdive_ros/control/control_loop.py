@@ -107,7 +107,8 @@ class ControlLoop:
     """The controller of one vehicle: call ``tick(now_ns)`` once per period."""
 
     def __init__(self, model, period_ns, mode='feedforward', depth_timeout_s=1.0,
-                 filter_noise=FilterNoise(), depth_timeout_wall_s=2.0):
+                 filter_noise=FilterNoise(), depth_timeout_wall_s=2.0,
+                 correct_late_ticks=False):
         if mode not in MODES:
             raise ValueError(f'mode must be one of {", ".join(MODES)}, got {mode!r}')
         if not (isinstance(period_ns, int) and period_ns > 0):
@@ -122,8 +123,8 @@ class ControlLoop:
                                                         'depth_timeout_wall_s')
         self._noise = filter_noise
         self._gain = lqr_gain(model, self.period_s) if mode == 'feedback' else None
-        self._timing_gain = (None if mode == 'feedback' else
-                             lqr_gain(model, self.period_s, TIMING_TOLERATED_ERRORS))
+        self._timing_gain = (lqr_gain(model, self.period_s, TIMING_TOLERATED_ERRORS)
+                             if correct_late_ticks and mode == 'feedforward' else None)
         self._transition = model.zoh_matrices(self.period_s)
         self._deviation = np.zeros(3)
         """What the commands issued, as held, put the model off the plan's own sampled
@@ -290,7 +291,7 @@ class ControlLoop:
                                      phase == 'active', self.period_ns)
         events.extend(self._watch(now_ns))
         u, used_feedback = u_ff, False
-        if not self.feedback:
+        if self._timing_gain is not None:
             u = u_ff - self._realize(now_ns)
             self._flown = (None if self.active is None or self.halted is not None
                            else (self.active, self.pending))
@@ -309,11 +310,13 @@ class ControlLoop:
 
     def _realize(self, now_ns):
         """
-        Return the correction for the ticks that came late (feedforward mode) [m/s^3].
+        Return the correction for the ticks that came late (``correct_late_ticks``) [m/s^3].
 
         Each tick's command is the plan's mean over one period, for the vehicle to hold
-        until the next. On simulated time the next tick is exactly one period later, and
-        the correction is exactly 0: the command is the plan's, bit for bit. On the wall
+        until the next. In lockstep on simulated time the next tick is exactly one period
+        later, and the correction would be exactly 0 (the node leaves it off there: the
+        paper's open loop, the plan's commands bit for bit, also when a free-running
+        plant makes a tick skip). On the wall
         clock a timer tick comes milliseconds late, now and then a hundred or more, and
         the command is held that much longer; the errors add up along the maneuver (seen:
         3 mm off at the end of a 0.5 m one, the machine under load). The controller knows

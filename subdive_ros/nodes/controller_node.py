@@ -146,10 +146,16 @@ class ControllerNode(ManagedNode):
         self.start_lifecycle()
 
     def _new_loop(self, u_max, depth_timeout_s, depth_timeout_wall_s):
-        """Return a control loop with no plan, of the read-only settings and these limits."""
+        """
+        Return a control loop with no plan, of the read-only settings and these limits.
+
+        On the wall clock (``use_sim_time`` false) the feedforward corrects its own late
+        ticks (``ControlLoop._realize``); on simulated time the lockstep times every tick.
+        """
         damping, period_ns, mode, noise = self._loop_settings
         return ControlLoop(DepthModel(damping, u_max), period_ns, mode, depth_timeout_s,
-                           noise, depth_timeout_wall_s)
+                           noise, depth_timeout_wall_s,
+                           correct_late_ticks=not self.get_parameter('use_sim_time').value)
 
     def configure(self):
         """Start from a fresh loop (no plan, filter unset) with the limits in force now."""
@@ -296,9 +302,7 @@ class ControllerNode(ManagedNode):
     def _on_steady_timer(self):
         """Judge the depth age on the wall clock (sim time may have stopped); report."""
         self._watch_commanders()
-        if not self.active:
-            self._publish_diagnostics()
-        elif not self._report(self._loop.watch_wall(time.monotonic())):
+        if not (self.active and self._report(self._loop.watch_wall(time.monotonic()))):
             self._publish_diagnostics()
 
     def _on_untrusted_plan(self, msg, source, reason):
