@@ -114,3 +114,35 @@ def test_a_publisher_the_graph_does_not_name_yet_is_waited_for_then_refused_in_t
         finally:
             waits.destroy()
             gives_up.destroy()
+
+
+def test_a_subscription_destroyed_while_an_executor_waits_is_left_out_of_the_wait():
+    # rclpy's executor (Jazzy) enters every waitable, counts only those that entered, and
+    # then calls add_to_wait_set on all of them: a destroyed one must add nothing and take
+    # nothing (it ended the executor thread of a test whose node was destroyed mid-spin).
+    from rclpy.exceptions import InvalidHandle
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+    with rh.ros_session() as session:
+        owner = LeanNode('owner', context=session.context)  # not spun: the test is the executor
+        session.nodes.append(owner)
+        judged = Judged()
+        held = TrustedSubscription(owner, Float64, 'numbers', ifc.COMMAND_QOS, 'alice',
+                                   judged.deliver, judged.refuse)
+        gone = TrustedSubscription(owner, Float64, 'numbers', ifc.COMMAND_QOS, 'alice',
+                                   judged.deliver, judged.refuse)
+        held.__enter__()
+        held.destroy()  # in use by a wait: destroyed only when the wait releases it
+        gone.destroy()
+        with pytest.raises(InvalidHandle):
+            gone.__enter__()
+        wait_set = _rclpy.WaitSet(1, 0, 0, 0, 0, 0, session.context.handle)
+        wait_set.clear_entities()
+        held.add_to_wait_set(wait_set)
+        gone.add_to_wait_set(wait_set)
+        wait_set.wait(0)
+        assert not held.is_ready(wait_set) and not gone.is_ready(wait_set)
+        held.__exit__(None, None, None)
+        with pytest.raises(InvalidHandle):
+            held.__enter__()
+        assert held.take_data() == [] and gone.take_data() == []
+        assert judged.delivered == [] and judged.refused == []

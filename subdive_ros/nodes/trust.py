@@ -29,8 +29,10 @@ SROS2 (``config/security/policy.xml``) stops attackers.
 
 import collections
 import ctypes
+import weakref
 
 from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import InvalidHandle
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.serialization import deserialize_message
 from rclpy.type_support import check_is_valid_msg_type
@@ -138,7 +140,12 @@ class _Rcl:
 
 
 class _Buffer:
-    """One reusable serialized-message buffer (rcutils-allocated, grown by rmw)."""
+    """
+    One reusable serialized-message buffer (rcutils-allocated, grown by rmw).
+
+    It is freed when the buffer object is collected, not when the subscription is
+    destroyed: an executor thread may still be inside ``take`` then.
+    """
 
     def __init__(self, rcl):
         self._rcl = rcl
@@ -147,6 +154,7 @@ class _Buffer:
         if rcl.rcutils.rcutils_uint8_array_init(ctypes.byref(self.message), 0,
                                                 ctypes.byref(allocator)) != 0:
             raise MemoryError('cannot initialise a serialized-message buffer')
+        weakref.finalize(self, rcl.rcutils.rcutils_uint8_array_fini, ctypes.byref(self.message))
 
     def take(self, subscription):
         """Return ``(serialized bytes, publisher gid bytes)`` of the next message, or ``None``."""
@@ -158,10 +166,6 @@ class _Buffer:
             return None
         return (ctypes.string_at(self.message.buffer, self.message.buffer_length),
                 bytes(info.publisher_gid.data))
-
-    def destroy(self):
-        """Free the buffer."""
-        self._rcl.rcutils.rcutils_uint8_array_fini(ctypes.byref(self.message))
 
 
 class TrustedSubscription(Waitable):
@@ -193,14 +197,24 @@ class TrustedSubscription(Waitable):
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._poll = None
         self._index = None
+        self._held = False
         node.add_waitable(self)
 
     def __enter__(self):
-        """Keep the subscription alive while the executor waits on it."""
+        """
+        Keep the subscription alive while the executor waits on it.
+
+        Raises ``InvalidHandle`` once it is destroyed. rclpy's executor (Jazzy) then skips
+        the waitable's entity count but still calls ``add_to_wait_set``: ``_held`` says
+        whether there is a live handle to add (seen as "subscription argument is null",
+        which ended the executor, when a node was destroyed while another thread spun).
+        """
         self._handle.__enter__()
+        self._held = True
 
     def __exit__(self, exc_type, exc_value, traceback):
         """Release it after the wait."""
+        self._held = False
         self._handle.__exit__(exc_type, exc_value, traceback)
 
     def get_num_entities(self):
@@ -208,8 +222,8 @@ class TrustedSubscription(Waitable):
         return NumberOfEntities(num_subs=1)
 
     def add_to_wait_set(self, wait_set):
-        """Wait on the subscription."""
-        self._index = wait_set.add_subscription(self._handle)
+        """Wait on the subscription, if it is still alive (held by ``__enter__``)."""
+        self._index = wait_set.add_subscription(self._handle) if self._held else None
 
     def is_ready(self, wait_set):
         """Return whether a message has arrived."""
@@ -218,8 +232,11 @@ class TrustedSubscription(Waitable):
     def take_data(self):
         """Take every message that has arrived, with its publisher's gid."""
         taken = []
-        while (item := self._buffer.take(self._handle)) is not None:
-            taken.append(item)
+        try:
+            while (item := self._buffer.take(self._handle)) is not None:
+                taken.append(item)
+        except InvalidHandle:  # destroyed since the wait: what was taken is still handled
+            pass
         return taken
 
     async def execute(self, taken_data):
@@ -276,9 +293,8 @@ class TrustedSubscription(Waitable):
         return None
 
     def destroy(self):
-        """Remove the waitable and destroy the subscription and its buffer."""
+        """Remove the waitable and destroy the subscription once no wait or take uses it."""
         self._node.remove_waitable(self)
         if self._poll is not None:
             self._node.destroy_timer(self._poll)
         self._handle.destroy_when_not_in_use()
-        self._buffer.destroy()
