@@ -68,7 +68,8 @@ class Probe(SpunNode):
     Every message is kept with a sequence number of its arrival (``seq``), so that a test
     can ask for what came after a mark (``mark()``). Kept, per topic: ``plans``
     ``[(seq, fields, start_ns)]``, ``u_refs`` ``[(seq, u)]``, ``references`` and ``states``
-    ``[(seq, stamp_ns, effort, since_start_s or depth)]``, ``depths`` ``[(seq, depth)]``,
+    ``[(seq, stamp_ns, effort, since_start_s or depth)]``, ``true_states``
+    ``[(stamp_ns, (depth, velocity, acceleration))]`` (``state``), ``depths`` ``[(seq, depth)]``,
     ``setpoints`` ``[(seq, stamp_ns, z)]`` (``setpoint_pose``), ``statuses``
     ``[(seq, stamp_ns, name, level, message, values)]``.
     """
@@ -80,6 +81,7 @@ class Probe(SpunNode):
         self.seq = 0
         self.plans, self.u_refs, self.references, self.states = [], [], [], []
         self.depths, self.setpoints, self.statuses = [], [], []
+        self.true_states = []
         self._matched = {}
 
     def _create_endpoints(self):
@@ -142,6 +144,8 @@ class Probe(SpunNode):
     def _on_state(self, msg):
         from subdive_ros.nodes.interfaces import stamp_to_ns
         point = msg.points[0]
+        self.true_states.append((stamp_to_ns(msg.header.stamp), (
+            point.positions[0], point.velocities[0], point.accelerations[0])))
         self._keep(self.states, stamp_to_ns(msg.header.stamp), point.effort[0],
                    point.positions[0])
 
@@ -184,19 +188,20 @@ class Pipeline:
     Node processes of one test, the probe that listens to them, and the faults it injects.
 
     ``nodes`` are started with ``subdive_ros.mission.start_nodes`` from a parameter file
-    made by ``write_params_file(overrides)``. ``kill``/``signal``/``restart`` act on one
-    node by its pid; ``wait`` fails the test (with the nodes' log tails) if a node that
+    made by ``write_params_file(overrides, use_sim_time)``. ``kill``/``signal``/``restart``
+    act on one node by its pid; ``wait`` fails the test (with the nodes' log tails) if a node that
     should run has exited or the event does not come. ``close`` stops every process ever
     started (also after a failure) and asserts them gone.
     """
 
     def __init__(self, tmp_path, name, overrides, nodes=('plant', 'controller', 'planner'),
-                 topics=DEFAULT_TOPICS):
+                 topics=DEFAULT_TOPICS, use_sim_time=True):
         from subdive_ros.mission import write_params_file
         self.domain_id = domain_id_for(name)
         self.log_dir = tmp_path / 'logs'
         self.log_dir.mkdir(parents=True, exist_ok=True)
-        self.params_file = write_params_file(tmp_path / 'params.yaml', overrides)
+        self.params_file = write_params_file(tmp_path / 'params.yaml', overrides,
+                                             use_sim_time)
         self.nodes = nodes
         self.topics = topics
         self.live = {}

@@ -270,14 +270,16 @@ def test_a_halt_drops_the_plans_commands_0_and_refuses_plans_until_resumed():
     assert loop.offer_plan(FITTED.to_fields(), 10 * START_NS) == 'in force'
 
 
-def _fly_on_a_late_clock(plan, late_ns, correct=True):
+def _fly_on_a_late_clock(plan, late_ns, correct=True, issue_delay_ns=None, told=True):
     """
     Fly ``plan`` (feedforward) on ticks late by ``late_ns[k]``; return the final true state.
 
-    The plant is exact and holds each command from its tick to the next, as a vehicle does
-    on the wall clock; a tick that comes more than a period late skips the periods it
-    missed, as rcl's timers do. ``correct=False`` flies the plain feedforward (the
-    correction off, as on simulated time) to show what the correction is for.
+    The plant is exact and holds each command from its issue to the next one's, as a
+    vehicle does on the wall clock; a tick that comes more than a period late skips the
+    periods it missed, as rcl's timers do. ``issue_delay_ns[k]``: how long after its tick
+    the command goes out (the tick's work), ``told`` to the loop (``issued``) or not.
+    ``correct=False`` flies the plain feedforward (the correction off, as on simulated
+    time) to show what the correction is for.
     """
     loop = ControlLoop(MODEL, PERIOD_NS, correct_late_ticks=correct)
     loop.offer_plan(plan.to_fields(), START_NS)
@@ -288,11 +290,14 @@ def _fly_on_a_late_clock(plan, late_ns, correct=True):
         k += 1
         fire_ns = max(k * PERIOD_NS + int(late_ns[k]), t_ns + 1)
         k = max(k, fire_ns // PERIOD_NS)
-        interval_ns = fire_ns - t_ns
+        issue_ns = fire_ns + (0 if issue_delay_ns is None else int(issue_delay_ns[k]))
+        interval_ns = issue_ns - t_ns
         if interval_ns not in transitions:
             transitions[interval_ns] = MODEL.zoh_matrices(interval_ns * 1e-9)
         state = transitions[interval_ns][:, :3] @ state + transitions[interval_ns][:, 3] * u
-        t_ns, u = fire_ns, loop.tick(fire_ns).u
+        t_ns, u = issue_ns, loop.tick(fire_ns).u
+        if told:
+            loop.issued(issue_ns)
         assert abs(u) <= U_MAX
     return state
 
@@ -309,6 +314,11 @@ def test_late_ticks_are_corrected_and_on_time_ones_give_the_plan_command_bit_for
     plain = _fly_on_a_late_clock(plan, late_ns, correct=False)
     assert abs(corrected[0] - on_time[0]) < 1e-5
     assert abs(plain[0] - on_time[0]) > 1e-4  # what the correction removes
+    work_ns = np.round(np.abs(rng.normal(0.0, 3.0, ticks)) * 1e6)  # commands out ms late
+    told = _fly_on_a_late_clock(plan, late_ns, issue_delay_ns=work_ns)
+    untold = _fly_on_a_late_clock(plan, late_ns, issue_delay_ns=work_ns, told=False)
+    assert abs(told[0] - on_time[0]) < 1e-5
+    assert abs(untold[0] - on_time[0]) > 1e-4  # what telling the loop removes
     loop = ControlLoop(MODEL, PERIOD_NS, correct_late_ticks=True)
     loop.offer_plan(plan.to_fields(), START_NS)
     for k in range(1, ticks):

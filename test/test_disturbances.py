@@ -79,3 +79,15 @@ def test_holding_over_any_duration_is_exact_and_one_period_is_a_step():
     expected = DepthModel().step_held((50.0, -0.2, 1e-4), 2e-5 + 1e-6, 0.1)
     np.testing.assert_allclose(stepped.state, expected, rtol=1e-13)
     assert split.time_s == pytest.approx(0.1, abs=1e-15)
+
+
+def test_a_command_changed_since_a_while_ago_is_exactly_as_if_switched_then():
+    water = WaterConditions(constant_disturbance_mps3=1e-6)
+    late = WaterPlant(water, DepthModel(), 0.1, (50.0, -0.2, 1e-4), rng=1)
+    switched = WaterPlant(water, DepthModel(), 0.1, (50.0, -0.2, 1e-4), rng=1)
+    late.hold(2e-5, 0.08)  # learnt of -1e-5 only now, sent 0.03 s ago
+    after = late.change_command_since(-1e-5 - 2e-5, 0.03)
+    switched.hold(2e-5, 0.05)
+    np.testing.assert_allclose(after, switched.hold(-1e-5, 0.03), rtol=1e-12, atol=1e-18)
+    assert abs(after[2] - DepthModel().step_held((50.0, -0.2, 1e-4), 2e-5 + 1e-6, 0.08)[2]
+               ) > 1e-7  # the change counts

@@ -181,7 +181,7 @@ def test_a_wall_clock_mission_flies_in_real_time_and_surfaces():
     summary = json.loads(done.stdout)
     assert summary['clock'] == 'wall' and summary['plan_start_s'] > 1e9  # the epoch, not 0
     assert wall_s > summary['t_f_s']  # in real time: the maneuver takes its t_f of wall time
-    assert abs(summary['final_depth_m']) < 1e-2
+    assert abs(summary['final_depth_m']) < 1e-2, summary
     assert summary['max_abs_u'] <= summary['u_max']
     assert sum(summary['lost_messages'].values()) == 0
 

@@ -141,6 +141,8 @@ class ControlLoop:
         self._sim_stale = self._wall_stale = False
         self._last_tick_ns = None
         self._last_u = 0.0
+        self._previous_u = 0.0  # the command held until the last one was issued
+        self._issued_ns = None  # when the last one was issued (``issued``), if told
         self.depth_stale = False
         self.depth_age_s = None
         self.depth_wall_age_s = None
@@ -303,10 +305,23 @@ class ControlLoop:
                                        self.u_max))
                 used_feedback = True
         u = clamp(u, self.u_max)
-        self._last_tick_ns, self._last_u = now_ns, u
+        self._last_tick_ns, self._previous_u, self._last_u = now_ns, self._last_u, u
+        self._issued_ns = None
         self.last = TickResult(u, clamp(u_ff, self.u_max), phase, since_s, reference,
                                used_feedback, tuple(events))
         return self.last
+
+    def issued(self, at_ns):
+        """
+        Record when the command of the last tick went out [ns, the loop's clock].
+
+        The node reads its clock just before it publishes the command, after the tick's
+        work (a plan's first evaluation, a log line) has taken milliseconds, and more on a
+        loaded machine: until then the vehicle still held the previous command. The
+        late-tick correction (``_realize``) accounts for that hold; untold, the command is
+        taken as issued at its tick.
+        """
+        self._issued_ns = at_ns
 
     def _realize(self, now_ns):
         """
@@ -326,7 +341,8 @@ class ControlLoop:
         LQR gain on that noise-free error (``TIMING_TOLERATED_ERRORS``). The wall-clock
         run then follows the simulated-time one. After the plan's end the correction, if
         any, brings the deviation to 0; without a plan, or after a gap of more than
-        ``MAX_PREDICT_PERIODS``, it is reset.
+        ``MAX_PREDICT_PERIODS``, it is reset. A command issued after its tick (``issued``)
+        leaves the previous one held until then, which the deviation includes too.
         """
         flown, last_ns = self._flown, self._last_tick_ns
         interval_ns = None if last_ns is None else now_ns - last_ns
@@ -342,6 +358,11 @@ class ControlLoop:
                       else self.model.zoh_matrices(interval_ns * 1e-9))
         self._deviation = (transition[:, :3] @ self._deviation
                            + transition[:, 3] * (self._last_u - planned))
+        issue_delay_ns = 0 if self._issued_ns is None else self._issued_ns - last_ns
+        if 0 < issue_delay_ns < interval_ns:
+            held = self.model.zoh_matrices(issue_delay_ns * 1e-9)[:, 3]
+            after = self.model.zoh_matrices((now_ns - self._issued_ns) * 1e-9)[:, :3]
+            self._deviation += after @ held * (self._previous_u - self._last_u)
         return float(self._timing_gain @ self._deviation)
 
     def _feedforward(self, active, pending, now_ns, since_s, flying, duration_ns):

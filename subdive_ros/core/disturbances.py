@@ -107,6 +107,18 @@ class WaterPlant:
         rho = np.exp(-duration_s / self.conditions.slow_disturbance_time_constant_s)
         return self._hold(u, duration_s, transition[:, :3], transition[:, 3], rho)
 
+    def change_command_since(self, du, duration_s):
+        """
+        Make a change of command ``du`` [m/s^3] count from ``duration_s`` [s] ago, exactly.
+
+        The plant is linear: having held ``u + du`` instead of ``u`` over the last
+        ``duration_s`` adds the ZOH response of ``du`` over that time. For a plant on the
+        wall clock that learns of a command when it arrives but applies it from when it was
+        sent. Returns the new true state ``(3,)``.
+        """
+        self.state = self.state + self.model.zoh_matrices(duration_s)[:, 3] * float(du)
+        return self.state.copy()
+
     def _hold(self, u, duration_s, phi, gamma, rho):
         """Advance the state and the slow disturbance over ``duration_s`` with ``u`` held."""
         self.state = phi @ self.state + gamma * (float(u) + self.disturbance_mps3)

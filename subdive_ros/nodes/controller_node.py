@@ -279,17 +279,23 @@ class ControllerNode(ManagedNode):
         return self._loop.halt(fault)
 
     def _on_tick(self):
-        """Publish the command held over the coming period and the reference now (if active)."""
+        """
+        Publish the command held over the coming period and the reference now (if active).
+
+        The command goes out first, its issue time told to the loop: everything else of
+        the tick waits until the vehicle has it.
+        """
         if not self.active:
             return
         now = self.get_clock().now()
         self._report(self._judge_clock())
         result = self._loop.tick(now.nanoseconds, time.monotonic())
+        self._loop.issued(self.get_clock().now().nanoseconds)
+        self._u_pub.publish(Float64(data=result.u))
         self._latch_plan_in_force()
         if result.phase != self._state:
             self._state = result.phase
             self.get_logger().info(f'maneuver {result.phase} at t={now.nanoseconds * 1e-9:.3f} s')
-        self._u_pub.publish(Float64(data=result.u))
         if result.reference is not None:
             self._reference_pub.publish(ifc.state_to_msg(now, result.reference, result.u,
                                                          result.since_start_s))

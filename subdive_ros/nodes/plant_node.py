@@ -14,7 +14,8 @@ same at any real-time factor. A change of lockstep (``on``: the controller answe
 own node clock stays on system time (``use_sim_time`` is forced false). Without
 ``drive_clock`` (on the wall clock, as a vehicle) there is no handshake: the plant
 integrates exactly over the real intervals between events on the node's clock, each
-command from its arrival (``_follow_clock``), and publishes every ``step_s``. In a world
+command from when it was sent (``_follow_clock``, ``_on_command``), and publishes every
+``step_s``. In a world
 of several vehicles (``world_node.py``) the world ticks the plant (``ticked_by_world``:
 no thread, no timer, no ``/clock`` of its own).
 
@@ -155,6 +156,8 @@ class PlantNode(LeanNode):
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._stop, self._thread = threading.Event(), None
         self._wall_clock, self._following = False, False
+        self._effective_ns = None  # since when the command held applies (wall clock)
+        self._delay_ms = {'last': 0.0, 'max': 0.0}  # u_ref's transport (wall clock)
         if drive_clock:
             self._clock_pub = self.create_publisher(ClockMsg, ifc.CLOCK_TOPIC, ifc.CLOCK_QOS)
             self._thread = threading.Thread(target=self._run, name='plant_ticks', daemon=True)
@@ -341,13 +344,40 @@ class PlantNode(LeanNode):
             self._publish_diagnostics()
         return self._u_held
 
-    def _on_command(self, msg):
+    def _on_command(self, msg, info):
         """Take a finite command; refuse anything else."""
         if not math.isfinite(msg.data):
             return self._reject(f'u_ref {msg.data!r} is not finite: ignored')
         if self._wall_clock:
             self._follow_clock()
+            self._apply_since_sent(msg.data, info['source_timestamp'])
         self._sync.on_command(msg.data)
+
+    def _apply_since_sent(self, u, sent_ns):
+        """
+        Make the arriving command ``u`` count from when it was sent (wall clock).
+
+        A simulated vehicle's actuator is not behind a DDS link: the command takes effect
+        when the controller sent it (the sample's source timestamp, on the same system
+        clock). It is learnt on arrival, 0.6-3.5 ms later here, more while this executor
+        is busy: applied from then, that jitter alone moved a 0.5 m maneuver's end by
+        1e-4 m (the first command, a step to -u_max, counts most). The state is made
+        exact by superposition (``WaterPlant.change_command_since``); what was published
+        in between stays as published. The send time is taken within
+        ``command_timeout_s`` before now (an older command would have timed out), never
+        before the previous command's, and never in the future, so a skewed or forged
+        stamp moves nothing beyond that; the transport delay is reported.
+        """
+        now_ns = self._t_ns
+        delay_ms = (now_ns - sent_ns) * 1e-6
+        self._delay_ms = {'last': delay_ms, 'max': max(self._delay_ms['max'], delay_ms)}
+        earliest_ns = now_ns - round(self._p['command_timeout_s'] * 1e9)
+        if self._effective_ns is not None:
+            earliest_ns = max(earliest_ns, self._effective_ns)
+        since_ns = min(now_ns, max(earliest_ns, sent_ns))
+        if self._following and since_ns < now_ns:
+            self._water.change_command_since(u - self._u_held, (now_ns - since_ns) * 1e-9)
+        self._effective_ns = since_ns
 
     def _on_reference(self, msg):
         """Pass the controller's reference to the handshake."""
@@ -427,6 +457,9 @@ class PlantNode(LeanNode):
                   'clock_held_for_plan': str(self._sync.plan_expected).lower(),
                   'rejected_inputs': self._rejected, 'last_rejection': self._last_rejection,
                   'recorder': recorder, 'recorder_waits': self._recording.waits}
+        if self._wall_clock:
+            values.update({f'u_ref_delay_{name}_ms': value
+                           for name, value in self._delay_ms.items()})
         commanders = '; '.join(f'{topic}: {", ".join(nodes)}'
                                for topic, nodes in self._commanders.items())
         values['second_commanders'] = commanders
