@@ -4,7 +4,7 @@ Simulated time that is right for every node, over DDS with the nodes as processe
 - A ``target_depth`` during a maneuver, at real-time factors 0, 20 and 200: planning
   takes wall time while simulated time runs on; the replan is flown from its switch
   (never from its middle), ends at rest on the new depth within 1 mm, and the command has
-  no step above the plans' own tick-to-tick change.
+  no step above the plans' own tick-to-tick change. The same on the wall clock.
 - The closed loop (feedback mode, noisy gauge, a disturbance) flown twice from the same
   reset and plan, at two real-time factors: the same true states to the bit, and the
   same as an offline closed-loop simulation of the same sampled controller with the same
@@ -91,6 +91,44 @@ def test_a_replan_during_a_maneuver_is_flown_from_its_switch_at_any_speed(
              _held(old, (t - start_ns) * 1e-9) for t in stamps[near] if t != switch_tick]
     np.testing.assert_allclose(efforts[near][stamps[near] != switch_tick], exact,
                                rtol=1e-9, atol=1e-15)
+
+
+def test_a_replan_during_a_maneuver_on_the_wall_clock_ends_at_rest_on_the_new_depth(tmp_path):
+    # As on a vehicle: use_sim_time false everywhere, the plant on its own timer. The
+    # ticks come when the machine lets them; the late-tick correction keeps the commands
+    # off the plan's by what the timing needs, so the steps are judged with that margin.
+    overrides = {'plant': {'drive_clock': False, 'initial_depth_m': 0.2}}
+    with Pipeline(tmp_path, 'replan_wall_clock', overrides, use_sim_time=False) as run:
+        probe = run.probe
+        target = probe.publisher(Float64, ifc.TARGET_DEPTH_TOPIC, ifc.COMMAND_QOS)
+        run.wait_ready()
+        run.wait('target_depth subscriber', lambda: probe.matched(ifc.TARGET_DEPTH_TOPIC) >= 1)
+        fields, start_ns = run.fly(0.2)
+        run.wait_sim('15 s into the maneuver', start_ns + 15 * 10**9)
+        count = len(probe.plans)
+        target.publish(Float64(data=0.1))
+        run.wait('the replan', lambda: len(probe.plans) > count)
+        _, new_fields, switch_ns = probe.plans[-1]
+        end_ns = switch_ns + round(new_fields['t_f'] * 1e9)
+        run.wait_sim('5 s after the replan ends', end_ns + 5 * 10**9,
+                     timeout=new_fields['t_f'] + 60.0)
+        with probe.condition:
+            states = [(stamp, depth) for _, stamp, _, depth in probe.states]
+            references = [(stamp, effort) for _, stamp, effort, _ in probe.references]
+            last = [item[5] for item in probe.statuses if item[2] == 'controller'][-1]
+    assert last['plan_start_s'] == repr(switch_ns * 1e-9), 'the replan was not flown'
+    assert last['late_plans'] == '0' and last['refused_plans'] == '0'
+    after = np.array([depth for stamp, depth in states if stamp >= end_ns])
+    assert after.size >= 30 and np.max(np.abs(after - 0.1)) < 1e-3, 'not at rest on 0.1 m'
+    old, new = _flown(fields), _flown(new_fields)
+    stamps = np.array([stamp for stamp, _ in references])
+    efforts = np.array([effort for _, effort in references])
+    assert np.max(np.abs(efforts)) <= U_MAX
+    near = (stamps >= switch_ns - 3 * 10**9) & (stamps <= switch_ns + 3 * 10**9)
+    natural = [_held(old, (t - start_ns) * 1e-9) if t < switch_ns else
+               _held(new, (t - switch_ns) * 1e-9) for t in stamps[near]]
+    steps, natural_steps = np.abs(np.diff(efforts[near])), np.abs(np.diff(natural))
+    assert np.max(steps) <= 1.5 * np.max(natural_steps) + 0.01 * U_MAX, 'a step at the switch'
 
 
 WATER = {'gauge_noise_std_m': 0.02, 'constant_disturbance_mps3': 2.5e-6, 'seed': 3}
