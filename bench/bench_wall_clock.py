@@ -4,10 +4,11 @@ Benchmark a mission on the wall clock, as on a vehicle (issue 13): final state a
 ``subdive mission --wall-clock`` in-process (``run_mission(wall_clock=True)``):
 ``use_sim_time: false`` everywhere and the plant on its own timer (``drive_clock:
 false``), which integrates exactly over the real intervals between its ticks and the
-commands' arrivals. Prints the final state (target: within ``TOLERANCE_M`` of the
+commands, each from when it was sent. Prints the final state (target: within ``TOLERANCE_M`` of the
 surface, never above it by more than that), the largest |u_ref|, and the jitter of the
 controller's timer (the stamps of ``reference``) and of the plant's (the stamps of
-``state``): mean, standard deviation and worst interval against the 0.1 s period.
+``state``): mean, standard deviation and worst interval against the 0.1 s period, and
+the transport delay of ``u_ref`` to the plant.
 Usage: ``bench_wall_clock.py [DEPTH_M]`` (default 100 m: about ten minutes). Exit status
 1 if a target is missed.
 """
@@ -34,6 +35,13 @@ def intervals_s(bag, topic):
     return np.diff(stamps) * 1e-9
 
 
+def last_values(bag, name):
+    """Return the values of the last ``/diagnostics`` status of node ``name`` in the bag."""
+    statuses = [status for _, _, message in bag['/diagnostics'] for status in message.status
+                if status.name == name]
+    return {item.key: item.value for item in statuses[-1].values}
+
+
 def jitter_line(name, intervals):
     """Return one line of a timer's interval statistics [ms]."""
     error_ms = (intervals - PERIOD_S) * 1e3
@@ -49,7 +57,7 @@ def main():
         bag_dir = os.path.join(scratch, 'bag')
         summary = run_mission(depth_m, bag_dir=bag_dir, domain_id=DOMAIN_ID,
                               wall_clock=True, timeout_s=summary_timeout_s(depth_m))
-        bag = read_bag(bag_dir, decode=('/state', '/reference'))
+        bag = read_bag(bag_dir, decode=('/state', '/reference', '/diagnostics'))
         print(f'wall-clock mission from {depth_m:g} m: t_f = {summary.t_f_s:.3f} s, '
               f'{summary.maneuver_wall_s:.1f} s of maneuver wall time')
         print(f'final depth {summary.final_depth_m:+.3e} m, velocity '
@@ -59,6 +67,9 @@ def main():
               f'lost messages {sum(summary.lost_messages.values())}')
         print(jitter_line('controller', intervals_s(bag, '/reference')))
         print(jitter_line('plant', intervals_s(bag, '/state')))
+        delay = last_values(bag, 'plant')
+        print(f"u_ref transport to the plant: last {float(delay['u_ref_delay_last_ms']):.3f} ms, "
+              f"worst {float(delay['u_ref_delay_max_ms']):.3f} ms (applied from when sent)")
     met = (abs(summary.final_depth_m) <= TOLERANCE_M and summary.max_abs_u <= summary.u_max)
     print(f'target |final depth| <= {TOLERANCE_M:g} m, |u| <= u_max: '
           f'{"met" if met else "MISSED"}')

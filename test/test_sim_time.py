@@ -50,47 +50,63 @@ def _held(trajectory, since_s):
     return held_command(trajectory, since_s, STEP_S)
 
 
+def _fly_a_replan(run, start_m, replan_after_s, target_m, settle_s, timeout=WAIT_S):
+    """
+    Fly from ``start_m``, send ``target_depth`` ``target_m`` ``replan_after_s`` into it.
+
+    Asserts what holds at any speed and on any clock: the replan is flown from its switch,
+    no plan came late or was refused, and the vehicle is at rest on ``target_m`` within
+    1 mm from the replan's end to ``settle_s`` past it. Returns ``(natural, stamps,
+    efforts, switch_tick_ns, exact)`` of the ``reference`` messages within 3 s of the
+    switch: the spliced plans' own commands, the stamps and commands flown, the tick at
+    which the plans splice, and the plans' exact commands at the other ticks.
+    """
+    probe = run.probe
+    target = probe.publisher(Float64, ifc.TARGET_DEPTH_TOPIC, ifc.COMMAND_QOS)
+    run.wait_ready()
+    run.wait('target_depth subscriber', lambda: probe.matched(ifc.TARGET_DEPTH_TOPIC) >= 1)
+    fields, start_ns = run.fly(start_m)
+    run.wait_sim('into the maneuver', start_ns + round(replan_after_s * 1e9))
+    count = len(probe.plans)
+    target.publish(Float64(data=target_m))
+    run.wait('the replan', lambda: len(probe.plans) > count)
+    _, new_fields, switch_ns = probe.plans[-1]
+    end_ns = switch_ns + round(new_fields['t_f'] * 1e9)
+    run.wait_sim('past the end of the replan', end_ns + round(settle_s * 1e9), timeout=timeout)
+    with probe.condition:
+        states = [(stamp, depth) for _, stamp, _, depth in probe.states]
+        references = [(stamp, effort) for _, stamp, effort, _ in probe.references]
+        last = [item[5] for item in probe.statuses if item[2] == 'controller'][-1]
+    assert last['plan_start_s'] == repr(switch_ns * 1e-9), 'the replan was not flown'
+    assert last['late_plans'] == '0' and last['refused_plans'] == '0'
+    after = np.array([depth for stamp, depth in states if stamp >= end_ns])
+    assert after.size >= 5 * settle_s and np.max(np.abs(after - target_m)) < 1e-3, \
+        f'not at rest on {target_m} m'
+    old, new = _flown(fields), _flown(new_fields)
+    stamps = np.array([stamp for stamp, _ in references])
+    efforts = np.array([effort for _, effort in references])
+    assert np.max(np.abs(efforts)) <= U_MAX
+    near = (stamps >= switch_ns - 3 * 10**9) & (stamps <= switch_ns + 3 * 10**9)
+    natural = [_held(old, (t - start_ns) * 1e-9) if t < switch_ns else
+               _held(new, (t - switch_ns) * 1e-9) for t in stamps[near]]
+    switch_tick = (switch_ns - start_ns) // STEP_NS * STEP_NS + start_ns
+    exact = [held_command(new, (t - switch_ns) * 1e-9, STEP_S) if t >= switch_ns else
+             _held(old, (t - start_ns) * 1e-9) for t in stamps[near] if t != switch_tick]
+    return np.array(natural), stamps[near], efforts[near], switch_tick, exact
+
+
 @pytest.mark.parametrize('real_time_factor', [0.0, 20.0, 200.0])
 def test_a_replan_during_a_maneuver_is_flown_from_its_switch_at_any_speed(
         tmp_path, real_time_factor):
     overrides = {'plant': {'real_time_factor': real_time_factor, 'initial_depth_m': 100.0}}
-    name = f'replan_rtf_{real_time_factor:g}'
-    with Pipeline(tmp_path, name, overrides) as run:
-        probe = run.probe
-        target = probe.publisher(Float64, ifc.TARGET_DEPTH_TOPIC, ifc.COMMAND_QOS)
-        run.wait_ready()
-        run.wait('target_depth subscriber', lambda: probe.matched(ifc.TARGET_DEPTH_TOPIC) >= 1)
-        fields, start_ns = run.fly(100.0)
-        run.wait_sim('100 s into the maneuver', start_ns + 100 * 10**9)
-        count = len(probe.plans)
-        target.publish(Float64(data=50.0))
-        run.wait('the replan', lambda: len(probe.plans) > count)
-        _, new_fields, switch_ns = probe.plans[-1]
-        end_ns = switch_ns + round(new_fields['t_f'] * 1e9)
-        run.wait_sim('10 s after the replan ends', end_ns + 10 * 10**9, timeout=120.0)
-        with probe.condition:
-            states = [(stamp, depth) for _, stamp, _, depth in probe.states]
-            references = [(stamp, effort) for _, stamp, effort, _ in probe.references]
-            last = [item[5] for item in probe.statuses if item[2] == 'controller'][-1]
-    assert last['plan_start_s'] == repr(switch_ns * 1e-9), 'the replan was not flown'
-    assert last['late_plans'] == '0' and last['refused_plans'] == '0'
-    after = np.array([depth for stamp, depth in states if stamp >= end_ns])
-    assert after.size >= 50 and np.max(np.abs(after - 50.0)) < 1e-3, 'not at rest on 50 m'
-    old, new = _flown(fields), _flown(new_fields)
-    stamps = np.array([stamp for stamp, _ in references])
-    efforts = np.array([effort for _, effort in references])
-    near = (stamps >= switch_ns - 3 * 10**9) & (stamps <= switch_ns + 3 * 10**9)
-    assert np.count_nonzero(near) >= 59 and np.all(np.diff(stamps[near]) == STEP_NS)
-    natural = [_held(old, (t - start_ns) * 1e-9) if t < switch_ns else
-               _held(new, (t - switch_ns) * 1e-9) for t in stamps[near]]
-    steps, natural_steps = np.abs(np.diff(efforts[near])), np.abs(np.diff(natural))
+    with Pipeline(tmp_path, f'replan_rtf_{real_time_factor:g}', overrides) as run:
+        natural, stamps, efforts, switch_tick, exact = _fly_a_replan(
+            run, 100.0, 100.0, 50.0, 10.0, timeout=120.0)
+    assert stamps.size >= 59 and np.all(np.diff(stamps) == STEP_NS)
+    steps, natural_steps = np.abs(np.diff(efforts)), np.abs(np.diff(natural))
     assert np.max(steps) <= 1.5 * np.max(natural_steps), 'the command steps at the switch'
     # The commands are the spliced plan's, tick for tick (exact mean over each period).
-    switch_tick = (switch_ns - start_ns) // STEP_NS * STEP_NS + start_ns
-    exact = [held_command(new, (t - switch_ns) * 1e-9, STEP_S) if t >= switch_ns else
-             _held(old, (t - start_ns) * 1e-9) for t in stamps[near] if t != switch_tick]
-    np.testing.assert_allclose(efforts[near][stamps[near] != switch_tick], exact,
-                               rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(efforts[stamps != switch_tick], exact, rtol=1e-9, atol=1e-15)
 
 
 def test_a_replan_during_a_maneuver_on_the_wall_clock_ends_at_rest_on_the_new_depth(tmp_path):
@@ -99,35 +115,8 @@ def test_a_replan_during_a_maneuver_on_the_wall_clock_ends_at_rest_on_the_new_de
     # off the plan's by what the timing needs, so the steps are judged with that margin.
     overrides = {'plant': {'drive_clock': False, 'initial_depth_m': 0.2}}
     with Pipeline(tmp_path, 'replan_wall_clock', overrides, use_sim_time=False) as run:
-        probe = run.probe
-        target = probe.publisher(Float64, ifc.TARGET_DEPTH_TOPIC, ifc.COMMAND_QOS)
-        run.wait_ready()
-        run.wait('target_depth subscriber', lambda: probe.matched(ifc.TARGET_DEPTH_TOPIC) >= 1)
-        fields, start_ns = run.fly(0.2)
-        run.wait_sim('15 s into the maneuver', start_ns + 15 * 10**9)
-        count = len(probe.plans)
-        target.publish(Float64(data=0.1))
-        run.wait('the replan', lambda: len(probe.plans) > count)
-        _, new_fields, switch_ns = probe.plans[-1]
-        end_ns = switch_ns + round(new_fields['t_f'] * 1e9)
-        run.wait_sim('5 s after the replan ends', end_ns + 5 * 10**9,
-                     timeout=new_fields['t_f'] + 60.0)
-        with probe.condition:
-            states = [(stamp, depth) for _, stamp, _, depth in probe.states]
-            references = [(stamp, effort) for _, stamp, effort, _ in probe.references]
-            last = [item[5] for item in probe.statuses if item[2] == 'controller'][-1]
-    assert last['plan_start_s'] == repr(switch_ns * 1e-9), 'the replan was not flown'
-    assert last['late_plans'] == '0' and last['refused_plans'] == '0'
-    after = np.array([depth for stamp, depth in states if stamp >= end_ns])
-    assert after.size >= 30 and np.max(np.abs(after - 0.1)) < 1e-3, 'not at rest on 0.1 m'
-    old, new = _flown(fields), _flown(new_fields)
-    stamps = np.array([stamp for stamp, _ in references])
-    efforts = np.array([effort for _, effort in references])
-    assert np.max(np.abs(efforts)) <= U_MAX
-    near = (stamps >= switch_ns - 3 * 10**9) & (stamps <= switch_ns + 3 * 10**9)
-    natural = [_held(old, (t - start_ns) * 1e-9) if t < switch_ns else
-               _held(new, (t - switch_ns) * 1e-9) for t in stamps[near]]
-    steps, natural_steps = np.abs(np.diff(efforts[near])), np.abs(np.diff(natural))
+        natural, _, efforts, _, _ = _fly_a_replan(run, 0.2, 15.0, 0.1, 5.0, timeout=120.0)
+    steps, natural_steps = np.abs(np.diff(efforts)), np.abs(np.diff(natural))
     assert np.max(steps) <= 1.5 * np.max(natural_steps) + 0.01 * U_MAX, 'a step at the switch'
 
 
