@@ -60,7 +60,7 @@ WALL_TARGET_S = 60.0
 TARGET_FLEET = 4
 TARGET_DEPTH_M = 100.0
 """The wall-time target is for 4 vehicles of 100 m; a shorter run only reports its time."""
-DOMAIN_ID = 120 + os.getpid() % 21
+DOMAIN_ID = 210 + os.getpid() % 23  # 210-232: clear of the tests' 110-209
 """A domain in 120 .. 140, as every process this project starts by hand."""
 RUNNER_NODES = ('mission_runner', 'mission_witness', 'bench_probe')
 SAMPLE_S = 0.5

@@ -19,7 +19,7 @@ import threading
 import time
 
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-os.environ['ROS_DOMAIN_ID'] = str(150 + os.getpid() % 50)
+os.environ['ROS_DOMAIN_ID'] = str(210 + os.getpid() % 23)  # clear of the tests' 110-209
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402 -- after the environment
 from sensor_msgs.msg import JointState  # noqa: E402

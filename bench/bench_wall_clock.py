@@ -26,7 +26,7 @@ from subdive_ros.nodes.interfaces import stamp_to_ns  # noqa: E402
 DEPTH_M = 100.0
 PERIOD_S = 0.1
 TOLERANCE_M = 1e-3
-DOMAIN_ID = 205 + os.getpid() % 20
+DOMAIN_ID = 210 + os.getpid() % 23  # 210-232: clear of the tests' 110-209
 
 
 def intervals_s(bag, topic):

@@ -82,11 +82,35 @@ class Session:
         self.executor.add_node(node)
         return node
 
-    def close(self):
-        """Destroy the nodes, stop the executor, shut the context down."""
-        for node in reversed(self.nodes):
+    def destroy(self, node):
+        """
+        Remove ``node`` and destroy it on the executor's own thread, between two callbacks.
+
+        Destroyed from the test's thread while the executor spins, a node could be in the
+        middle of a timer callback (its publisher then raised ``InvalidHandle``) or have
+        its entities in the wait set being built: either ended the executor thread, and
+        nothing more was received (seen in CI, killing a controller mid-maneuver). An
+        executor task runs alone, and the node is gone from the next wait.
+        """
+        if node in self.nodes:
+            self.nodes.remove(node)
+        if not self._thread.is_alive():
             self.executor.remove_node(node)
             node.destroy_node()
+            return
+        done = threading.Event()
+
+        def remove_and_destroy():
+            self.executor.remove_node(node)
+            node.destroy_node()
+            done.set()
+        self.executor.create_task(remove_and_destroy)
+        assert done.wait(WAIT_S), 'the executor did not get to destroy the node'
+
+    def close(self):
+        """Destroy the nodes, stop the executor, shut the context down."""
+        for node in reversed(list(self.nodes)):
+            self.destroy(node)
         self.executor.shutdown(timeout_sec=5.0)
         rclpy.shutdown(context=self.context)
         self._thread.join(timeout=5.0)

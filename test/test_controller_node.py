@@ -185,9 +185,7 @@ def test_u_max_limits_every_command_and_bad_changes_are_refused():
 def _restart_controller(rig, **params):
     """Destroy the rig's controller and start a new one; return once it has the plan."""
     session, seen = rig.session, len(rig.diagnostics.snapshot())
-    session.executor.remove_node(rig.controller)
-    session.nodes.remove(rig.controller)
-    rig.controller.destroy_node()
+    session.destroy(rig.controller)
     rig.controller = session.add(ControllerNode, parameter_overrides=rh.overrides(
         use_sim_time=True, trusted_planner=PROBE, **params))
     rig.clock = rh.MatchedPublisher(rig.probe, Clock, ifc.CLOCK_TOPIC, ifc.CLOCK_QOS)

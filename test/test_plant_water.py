@@ -91,9 +91,7 @@ def test_controller_killed_mid_maneuver_safe_command_then_a_new_controller_resum
                                      'real_time_factor': 200.0}, {})
         start_ns = _publish_plan(rig, plan)
         _state_after(rig, start_ns + 20 * 10**9)
-        session.executor.remove_node(rig['controller'])
-        session.nodes.remove(rig['controller'])
-        rig['controller'].destroy_node()
+        session.destroy(rig['controller'])
         assert rh.wait_status(rig['diagnostics'], 'plant',
                               lambda v: 'timeout' in v['command'] and v['u_applied'] == '0.0')
         assert rig['states'].wait_for(  # the safe u = 0 is applied, tick after tick
