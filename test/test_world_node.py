@@ -22,6 +22,8 @@ from subdive_ros.nodes.world_node import check_vehicles, MAX_VEHICLES
 
 pytestmark = pytest.mark.ros
 NAMESPACES = ('sub1', 'sub2')
+DEPTH_M = 30.0
+"""Each vehicle's start: a 378 s maneuver (100 m took 575 s of lockstep for the same proof)."""
 
 
 class FleetProbe(SpunNode):
@@ -73,7 +75,7 @@ class FleetProbe(SpunNode):
 
 def start_fleet(tmp_path, domain_id, real_time_factor=0.0):
     """Start planner and controller of each vehicle, then the world; return the processes."""
-    params = fleet_params_file(tmp_path / 'fleet.yaml', NAMESPACES, (100.0, 100.0),
+    params = fleet_params_file(tmp_path / 'fleet.yaml', NAMESPACES, (DEPTH_M, DEPTH_M),
                                real_time_factor, 'fitted', tmp_path / 'bag')
     processes = {}
     for name in NAMESPACES:
@@ -97,7 +99,7 @@ def test_a_dead_controller_gets_the_safe_command_and_the_other_vehicle_flies_on(
                     and probe.value(f'/{n}/planner', 'clock') == 'running'
                     and probe.publishers[n].get_subscription_count() >= 2))
             for name in NAMESPACES:
-                probe.publishers[name].publish(Float64(data=100.0))
+                probe.publishers[name].publish(Float64(data=DEPTH_M))
             probe.wait('both plans', lambda: len(probe.plans) == 2)
             (fields, start_ns), _ = probe.plans['sub1'], probe.plans['sub2']
             probe.wait('100 s into the maneuver', lambda: float(
