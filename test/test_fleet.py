@@ -3,7 +3,9 @@ The fleet mission: ``subdive mission --depth A B`` over DDS, against the same ve
 
 A vehicle flown in a fleet (one world, one clock, a planner and a controller per vehicle
 in its namespace) must give the states it gives alone, to the bit, from its plan start
-on, whether its planner and controller share one ``vehicle`` process or run as two. Bad
+on, whether its planner and controller share one ``vehicle`` process or run as two (flown
+from 10 m and 20 m: 260 s and 329 s maneuvers, every tick compared; the 30 m and 60 m
+flown before took 378 s and 481 s of lockstep for the same proof). Bad
 input is refused in one line, before anything starts; a vehicle whose node cannot start
 is named, and every process is stopped.
 """
@@ -48,11 +50,11 @@ def run_cli(*arguments, domain_id):
 
 
 def test_each_vehicle_of_a_fleet_flies_as_it_does_alone_to_the_bit(tmp_path):
-    alone = run_mission(30.0, bag_dir=tmp_path / 'alone', real_time_factor=0.0,
+    alone = run_mission(10.0, bag_dir=tmp_path / 'alone', real_time_factor=0.0,
                         domain_id=domain_id_for('test_fleet_alone'), timeout_s=600.0,
                         plant_parameters=FLEET_WAITS)
     assert abs(alone.final_depth_m) < 1e-3, 'the solo reference itself did not surface'
-    completed = run_cli('--depth', '30', '60', '--json', '--bag', str(tmp_path / 'fleet'),
+    completed = run_cli('--depth', '10', '20', '--json', '--bag', str(tmp_path / 'fleet'),
                         '--plot', str(tmp_path / 'fleet.png'), '--rtf', '0', '--timeout', '600',
                         domain_id=domain_id_for('test_fleet'))
     assert completed.returncode == 0, completed.stderr
@@ -60,7 +62,7 @@ def test_each_vehicle_of_a_fleet_flies_as_it_does_alone_to_the_bit(tmp_path):
     vehicles = {vehicle['namespace']: vehicle for vehicle in report['vehicles']}
     assert sorted(vehicles) == ['/sub1', '/sub2']
     assert set(alone.to_dict()) | {'namespace', 'missed_answers'} == set(vehicles['/sub1'])
-    for vehicle, depth_m in zip(report['vehicles'], (30.0, 60.0)):
+    for vehicle, depth_m in zip(report['vehicles'], (10.0, 20.0)):
         assert vehicle['depth_m'] == depth_m
         assert abs(vehicle['final_depth_m']) < 1e-3
         assert vehicle['max_abs_u'] <= vehicle['u_max']
@@ -71,7 +73,7 @@ def test_each_vehicle_of_a_fleet_flies_as_it_does_alone_to_the_bit(tmp_path):
     end_ns = round((alone.t_f_s + 1.0) * 1e9)
     mine = [state for state in mine if state[0] <= end_ns]
     solo = [state for state in solo if state[0] <= end_ns]
-    assert len(solo) > 3500  # t_f of 30 m is about 378 s: every 0.1 s tick of it
+    assert len(solo) > 2500  # t_f of 10 m is about 260 s: every 0.1 s tick of it
     assert mine == solo  # the same floats, tick by tick
     bag = read_bag(tmp_path / 'fleet', decode=())
     for name in ('/sub1', '/sub2'):
@@ -83,7 +85,7 @@ def test_each_vehicle_of_a_fleet_flies_as_it_does_alone_to_the_bit(tmp_path):
 def test_a_fleet_in_one_process_per_vehicle_flies_as_in_two_to_the_bit(tmp_path):
     flown = {}
     for layout in ('separate', 'combined'):
-        fleet = run_fleet([30.0, 30.0], bag_dir=tmp_path / layout, real_time_factor=0.0,
+        fleet = run_fleet([10.0, 10.0], bag_dir=tmp_path / layout, real_time_factor=0.0,
                           domain_id=domain_id_for(f'test_fleet_{layout}'), timeout_s=600.0,
                           vehicle_process=layout)
         assert fleet.missed_answers == [0, 0], layout
@@ -92,10 +94,10 @@ def test_a_fleet_in_one_process_per_vehicle_flies_as_in_two_to_the_bit(tmp_path)
         assert all(abs(vehicle.final_depth_m) < 1e-3 for vehicle in fleet.vehicles), layout
         assert all(sum(vehicle.lost_messages.values()) == 0 for vehicle in fleet.vehicles)
     separate, combined = flown['separate'], flown['combined']
-    assert all(len(states) > 3500 for states in separate + combined)
+    assert all(len(states) > 2500 for states in separate + combined)  # t_f: about 260 s
     end = min(len(states) for states in separate + combined)  # the settle after t_f varies
     assert [states[:end] for states in combined] == [states[:end] for states in separate]
-    assert combined[0][:end] == combined[1][:end]  # the same 30 m, whichever vehicle
+    assert combined[0][:end] == combined[1][:end]  # the same 10 m, whichever vehicle
 
 
 @pytest.mark.parametrize('arguments, reason', [
