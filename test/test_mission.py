@@ -144,7 +144,7 @@ def test_refuses_a_bad_depth_before_starting_anything(depth):
 
 
 def test_a_min_time_mission_surfaces_within_a_millimetre():
-    summary = run_mission(30.0, real_time_factor=0.0, method='min-time',
+    summary = run_mission(10.0, real_time_factor=0.0, method='min-time',
                           domain_id=domain_id_for('test_mission_min_time'), timeout_s=600.0)
     assert summary.method == 'min-time' and math.isnan(summary.k_per_s)
     assert abs(summary.final_depth_m) < 1e-3

@@ -95,10 +95,11 @@ def test_a_replan_during_a_maneuver_is_flown_from_its_switch_at_any_speed(
 
 WATER = {'gauge_noise_std_m': 0.02, 'constant_disturbance_mps3': 2.5e-6, 'seed': 3}
 """The issue's water: 2 cm of gauge noise, a tenth of u_max of constant disturbance."""
-RESET_DEPTH_M = 30.0
+RESET_DEPTH_M = 10.0
 LEAD_NS = 5 * 10**9
-FLOWN_NS = 460 * 10**9
-"""Past the plan's t_f (428 s for 30 m at 0.7 u_max) and 30 s of holding at the surface."""
+FLOWN_NS = 325 * 10**9
+"""Past the plan's t_f (293 s for 10 m at 0.7 u_max) and 30 s of holding at the surface
+(from 30 m, 428 s: the same loop, 40 % more ticks to fly twice)."""
 
 
 def _closed_loop_over_dds(tmp_path, name, real_time_factor, plan):
@@ -111,7 +112,7 @@ def _closed_loop_over_dds(tmp_path, name, real_time_factor, plan):
     ``(t_k, stamps - t_k, depths, applied commands)`` of the true states from ``t_k``.
     """
     overrides = {'plant': dict(WATER, real_time_factor=real_time_factor, plan_wait_s=60.0,
-                               initial_depth_m=10.0, command_wait_s=10.0),
+                               initial_depth_m=30.0, command_wait_s=10.0),
                  'controller': {'mode': 'feedback', 'trusted_planner': 'fault_probe'}}
     with Pipeline(tmp_path / name, name, overrides, nodes=('plant', 'controller'),
                   topics=('state', '/diagnostics')) as run:
