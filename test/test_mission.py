@@ -156,9 +156,10 @@ def test_a_min_time_mission_surfaces_within_a_millimetre():
 @pytest.mark.parametrize(('source', 'noise_m'), [('pressure', 0.02), ('odometry', 0.0)])
 def test_a_feedback_mission_through_a_sensor_source_surfaces(source, noise_m):
     # A disturbance of a tenth of u_max: flown open loop (no reading used) it ends metres off
-    # the surface; only a feedback that reads the sensor brings the vehicle up.
+    # the surface even from 10 m (t_f 293 s); only a feedback that reads the sensor brings
+    # the vehicle up.
     water = {'gauge_noise_std_m': noise_m, 'constant_disturbance_mps3': 0.1 * DEFAULT_U_MAX}
-    summary = run_mission(30.0, real_time_factor=0.0, depth_source=source,
+    summary = run_mission(10.0, real_time_factor=0.0, depth_source=source,
                           domain_id=domain_id_for(f'test_mission_{source}'), timeout_s=600.0,
                           plant_parameters=water, parameters={
                               'controller': {'mode': 'feedback'}, 'planner': {'margin': 0.3}})

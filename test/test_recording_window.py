@@ -107,14 +107,14 @@ def test_a_frozen_recorder_holds_the_unpaced_plant_and_a_killed_one_is_left_behi
         tmp_path):
     bag = tmp_path / 'bag'
     window, stall_s = 300, 10.0
-    overrides = {'plant': {'real_time_factor': 0.0, 'initial_depth_m': 30.0,
+    overrides = {'plant': {'real_time_factor': 0.0, 'initial_depth_m': 10.0,
                            'recorder_window': window, 'recorder_stall_s': stall_s},
                  'recorder': {'bag_path': str(bag), 'status_period_s': 0.2}}
     with Pipeline(tmp_path, 'recording_window', overrides,
                   ('plant', 'controller', 'planner', 'recorder')) as run:
         run.wait_ready()
         recorder = run.live['recorder']
-        fields, start_ns = run.fly(30.0)
+        fields, start_ns = run.fly(10.0)  # t_f 260 s: the hold, the thaw and the kill all in it
         end_ns = start_ns + round(fields['t_f'] * 1e9)
         run.wait_sim('the maneuver under way', start_ns + 20 * 10 * STEP_NS)
         os.kill(recorder.pid, signal.SIGSTOP)
