@@ -14,10 +14,9 @@ same at any real-time factor. A change of lockstep (``on``: the controller answe
 own node clock stays on system time (``use_sim_time`` is forced false). Without
 ``drive_clock`` (on the wall clock, as a vehicle) there is no handshake: the plant
 integrates exactly over the real intervals between events on the node's clock, each
-command from when it was sent (``_follow_clock``, ``_on_command``), and publishes every
-``step_s``. In a world
-of several vehicles (``world_node.py``) the world ticks the plant (``ticked_by_world``:
-no thread, no timer, no ``/clock`` of its own).
+command from when it was sent (``_follow_clock``, ``_apply_since_sent``), and publishes
+every ``step_s``. In a world of several vehicles (``world_node.py``) the world ticks the
+plant (``ticked_by_world``: no thread, no timer, no ``/clock`` of its own).
 
 Simulation convenience: an ``initial_depth`` message puts the plant at rest at that
 depth (at the next tick) unless a plan is in force: from the plan's receipt until its
@@ -359,7 +358,7 @@ class PlantNode(LeanNode):
 
         A simulated vehicle's actuator is not behind a DDS link: the command takes effect
         when the controller sent it (the sample's source timestamp, on the same system
-        clock). It is learnt on arrival, 0.6-3.5 ms later here, more while this executor
+        clock). It is learnt on arrival, 0.4-3.5 ms later here, more while this executor
         is busy: applied from then, that jitter alone moved a 0.5 m maneuver's end by
         1e-4 m (the first command, a step to -u_max, counts most). The state is made
         exact by superposition (``WaterPlant.change_command_since``); what was published
