@@ -60,8 +60,8 @@ WALL_TARGET_S = 60.0
 TARGET_FLEET = 4
 TARGET_DEPTH_M = 100.0
 """The wall-time target is for 4 vehicles of 100 m; a shorter run only reports its time."""
-DOMAIN_ID = 210 + os.getpid() % 23  # 210-232: clear of the tests' 110-209
-"""A domain in 120 .. 140, as every process this project starts by hand."""
+DOMAIN_ID = 210 + os.getpid() % 23
+"""A domain in 210 .. 232, as every bench takes: clear of the tests' 110 .. 209."""
 RUNNER_NODES = ('mission_runner', 'mission_witness', 'bench_probe')
 SAMPLE_S = 0.5
 IDLE_WINDOW_S = 10.0

@@ -34,7 +34,8 @@ FACTORS = (20.0, 200.0, 0.0)
 TOLERANCE_M = 1e-3
 WALL_TARGET_S = 20.0
 RUNS = 3
-DOMAIN_ID = 210 + os.getpid() % 23  # 210-232: clear of the tests' 110-209
+DOMAIN_ID = 210 + os.getpid() % 23
+"""A domain in 210 .. 232, as every bench takes: clear of the tests' 110 .. 209."""
 
 
 def final_state(summary, bag):

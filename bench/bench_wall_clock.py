@@ -21,12 +21,13 @@ os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
 import numpy as np  # noqa: E402 -- after the environment above
 from subdive_ros.mission import read_bag, run_mission  # noqa: E402
-from subdive_ros.nodes.interfaces import stamp_to_ns  # noqa: E402
+from subdive_ros.nodes.interfaces import diagnostic_values, stamp_to_ns  # noqa: E402
 
 DEPTH_M = 100.0
 PERIOD_S = 0.1
 TOLERANCE_M = 1e-3
-DOMAIN_ID = 210 + os.getpid() % 23  # 210-232: clear of the tests' 110-209
+DOMAIN_ID = 210 + os.getpid() % 23
+"""A domain in 210 .. 232, as every bench takes: clear of the tests' 110 .. 209."""
 
 
 def intervals_s(bag, topic):
@@ -39,7 +40,7 @@ def last_values(bag, name):
     """Return the values of the last ``/diagnostics`` status of node ``name`` in the bag."""
     statuses = [status for _, _, message in bag['/diagnostics'] for status in message.status
                 if status.name == name]
-    return {item.key: item.value for item in statuses[-1].values}
+    return diagnostic_values(statuses[-1])
 
 
 def jitter_line(name, intervals):

@@ -9,7 +9,9 @@ are then compared with an exact integration of those commands from those times.
 from mission_helpers import Pipeline
 import numpy as np
 import pytest
+from std_msgs.msg import Float64
 from subdive_ros.core.model import DepthModel
+from subdive_ros.nodes import interfaces as ifc
 
 pytestmark = pytest.mark.ros
 COMMANDS = 40
@@ -45,8 +47,6 @@ def test_a_wall_clock_plant_applies_each_command_from_when_it_was_sent(tmp_path)
                            'command_timeout_s': 5.0}}
     with Pipeline(tmp_path, 'plant_wall_clock', overrides, nodes=('plant',),
                   topics=('state', '/diagnostics'), use_sim_time=False) as run:
-        from std_msgs.msg import Float64
-        from subdive_ros.nodes import interfaces as ifc
         probe = run.probe
         commands = probe.publisher(Float64, ifc.U_REF_TOPIC, ifc.COMMAND_QOS)
         run.wait('the plant on u_ref', lambda: probe.matched(ifc.U_REF_TOPIC) == 1)
@@ -65,7 +65,7 @@ def test_a_wall_clock_plant_applies_each_command_from_when_it_was_sent(tmp_path)
             delays = _implied_switch_delays_s(list(probe.true_states), sent[1:])
         assert len(delays) >= COMMANDS // 2
         # from when it was sent: tens of microseconds (clock read to the DDS stamp); on
-        # arrival instead, the transport (0.6-3.5 ms here, more under load) would show; a
+        # arrival instead, the transport (0.4-3.5 ms here, more under load) would show; a
         # state published before a command arrived stays as published (the outliers)
         assert np.median(np.abs(delays)) < 2e-4, np.round(delays * 1e3, 3)
         run.wait('the transport delay reported', lambda: probe.status(
