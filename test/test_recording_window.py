@@ -82,9 +82,11 @@ def test_bad_window_is_refused():
         RecordingWindow(stall_s=0.0)
 
 
-def unbroken(stamps):
-    """Return whether ``stamps`` [ns] are consecutive ticks, each once, in order."""
-    return bool(np.all(np.diff(np.asarray(stamps, dtype=np.int64)) == STEP_NS))
+def breaks(stamps):
+    """Return where ``stamps`` [ns] are not consecutive ticks, each once: (before, after)."""
+    stamps = np.asarray(stamps, dtype=np.int64)
+    where = np.flatnonzero(np.diff(stamps) != STEP_NS)
+    return [(int(stamps[i]), int(stamps[i + 1])) for i in where]
 
 
 def held_reports(probe, after):
@@ -107,8 +109,12 @@ def test_a_frozen_recorder_holds_the_unpaced_plant_and_a_killed_one_is_left_behi
         tmp_path):
     bag = tmp_path / 'bag'
     window, stall_s = 300, 10.0
+    # The lockstep waits 10 s wall for the controller (0.5 s by default): the thawed
+    # recorder's backlog competes for the 2 cores, and one answer given up on lets the plant
+    # free-run, which the controller's skipped ticks would then show as lost references.
     overrides = {'plant': {'real_time_factor': 0.0, 'initial_depth_m': 10.0,
-                           'recorder_window': window, 'recorder_stall_s': stall_s},
+                           'recorder_window': window, 'recorder_stall_s': stall_s,
+                           'command_wait_s': 10.0},
                  'recorder': {'bag_path': str(bag), 'status_period_s': 0.2}}
     with Pipeline(tmp_path, 'recording_window', overrides,
                   ('plant', 'controller', 'planner', 'recorder')) as run:
@@ -140,6 +146,8 @@ def test_a_frozen_recorder_holds_the_unpaced_plant_and_a_killed_one_is_left_behi
         run.wait_sim('the end of the maneuver', end_ns + STEP_NS, timeout=300.0)
         with run.probe.condition:
             final_depth_m = run.probe.states[-1][3]
+            last_report = [item for item in run.probe.statuses if item[2] == 'plant'][-1]
+    assert last_report[5]['missed_answers'] == '0', 'the lockstep gave up on the controller'
     assert abs(final_depth_m) < 1e-3
     reindex(bag)
     topics = read_bag(bag)
@@ -148,5 +156,5 @@ def test_a_frozen_recorder_holds_the_unpaced_plant_and_a_killed_one_is_left_behi
     references = [msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
                   for _, _, msg in topics['/reference']]
     assert states[-1] > held_ns + window * STEP_NS, 'the bag ends before the thaw'
-    assert unbroken(states), 'the bag lost state samples'
-    assert unbroken([s for s in references if s >= start_ns]), 'the bag lost references'
+    assert breaks(states) == [], 'the bag lost state samples'
+    assert breaks([s for s in references if s >= start_ns]) == [], 'the bag lost references'
