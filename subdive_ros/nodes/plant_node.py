@@ -38,7 +38,11 @@ with it, the plant publishes what a vehicle's drivers would: ``pressure``
 (``sensor_msgs/FluidPressure``: the gauge's depth as absolute pressure,
 ``surface_pressure_pa + water_density_kg_m3 * gravity_mps2 * depth``, its ``variance`` the
 gauge noise in Pa^2) and ``odometry`` (``nav_msgs/Odometry``, ENU: z = -the gauge's depth,
-twist z = -the true velocity, z covariance the gauge noise in m^2).
+twist z = -the true velocity, z covariance the gauge noise in m^2), each only while a
+subscriber is matched: a mission that flies on ``depth`` has no reader for them, and the
+five unheard publications a tick (these two and the controller's setpoints) were about
+9 % of a 10 m mission's CPU. Both derive from the gauge draw of ``depth``, so whether they
+go out changes no number.
 
 Recording: once a recorder reports its progress on ``/recorder_progress`` (for this
 plant's resolved ``state`` topic), the ticks keep within ``recorder_window`` state
@@ -289,13 +293,17 @@ class PlantNode(LeanNode):
             depth_m = self._water.measure_depth_m()
             stamp = Time(nanoseconds=self._t_ns).to_msg()
             self._depth_pub.publish(Float64(data=depth_m))
-            pressure, odometry = self._pressure_msg, self._odometry_msg
-            pressure.header.stamp = odometry.header.stamp = stamp
-            pressure.fluid_pressure = self._gauge.pressure_pa(depth_m)
-            self._pressure_pub.publish(pressure)
-            odometry.pose.pose.position.z = -depth_m
-            odometry.twist.twist.linear.z = -float(self._x[1])
-            self._odometry_pub.publish(odometry)
+            if self._pressure_pub.get_subscription_count():
+                pressure = self._pressure_msg
+                pressure.header.stamp = stamp
+                pressure.fluid_pressure = self._gauge.pressure_pa(depth_m)
+                self._pressure_pub.publish(pressure)
+            if self._odometry_pub.get_subscription_count():
+                odometry = self._odometry_msg
+                odometry.header.stamp = stamp
+                odometry.pose.pose.position.z = -depth_m
+                odometry.twist.twist.linear.z = -float(self._x[1])
+                self._odometry_pub.publish(odometry)
             self._state_pub.publish(ifc.state_to_msg(Time(nanoseconds=self._t_ns), self._x,
                                                      self._u_held))
             self._recording.published(self._t_ns)
