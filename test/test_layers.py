@@ -1,7 +1,10 @@
 """The package's layers, read from the source: imports only go down, and rclpy stays up."""
 
 import ast
+import importlib
 from pathlib import Path
+import subprocess
+import sys
 
 import pytest
 
@@ -93,3 +96,25 @@ def test_the_checker_sees_a_violation(tmp_path):
     bad.write_text('import rclpy\nfrom ..nodes.interfaces import PLAN_TOPIC\n'
                    'from .. import __version__, mission\n', encoding='utf-8')
     assert imports_of(bad) == ({'nodes', 'mission'}, {'rclpy'})
+
+
+@pytest.mark.parametrize('layer', ('core', 'control'))
+def test_a_layer_exports_every_name_of_its_api_on_first_use(layer):
+    package = importlib.import_module(f'subdive_ros.{layer}')
+    assert package.__all__ and dir(package) == package.__all__
+    for name in package.__all__:
+        value = getattr(package, name)
+        if callable(value):
+            assert value.__module__.startswith(f'subdive_ros.{layer}.'), name
+    with pytest.raises(AttributeError, match='no attribute'):
+        package.not_a_name
+
+
+@pytest.mark.parametrize('node', ('controller', 'plant', 'world', 'recorder'))
+def test_a_node_that_never_searches_starts_without_the_solvers(node):
+    """Importing a node module in a fresh interpreter loads no scipy.optimize (0.3 s)."""
+    loaded = subprocess.run(
+        [sys.executable, '-c', f'import sys, subdive_ros.nodes.{node}_node; '
+         "print('scipy.optimize' in sys.modules)"],
+        capture_output=True, text=True, check=True, timeout=120).stdout.split()
+    assert loaded == ['False']

@@ -7,14 +7,13 @@ Small classes over numpy that the nodes call; free of rclpy, so they are tested 
 plain Python. Imports only ``core``.
 """
 
-from .control_loop import check_depth_timeout, ControlLoop, MODES, ScheduledPlan
-from .limits import HIGHER, loosening, LOWER
-from .lockstep import Lockstep
-from .request_queue import DepthRequest, RequestQueue, StartupGrace
-from .state_estimator import DepthKalmanFilter, FilterNoise
-from .tracking_controller import feedback_law, lqr_gain, TrackingController
+from .. import lazy_exports
 
-__all__ = [
-    'ControlLoop', 'DepthKalmanFilter', 'DepthRequest', 'FilterNoise', 'HIGHER', 'LOWER',
-    'Lockstep', 'MODES', 'RequestQueue', 'ScheduledPlan', 'StartupGrace', 'TrackingController',
-    'check_depth_timeout', 'feedback_law', 'loosening', 'lqr_gain']
+__all__, __getattr__, __dir__ = lazy_exports(__name__, {
+    'control_loop': ('check_depth_timeout', 'ControlLoop', 'MODES', 'ScheduledPlan'),
+    'limits': ('HIGHER', 'loosening', 'LOWER'),
+    'lockstep': ('Lockstep',),
+    'request_queue': ('DepthRequest', 'RequestQueue', 'StartupGrace'),
+    'state_estimator': ('DepthKalmanFilter', 'FilterNoise'),
+    'tracking_controller': ('feedback_law', 'lqr_gain', 'TrackingController'),
+})

@@ -16,6 +16,8 @@ one.
 
 Units: times s, depths m (positive down), velocity m/s, acceleration m/s^2, ``u`` m/s^3,
 rate of change of ``u`` m/s^4 (named ``..._per_s``: limit on ``du/dt`` per second).
+scipy.optimize is imported where it is used, as in ``search``: a node that only flies
+plans does not load it.
 """
 
 from dataclasses import dataclass, replace
@@ -24,7 +26,6 @@ import math
 
 import numpy as np
 from numpy.polynomial import polynomial as npoly
-from scipy.optimize import brentq
 
 from .model import DepthModel
 from .search import DEPTH_TOLERANCE_M, NoAdmissibleProfile
@@ -241,6 +242,7 @@ def _bang_bang_guess(start, damping_per_s, sign):
     def miss_at(t):
         return _bang_bang_scan(start, damping_per_s, sign, np.array([t]))[0][0]
 
+    from scipy.optimize import brentq
     total = brentq(miss_at, lo, hi, xtol=1e-9 * hi)
     _, s1, s2, _ = _bang_bang_scan(start, damping_per_s, sign, np.array([total]))
     return np.array([total - s1[0], s1[0] - s2[0], s2[0]])
@@ -467,6 +469,7 @@ class RateLimitedProfile:
 
     def _zeros(self, segment, row, splits, duration_s):
         """Return the zeros of state ``row`` on a segment, monotone between ``splits``."""
+        from scipy.optimize import brentq
         edges = [0.0] + sorted(splits) + [duration_s]
         zeros = []
         for lo, hi in zip(edges[:-1], edges[1:]):

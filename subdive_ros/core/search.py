@@ -15,12 +15,15 @@ over ``t_f`` and ``k``; here:
 - The winner is checked exactly (polynomial extremes, no sampling) and, if the grid
   missed a sliver of violation, ``t_f`` is lengthened until the exact check passes.
   The guarantee rests on that exact check, not on the grid.
+
+scipy.optimize is imported where a search uses it: at the top of a module that every
+node imports (through ``plan`` and ``min_time``) it took 0.3 s of each node's start,
+and a controller or plant never searches.
 """
 
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import brentq, minimize_scalar
 
 from .exponential_profile import (CONTINUOUS_START_TERMS, ExponentialProfile, PAPER_TERMS,
                                   unit_derivatives)
@@ -188,6 +191,7 @@ class _Shape:
             return _T_SCAN[0]
         lo, hi = _T_SCAN[first - 1], _T_SCAN[first]
         if u_excess[first - 1] > 0.0:
+            from scipy.optimize import brentq
             t_u = brentq(self._u_excess_at, lo, hi, rtol=1e-10)
             if self.excess(t_u)[1][0] <= 0.0:
                 return t_u
@@ -222,6 +226,7 @@ def search_exponential(request, lambda_range=LAMBDA_RANGE, n_lambda=17):
         raise NoAdmissibleProfile('no profile of the exponential family keeps |u| within '
                                   f'{request.limit:g} (and depth >= the floor) from this start')
     lo, hi = grid[max(best - 1, 0)], grid[min(best + 1, n_lambda - 1)]
+    from scipy.optimize import minimize_scalar
     refined = minimize_scalar(t_f_of, bounds=(lo, hi), method='bounded',
                               options={'xatol': 1e-5})
     if refined.fun < times[best]:

@@ -54,6 +54,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock as ClockMsg
+import scipy.optimize  # noqa: F401 -- the searches' solvers: loaded at start, not in a plan
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
