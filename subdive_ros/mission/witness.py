@@ -17,6 +17,9 @@ from .processes import dds_environment, log_tail
 
 STREAM_TOPICS = ('depth', 'state', 'u_ref', 'reference')
 RECORDED_TOPICS = ('depth', 'state', 'u_ref', 'reference', 'plan', '/diagnostics')
+TICKED_TOPICS = ('depth', 'state', 'u_ref')
+"""The streams that flow at every tick before a plan: the recorder has heard each once
+before the plan is asked for (see ``fly``)."""
 STARTUP_TIMEOUT_S = 90.0
 QUEUE_DEPTH = 100000
 GRAPH_POLL_S = 0.05
@@ -247,7 +250,15 @@ class MissionWitness(SpunNode):
                 ('recorder', ifc.DIAGNOSTICS_TOPIC))), deadline)
 
     def fly(self, depth_m, timeout_s, settle_s, wall_start):
-        """Wait for the nodes, publish the initial depth, follow the maneuver to its end."""
+        """
+        Wait for the nodes, publish the initial depth, follow the maneuver to its end.
+
+        The recorder's ``ready`` says that its readers have matched the publishers; each
+        publisher matches the reader on its own, later: in a fleet of four the first 16-27
+        states of two vehicles' maneuvers were missing from the bag (volatile streams sent
+        before the world's writers knew the recorder). So the plan is asked for only once
+        the recorder has received each ``TICKED_TOPICS`` stream of the vehicle.
+        """
         from std_msgs.msg import Float64
 
         from ..nodes.interfaces import plan_duration_s
@@ -261,6 +272,9 @@ class MissionWitness(SpunNode):
                    lambda: self._reported('planner', 'clock') == 'running', startup)
         self._wait('recorder ready', lambda: self._reported('recorder', 'ready') == 'true',
                    startup)
+        ticked = [self.node.resolve_topic_name(topic) for topic in TICKED_TOPICS]
+        self._wait('the recorder receiving the streams', lambda: self.recorder_counts and all(
+            int(self.recorder_counts[-1].get(topic, '0')) > 0 for topic in ticked), startup)
         self._wait('the witness matched to the streams', lambda: all(
             sub.get_publisher_count() > 0 for sub in self._witnessed.values()), startup)
         refused_before = self._reported('planner', 'rejected_inputs')
