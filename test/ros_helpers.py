@@ -108,12 +108,19 @@ class Session:
         assert done.wait(WAIT_S), 'the executor did not get to destroy the node'
 
     def close(self):
-        """Destroy the nodes, stop the executor, shut the context down."""
+        """
+        Destroy the nodes, stop the executor, and shut the context down once it has stopped.
+
+        ``executor.shutdown`` waits for the callbacks in flight, not for ``spin`` to
+        return: a context shut down before the thread ended made its next wait set raise
+        ``RCLError`` ("the given context is not valid"), seen in CI as an unhandled
+        exception in the spinning thread.
+        """
         for node in reversed(list(self.nodes)):
             self.destroy(node)
         self.executor.shutdown(timeout_sec=5.0)
+        self._thread.join(timeout=WAIT_S)
         rclpy.shutdown(context=self.context)
-        self._thread.join(timeout=5.0)
 
 
 class Collector:

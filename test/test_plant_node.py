@@ -65,6 +65,28 @@ def test_plant_moves_to_rest_on_initial_depth_unless_a_plan_is_in_force():
         assert not any(ifc.msg_to_state(x)[0][0] == 300.0 for x in states.snapshot())
 
 
+def test_a_plan_delivered_before_its_initial_depth_still_resets_the_plant():
+    """Nothing orders the planner's answer after the ``initial_depth`` it answers."""
+    with rh.ros_session() as session:
+        _, probe, _, states, diagnostics = rh.plant_rig(session)
+        depth = rh.MatchedPublisher(probe, Float64, ifc.INITIAL_DEPTH_TOPIC, ifc.COMMAND_QOS)
+        plans = rh.MatchedPublisher(probe, JointState, ifc.PLAN_TOPIC, ifc.LATCHED_QOS)
+        assert depth.wait_matched() and plans.wait_matched()
+        assert states.wait_for(lambda m: len(m) > 0)
+        now_ns = rh.unpack_states(states.snapshot())[0][-1]
+        fields = {'t_f': 100.0, 'start_depth': 120.0, 'start_velocity': 0.0,
+                  'start_acceleration': 0.0}
+        plans.publish(ifc.plan_to_msg(fields, Time(nanoseconds=int(now_ns) + 10**12)))
+        assert rh.wait_status(diagnostics, 'plant',
+                              lambda v: float(v['plan_in_force_until_s']) > 1000.0)
+        depth.publish(Float64(data=120.0))
+        assert states.wait_for(lambda m: any(ifc.msg_to_state(x)[0] == (120.0, 0.0, 0.0)
+                                             for x in m))
+        depth.publish(Float64(data=130.0))  # not where that plan starts: refused
+        assert rh.wait_status(diagnostics, 'plant', lambda v: 'plan is in force' in v[
+            'last_rejection'] and v['rejected_inputs'] == '1')
+
+
 def _timed_out_plant(session):
     """Fly a plant on ``U``, stop the commands, wait for its timeout report; return the rig."""
     _, _, responder, states, diagnostics = rh.plant_rig(

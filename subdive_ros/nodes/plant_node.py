@@ -132,6 +132,7 @@ class PlantNode(LeanNode):
         self._reset_lock = threading.Lock()
         self._held_lock = threading.Lock()  # the command held and its status, read together
         self._reset_to, self._plan_end_ns, self._timed_out = None, 0, False
+        self._latest_plan = None  # (fields, start_ns) of the last plan received
         self._lockstep_reported = False
         self._rejected, self._last_rejection = 0, ''
         self._depth_pub = self.create_publisher(Float64, ifc.DEPTH_TOPIC, ifc.STREAM_QOS)
@@ -399,6 +400,7 @@ class PlantNode(LeanNode):
         except (ValueError, KeyError, OverflowError):
             return
         self._plan_end_ns = max(self._plan_end_ns, end_ns)
+        self._latest_plan = (fields, start_ns)
         self._sync.plan_arrived()
         self._publish_diagnostics()
 
@@ -417,12 +419,30 @@ class PlantNode(LeanNode):
         """Move to rest at ``msg.data`` metres at the next tick, unless a plan is in force."""
         if not (math.isfinite(msg.data) and msg.data >= 0.0):
             return self._reject(f'initial_depth {msg.data!r} must be a finite depth >= 0 m')
-        if self._t_ns < self._plan_end_ns:
+        answered = self._answered_already(msg.data)
+        if self._t_ns < self._plan_end_ns and not answered:
             return self._reject(f'initial_depth {msg.data!r} ignored: a plan is in force '
                                 f'until t={self._plan_end_ns * 1e-9:.3f} s')
         with self._reset_lock:
             self._reset_to = float(msg.data)
-        self._sync.expect_plan(self._p['plan_wait_s'])
+        if not answered:
+            self._sync.expect_plan(self._p['plan_wait_s'])
+
+    def _answered_already(self, depth_m):
+        """
+        Tell whether the last plan, not started yet, starts at rest at ``depth_m``.
+
+        Such a plan is the planner's answer to this very ``initial_depth``, delivered first:
+        the planner and the plant hear the same message, and nothing orders the plan after
+        it here. Refused as "a plan is in force", the reset never happened (seen once under
+        heavy load: a vehicle flew its plan from the wrong depth and ended 31 m off).
+        """
+        if self._latest_plan is None:
+            return False
+        fields, start_ns = self._latest_plan
+        return (start_ns > self._t_ns and fields.get('start_depth') == depth_m
+                and fields.get('start_velocity', 0.0) == 0.0
+                and fields.get('start_acceleration', 0.0) == 0.0)
 
     def _reject(self, reason):
         """Count, log and report a refused input."""
