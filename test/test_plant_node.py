@@ -42,12 +42,18 @@ def test_plant_integrates_the_held_command_exactly():
         assert np.all(stamps % round(STEP_S * 1e9) == 0)  # whole steps in integer ns
 
 
+def _plant_with_requests(session):
+    """Return a plant rig's states and diagnostics, and matched initial_depth/plan publishers."""
+    _, probe, _, states, diagnostics = rh.plant_rig(session)
+    depth = rh.MatchedPublisher(probe, Float64, ifc.INITIAL_DEPTH_TOPIC, ifc.COMMAND_QOS)
+    plans = rh.MatchedPublisher(probe, JointState, ifc.PLAN_TOPIC, ifc.LATCHED_QOS)
+    assert depth.wait_matched() and plans.wait_matched()
+    return states, diagnostics, depth, plans
+
+
 def test_plant_moves_to_rest_on_initial_depth_unless_a_plan_is_in_force():
     with rh.ros_session() as session:
-        _, probe, _, states, diagnostics = rh.plant_rig(session)
-        depth = rh.MatchedPublisher(probe, Float64, ifc.INITIAL_DEPTH_TOPIC, ifc.COMMAND_QOS)
-        plans = rh.MatchedPublisher(probe, JointState, ifc.PLAN_TOPIC, ifc.LATCHED_QOS)
-        assert depth.wait_matched() and plans.wait_matched()
+        states, diagnostics, depth, plans = _plant_with_requests(session)
         assert states.wait_for(lambda m: any(ifc.msg_to_state(x)[0][1] > 0.0 for x in m))
         depth.publish(Float64(data=250.0))
         assert states.wait_for(lambda m: any(ifc.msg_to_state(x)[0] == (250.0, 0.0, 0.0)
@@ -68,10 +74,7 @@ def test_plant_moves_to_rest_on_initial_depth_unless_a_plan_is_in_force():
 def test_a_plan_delivered_before_its_initial_depth_still_resets_the_plant():
     """Nothing orders the planner's answer after the ``initial_depth`` it answers."""
     with rh.ros_session() as session:
-        _, probe, _, states, diagnostics = rh.plant_rig(session)
-        depth = rh.MatchedPublisher(probe, Float64, ifc.INITIAL_DEPTH_TOPIC, ifc.COMMAND_QOS)
-        plans = rh.MatchedPublisher(probe, JointState, ifc.PLAN_TOPIC, ifc.LATCHED_QOS)
-        assert depth.wait_matched() and plans.wait_matched()
+        states, diagnostics, depth, plans = _plant_with_requests(session)
         assert states.wait_for(lambda m: len(m) > 0)
         now_ns = rh.unpack_states(states.snapshot())[0][-1]
         fields = {'t_f': 100.0, 'start_depth': 120.0, 'start_velocity': 0.0,
