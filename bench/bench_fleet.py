@@ -48,6 +48,7 @@ import time
 
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
+from domains import bench_domain_id  # noqa: E402
 from subdive_ros.mission import read_bag, run_fleet, run_mission, SpunNode  # noqa: E402
 from subdive_ros.mission.fleet import FLEET_COMMAND_WAIT_S, FLEET_PLAN_WAIT_S  # noqa: E402
 from subdive_ros.mission.fleet import fleet_namespaces, fleet_params_file  # noqa: E402
@@ -60,8 +61,7 @@ WALL_TARGET_S = 60.0
 TARGET_FLEET = 4
 TARGET_DEPTH_M = 100.0
 """The wall-time target is for 4 vehicles of 100 m; a shorter run only reports its time."""
-DOMAIN_ID = 210 + os.getpid() % 23
-"""A domain in 210 .. 232, as every bench takes: clear of the tests' 110 .. 209."""
+DOMAIN_ID = bench_domain_id()
 RUNNER_NODES = ('mission_runner', 'mission_witness', 'bench_probe')
 SAMPLE_S = 0.5
 IDLE_WINDOW_S = 10.0

@@ -22,7 +22,8 @@ import time
 
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
-import numpy as np  # noqa: E402 -- after the environment above
+from domains import bench_domain_id  # noqa: E402 -- after the environment above
+import numpy as np  # noqa: E402
 from subdive_ros.core.model import DepthModel  # noqa: E402
 from subdive_ros.core.plan import plan_from_fields  # noqa: E402
 from subdive_ros.mission import read_bag, run_mission, state_series  # noqa: E402
@@ -34,8 +35,7 @@ FACTORS = (20.0, 200.0, 0.0)
 TOLERANCE_M = 1e-3
 WALL_TARGET_S = 20.0
 RUNS = 3
-DOMAIN_ID = 210 + os.getpid() % 23
-"""A domain in 210 .. 232, as every bench takes: clear of the tests' 110 .. 209."""
+DOMAIN_ID = bench_domain_id()
 
 
 def final_state(summary, bag):

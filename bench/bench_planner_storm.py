@@ -19,14 +19,15 @@ import threading
 import time
 
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-os.environ['ROS_DOMAIN_ID'] = str(210 + os.getpid() % 23)  # clear of the tests' 110-209
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402 -- after the environment
+from domains import bench_domain_id  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 from subdive_ros.mission import rss_kib, SpunNode, stop_node  # noqa: E402
 from subdive_ros.nodes import interfaces as ifc  # noqa: E402
 
+os.environ['ROS_DOMAIN_ID'] = str(bench_domain_id())  # the planner process inherits it
 RATES_PER_S = (100, 1000, 3000, 10000, 30000, 30000, 30000)
 """Increasing rates, then the highest again: RSS must not keep rising from repeat to repeat."""
 STAGE_S = 3.0

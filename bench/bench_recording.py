@@ -23,7 +23,8 @@ import time
 
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
-import numpy as np  # noqa: E402 -- after the environment above
+from domains import bench_domain_id  # noqa: E402 -- after the environment above
+import numpy as np  # noqa: E402
 from subdive_ros.mission import read_bag, run_mission, state_series  # noqa: E402
 from subdive_ros.mission.runner import DEFAULT_REAL_TIME_FACTOR  # noqa: E402
 
@@ -78,7 +79,7 @@ def main():
     parser.add_argument('--rtf', type=float, default=DEFAULT_REAL_TIME_FACTOR,
                         help='real-time factor of the plant (0: unpaced)')
     args = parser.parse_args()
-    domain_id = 200 + os.getpid() % 30
+    domain_id = bench_domain_id()
     scratch = Path(tempfile.mkdtemp(prefix='subdive_bench_recording_'))
     hogs = []
     try:

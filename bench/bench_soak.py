@@ -22,15 +22,16 @@ import threading
 import time
 
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-os.environ['ROS_DOMAIN_ID'] = str(211 + os.getpid() % 20)
 
-from rclpy.event_handler import PublisherEventCallbacks  # noqa: E402 -- after the environment
+from domains import bench_domain_id  # noqa: E402 -- after the environment
+from rclpy.event_handler import PublisherEventCallbacks  # noqa: E402
 from rclpy.qos import HistoryPolicy, QoSProfile  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 from subdive_ros.mission import (NODES, rss_kib, SpunNode, start_nodes, stop_nodes,  # noqa: E402
                                  write_params_file)
 from subdive_ros.nodes import interfaces as ifc  # noqa: E402
 
+os.environ['ROS_DOMAIN_ID'] = str(bench_domain_id())
 SURFACE_TOLERANCE_M = 1e-3
 SETTLE_NS = 1_000_000_000
 WAIT_S = 120.0

@@ -14,9 +14,9 @@ import threading
 import time
 
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
 
-import rclpy  # noqa: E402 -- after the environment above
+from domains import bench_domain_id  # noqa: E402 -- after the environment above
+import rclpy  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
@@ -24,6 +24,7 @@ from subdive_ros.nodes import interfaces as ifc  # noqa: E402
 from subdive_ros.nodes.node_runtime import LeanNode  # noqa: E402
 from subdive_ros.nodes.trust import TrustedSubscription  # noqa: E402
 
+os.environ.setdefault('ROS_DOMAIN_ID', str(bench_domain_id()))  # read by rclpy.init
 MESSAGES = 3000
 PLANS = 200
 

@@ -19,15 +19,15 @@ import tempfile
 
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
-import numpy as np  # noqa: E402 -- after the environment above
+from domains import bench_domain_id  # noqa: E402 -- after the environment above
+import numpy as np  # noqa: E402
 from subdive_ros.mission import read_bag, run_mission  # noqa: E402
 from subdive_ros.nodes.interfaces import diagnostic_values, stamp_to_ns  # noqa: E402
 
 DEPTH_M = 100.0
 PERIOD_S = 0.1
 TOLERANCE_M = 1e-3
-DOMAIN_ID = 210 + os.getpid() % 23
-"""A domain in 210 .. 232, as every bench takes: clear of the tests' 110 .. 209."""
+DOMAIN_ID = bench_domain_id()
 
 
 def intervals_s(bag, topic):
