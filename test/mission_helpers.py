@@ -182,6 +182,11 @@ class Probe(SpunNode):
                     return item
         return None
 
+    def last_values(self, name):
+        """Return the values of node ``name``'s last ``/diagnostics`` status received."""
+        with self.condition:
+            return [item for item in self.statuses if item[2] == name][-1][5]
+
 
 class Pipeline:
     """

@@ -94,16 +94,14 @@ class Session:
         """
         if node in self.nodes:
             self.nodes.remove(node)
-        if not self._thread.is_alive():
-            self.executor.remove_node(node)
-            node.destroy_node()
-            return
         done = threading.Event()
 
         def remove_and_destroy():
             self.executor.remove_node(node)
             node.destroy_node()
             done.set()
+        if not self._thread.is_alive():
+            return remove_and_destroy()
         self.executor.create_task(remove_and_destroy)
         assert done.wait(WAIT_S), 'the executor did not get to destroy the node'
 

@@ -76,8 +76,7 @@ class Controller:
 
     def latest(self):
         """Return the values of the controller's last report received."""
-        with self.run.probe.condition:
-            return [item for item in self.run.probe.statuses if item[2] == 'controller'][-1][5]
+        return self.run.probe.last_values('controller')
 
     def __exit__(self, *exc_info):
         self.run.__exit__(*exc_info)

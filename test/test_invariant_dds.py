@@ -147,7 +147,7 @@ def test_hostile_inputs_over_dds_never_break_the_invariant(tmp_path):
                                   and int(v['refused_readings']) > 0)
         planner = probe.status('planner', lambda v: int(v['rejected_inputs']) > 0)
         assert controller is not None and planner is not None, 'refusals not reported'
-        last = [item for item in probe.statuses if item[2] == 'controller'][-1][5]
+        last = probe.last_values('controller')
         assert last['plan_start_s'] == repr(start_ns * 1e-9), 'the plan in force changed'
         assert float(last['plan_t_f_s']) == fields['t_f']
         assert abs(probe.states[-1][3]) < 1e-3, 'the maneuver did not surface within 1 mm'

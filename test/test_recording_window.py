@@ -146,8 +146,8 @@ def test_a_frozen_recorder_holds_the_unpaced_plant_and_a_killed_one_is_left_behi
         run.wait_sim('the end of the maneuver', end_ns + STEP_NS, timeout=300.0)
         with run.probe.condition:
             final_depth_m = run.probe.states[-1][3]
-            last_report = [item for item in run.probe.statuses if item[2] == 'plant'][-1]
-    assert last_report[5]['missed_answers'] == '0', 'the lockstep gave up on the controller'
+            plant = run.probe.last_values('plant')
+    assert plant['missed_answers'] == '0', 'the lockstep gave up on the controller'
     assert abs(final_depth_m) < 1e-3
     reindex(bag)
     topics = read_bag(bag)

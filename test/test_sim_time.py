@@ -76,7 +76,7 @@ def _fly_a_replan(run, start_m, replan_after_s, target_m, settle_s, timeout=WAIT
     with probe.condition:
         states = [(stamp, depth) for _, stamp, _, depth in probe.states]
         references = [(stamp, effort) for _, stamp, effort, _ in probe.references]
-        last = [item[5] for item in probe.statuses if item[2] == 'controller'][-1]
+        last = probe.last_values('controller')
     assert last['plan_start_s'] == repr(switch_ns * 1e-9), 'the replan was not flown'
     assert last['late_plans'] == '0' and last['refused_plans'] == '0'
     after = np.array([depth for stamp, depth in states if stamp >= end_ns])
@@ -160,7 +160,7 @@ def _closed_loop_over_dds(tmp_path, name, real_time_factor, plan):
         with probe.condition:
             states = [(stamp, effort, depth) for _, stamp, effort, depth in probe.states
                       if reset_ns <= stamp <= start_ns + FLOWN_NS]
-            plant = [item[5] for item in probe.statuses if item[2] == 'plant'][-1]
+            plant = probe.last_values('plant')
     assert plant['missed_answers'] == '0', 'the lockstep gave up on the controller'
     stamps = np.array([stamp for stamp, _, _ in states]) - reset_ns
     assert np.array_equal(stamps, np.arange(len(states)) * STEP_NS), 'a state was lost'
