@@ -13,6 +13,7 @@ setup(
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', glob('config/*.yaml') + glob('config/*.xml')),
         ('share/' + package_name + '/config/security', glob('config/security/*.xml')),
+        ('share/' + package_name + '/config/dask', glob('config/dask/*.yaml')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

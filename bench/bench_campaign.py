@@ -18,6 +18,7 @@ import time
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
 import numpy as np  # noqa: E402
+from subdive_ros.cli.campaign_runner import campaign_client  # noqa: E402
 from subdive_ros.studies.campaign import run_on_dask, run_robustness  # noqa: E402
 from subdive_ros.studies.robustness import (format_robustness_table,  # noqa: E402
                                             RobustnessConfig, targets_met)
@@ -61,11 +62,10 @@ def main(runs=20_000, loop_runs=3, workers=0):
     print(f'per-run cost ratio loop / batch: {(loop_cpu / loop_runs) / (cpu / runs):.0f}x CPU, '
           f'{(loop_wall / loop_runs) / (wall / runs):.0f}x wall')
     if workers:
-        from dask.distributed import Client, LocalCluster
-        with LocalCluster(n_workers=workers, threads_per_worker=1, host='127.0.0.1',
-                          dashboard_address=None) as cluster, Client(cluster) as client:
+        with campaign_client(workers, None, 60.0) as client:
             _, dask_wall, _ = timed(run_on_dask, config, client)
-        print(f'dask, {workers} local workers: {runs} runs in {dask_wall:.1f} s wall')
+        print(f'dask, {workers} local workers (subdive montecarlo --workers {workers}): '
+              f'{runs} runs in {dask_wall:.1f} s wall')
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f'peak RSS {peak_mb:.0f} MB (this process); after: {load()}')
     return 0 if held and same else 1

@@ -1,11 +1,13 @@
 """Campaigns: chunk-free results, runs saved and replayed, Dask on loopback (and a lost worker)."""
 
+import contextlib
 import csv
 import fcntl
 import json
 import os
 import pty
 import select
+import signal
 import socket
 import struct
 import subprocess
@@ -16,6 +18,7 @@ import time
 import numpy as np
 import pytest
 
+from subdive_ros.cli.campaign_runner import campaign_client
 from subdive_ros.studies.campaign import (read_run_row, replay_run, run_robustness,
                                           write_runs_csv)
 from subdive_ros.studies.robustness import Dispersions, RobustnessConfig
@@ -25,6 +28,8 @@ SHALLOW = RobustnessConfig(n_runs=4, seed=2, batch_size=4,
 SHALLOW_FLAGS = ['--robustness', '--runs', '6', '--seed', '2', '--min-depth', '100',
                  '--max-depth', '120', '--chunk-runs', '1']
 BIN = os.path.dirname(sys.executable)
+DASK_CONFIG_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', 'config',
+                               'dask')
 WAIT_S = 120.0
 """Generous bound for a process to come up or a campaign to end (waited on, not slept)."""
 
@@ -127,9 +132,14 @@ def test_progress_bar_only_on_a_terminal_and_never_with_json():
     assert quiet.stderr == '' and json.loads(quiet.stdout)['runs'] == 2
 
 
-@pytest.fixture
-def dask_cluster(tmp_path):
-    """Start a ``dask scheduler`` and two ``dask worker``s on loopback; stop them always."""
+@contextlib.contextmanager
+def dask_on_loopback(tmp_path, workers):
+    """
+    Start a ``dask scheduler`` and a ``dask worker`` per ``(flags, env)`` of ``workers``.
+
+    Yields ``(address, client, worker processes)`` once every worker has joined; every
+    process is stopped in every outcome, with its children (a nanny's worker).
+    """
     from dask.distributed import Client
     port = free_port()
     address = f'tcp://127.0.0.1:{port}'
@@ -137,24 +147,54 @@ def dask_cluster(tmp_path):
     env = dict(os.environ, DASK_DISTRIBUTED__WORKER__DAEMON='False')
     processes = [subprocess.Popen([dask, 'scheduler', '--host', '127.0.0.1', '--port',
                                    str(port), '--no-dashboard'], env=env, cwd=tmp_path,
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                  start_new_session=True)]
     client = None
     try:
-        for _ in range(2):
+        for flags, extra_env in workers:
             processes.append(subprocess.Popen(
                 [dask, 'worker', address, '--host', '127.0.0.1', '--nthreads', '1',
-                 '--no-nanny', '--no-dashboard'], env=env, cwd=tmp_path,
-                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+                 '--no-dashboard', *flags], env=dict(env, **extra_env), cwd=tmp_path,
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True))
         client = Client(address, timeout='60s')
-        client.wait_for_workers(2, timeout=WAIT_S)
+        client.wait_for_workers(len(workers), timeout=WAIT_S)
         yield address, client, processes[1:]
     finally:
         if client is not None:
             client.close()
         for process in processes:
-            process.kill()
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(process.pid, signal.SIGKILL)
         for process in processes:
             process.wait(timeout=WAIT_S)
+
+
+@pytest.fixture
+def dask_cluster(tmp_path):
+    """Two ``dask worker --no-nanny`` (a worker killed stays dead) and their scheduler."""
+    with dask_on_loopback(tmp_path, [(['--no-nanny'], {})] * 2) as cluster:
+        yield cluster
+
+
+def trim_thresholds(client):
+    """
+    Return the set of the workers' ``MALLOC_TRIM_THRESHOLD_`` (``None``: not set).
+
+    A lambda, so that the worker reads its own environment: ``os.environ.get`` would be
+    pickled with this process's.
+    """
+    return set(client.run(lambda: os.environ.get('MALLOC_TRIM_THRESHOLD_')).values())
+
+
+def test_workers_keep_glibcs_own_allocation_thresholds(tmp_path):
+    """Dask's nanny would fix them (``campaign_runner.WORKER_MALLOC_TRIM_KEY``): 2-3x the CPU."""
+    with campaign_client(2, None, 60.0) as client:
+        client.wait_for_workers(2, timeout=WAIT_S)
+        assert trim_thresholds(client) == {None}
+    with dask_on_loopback(tmp_path, [([], {'DASK_CONFIG': DASK_CONFIG_DIR})]) as (_, client, _):
+        assert trim_thresholds(client) == {None}
+    with dask_on_loopback(tmp_path, [([], {})]) as (_, client, _):
+        assert trim_thresholds(client) == {'65536'}, 'the nanny no longer sets it'
 
 
 def test_dask_workers_give_the_serial_result_even_when_one_dies(dask_cluster, tmp_path):

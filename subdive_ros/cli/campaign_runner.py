@@ -10,6 +10,18 @@ bar (tqdm, on stderr) counts runs as chunks finish.
 
 import sys
 
+WORKER_MALLOC_TRIM_KEY = 'distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_'
+"""
+Dask's default for its workers' ``MALLOC_TRIM_THRESHOLD_`` (64 KiB), unset for a local cluster.
+
+Any value of it fixes glibc's thresholds (``mallopt``): every array above 128 KiB is then
+mapped afresh and its pages faulted in, and the batch engine, which makes such temporaries
+all the time (the planner's ``(runs, 257)`` residuals), costs 2-3 times the CPU of a plain
+process (``bench/bench_campaign.py``). Workers started by hand under a nanny need the
+same: ``DASK_CONFIG=config/dask dask worker ...`` (``config/dask/worker.yaml``), or
+``dask worker --no-nanny``.
+"""
+
 
 def run_campaign(config, workers=None, scheduler=None, timeout_s=10.0, show_progress=False):
     """Fly ``config``'s campaign where the flags say; return a ``RobustnessResult``."""
@@ -21,15 +33,22 @@ def run_campaign(config, workers=None, scheduler=None, timeout_s=10.0, show_prog
     try:
         if workers is None and scheduler is None:
             return run_robustness(config, advance)
-        with _client(workers, scheduler, timeout_s) as client:
+        with campaign_client(workers, scheduler, timeout_s) as client:
             return run_on_dask(config, client, advance)
     finally:
         if bar is not None:
             bar.close()
 
 
-def _client(workers, scheduler, timeout_s):
-    """Return a ``dask.distributed.Client`` (a context manager that closes what it opened)."""
+def campaign_client(workers, scheduler, timeout_s):
+    """
+    Return a ``dask.distributed.Client`` (a context manager that closes what it opened).
+
+    ``scheduler`` (an address) is used as it is; else a ``LocalCluster`` of ``workers``
+    single-threaded processes on loopback is started, without Dask's trim threshold
+    (``WORKER_MALLOC_TRIM_KEY``).
+    """
+    import dask
     from dask.distributed import Client, LocalCluster
     if scheduler is not None:
         try:
@@ -37,8 +56,9 @@ def _client(workers, scheduler, timeout_s):
         except (OSError, TimeoutError, ValueError) as error:
             raise OSError(f'no Dask scheduler reachable at {scheduler} within {timeout_s:g} s '
                           f'({type(error).__name__})') from None
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                           host='127.0.0.1', dashboard_address=None)
+    with dask.config.set({WORKER_MALLOC_TRIM_KEY: None}):
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               host='127.0.0.1', dashboard_address=None)
     return _OwnedClient(cluster)
 
 
