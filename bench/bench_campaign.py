@@ -62,10 +62,13 @@ def main(runs=20_000, loop_runs=3, workers=0):
     print(f'per-run cost ratio loop / batch: {(loop_cpu / loop_runs) / (cpu / runs):.0f}x CPU, '
           f'{(loop_wall / loop_runs) / (wall / runs):.0f}x wall')
     if workers:
+        started = time.perf_counter()
         with campaign_client(workers, None, 60.0) as client:
+            client.wait_for_workers(workers)
+            start_wall = time.perf_counter() - started
             _, dask_wall, _ = timed(run_on_dask, config, client)
         print(f'dask, {workers} local workers (subdive montecarlo --workers {workers}): '
-              f'{runs} runs in {dask_wall:.1f} s wall')
+              f'{runs} runs in {dask_wall:.1f} s wall, after {start_wall:.1f} s to start them')
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f'peak RSS {peak_mb:.0f} MB (this process); after: {load()}')
     return 0 if held and same else 1
