@@ -16,7 +16,7 @@ planner:
     u_max: 2.5e-05                # |u| limit [m/s^3], read-only
     max_operating_depth_m: 1500.0 # deepest accepted initial_depth [m]
     start_delay_s: 0.5            # a plan starts this long after its request [s]
-    margin: 0.0                   # share of u_max plans leave to feedback (0.3 in feedback mode)
+    margin: 0.0                   # share of u_max plans leave to feedback (0.55 in feedback mode)
     request_period_s: 0.05        # at most one request planned per period [s, steady clock]
     max_state_age_s: 5.0          # a target_depth needs a vehicle state at most this old [s]
     startup_grace_s: 1.0          # wall s, read-only: at start, no plan and no report until the
@@ -37,7 +37,7 @@ controller:
     damping_per_s: 0.005          # a [1/s], read-only
     u_max: 2.5e-05                # |u| limit [m/s^3]; plans beyond it refused, commands clamped
     mode: feedforward             # feedforward (the paper's open loop) | feedback (Kalman + LQR);
-                                  # feedback needs plans with the planner's margin (e.g. 0.3)
+                                  # feedback needs plans with the planner's margin (e.g. 0.55)
     depth_timeout_s: 1.0          # simulated s without a depth reading before it is stale
                                   # (reported; feedback mode then flies the feedforward)
     depth_timeout_wall_s: 2.0     # wall s (steady clock) without a depth reading before it is

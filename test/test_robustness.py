@@ -26,7 +26,7 @@ def test_closed_loop_meets_the_targets_open_loop_does_not(result):
     assert np.max(closed.max_abs_u) <= MODEL.u_max
     assert np.all(np.abs(closed.final_errors[0]) < 0.05)
     assert np.mean(opened.surfaced) < 0.2 and np.max(np.abs(opened.final_errors[0])) > 10.0
-    assert np.max(closed.saturated_share) < 0.15
+    assert np.max(closed.saturated_share) <= 0.01
 
 
 def test_draws_are_seeded_and_independent_of_batching(result):

@@ -14,6 +14,7 @@ from .arguments import (depth_arg, finite_arg, fraction_arg, non_negative_arg, O
                         positive_arg, rate_hz_arg, run_count_arg, run_index_arg,
                         target_depth_arg, worker_count_arg)
 from .. import __version__
+from ..control.tracking_controller import DEFAULT_MARGIN
 from ..core.model import DepthModel
 from ..core.search import ManeuverRequest, NoAdmissibleProfile
 
@@ -453,7 +454,7 @@ def build_parser():
                         help='depth gauge noise std [m]')
     robust.add_argument('--disturbance', type=fraction_arg, default=0.1,
                         help='constant disturbance, share of u_max (random sign)')
-    robust.add_argument('--margin', type=fraction_arg, default=0.3,
+    robust.add_argument('--margin', type=fraction_arg, default=DEFAULT_MARGIN,
                         help='share of u_max the closed-loop plan leaves to feedback')
     robust.add_argument('--chunk-runs', type=run_count_arg, default=2000,
                         help='runs flown together (memory: about 0.1 MB a run)')

@@ -20,13 +20,14 @@ commands m/s^3, depths m (positive down).
   ``u_ref`` over the coming period (``plan.held_command``): 0 before a plan's start and
   after its end.
 - **Feedback**: the ``tracking_controller`` law, ``u = clip(u_ff + K (x_ref - x_hat) - b_hat)``
-  with the LQR gain ``K`` (``lqr_gain``) and a ``DepthKalmanFilter`` (depth, velocity,
+  with the LQR gain ``K`` (``gain_schedule``: soft while the filter is young, see
+  ``tracking_controller``) and a ``DepthKalmanFilter`` (depth, velocity,
   acceleration, input bias) driven by the gauge and the command applied. The filter starts
   at the reference state when the first plan starts (or, for a restarted controller, at
   the reference state of the plan in force at that moment); from then on it runs at every
   tick. Between maneuvers the feedback holds the last target at rest (the reference after
   ``t_f``); before the first plan's start the command is 0. Plans must leave a margin of the
-  limit to the feedback (the planner's ``margin``, e.g. 0.3): a plan that uses more than
+  limit to the feedback (the planner's ``margin``, e.g. 0.55): a plan that uses more than
   95 % of ``u_max`` is flown, with a warning that the feedback will saturate.
 - **Depth watchdog.** A reading that is not finite or outside ``[MIN_DEPTH_M,
   MAX_DEPTH_M]`` is refused (counted, never used). When no usable reading has come for
@@ -49,7 +50,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .state_estimator import DepthKalmanFilter, FilterNoise
-from .tracking_controller import feedback_law, lqr_gain
+from .tracking_controller import feedback_law, gain_schedule, lqr_gain
 from ..core.model import DepthModel
 from ..core.plan import held_command, plan_from_fields
 
@@ -122,7 +123,7 @@ class ControlLoop:
         self.depth_timeout_wall_s = check_depth_timeout(depth_timeout_wall_s,
                                                         'depth_timeout_wall_s')
         self._noise = filter_noise
-        self._gain = lqr_gain(model, self.period_s) if mode == 'feedback' else None
+        self._gains = gain_schedule(model, self.period_s) if mode == 'feedback' else None
         self._timing_gain = (lqr_gain(model, self.period_s, TIMING_TOLERATED_ERRORS)
                              if correct_late_ticks and mode == 'feedforward' else None)
         self._transition = model.zoh_matrices(self.period_s)
@@ -133,6 +134,7 @@ class ControlLoop:
         self.active = None
         self.pending = None
         self._filter = None
+        self._filter_start_ns = None  # the filter's age sets the gain (the soft start)
         self._reading = None
         self._last_depth_ns = None
         self._watch_from_ns = None
@@ -237,7 +239,7 @@ class ControlLoop:
         """Return a warning about a plan for this mode, or ``None``."""
         if self.feedback and scheduled.plan.u_limit > NO_MARGIN_SHARE * self.u_max:
             return (f'plan uses {scheduled.plan.u_limit / self.u_max:.0%} of u_max: no margin '
-                    'left for the feedback (plan with the planner margin, e.g. 0.3)')
+                    'left for the feedback (plan with the planner margin, e.g. 0.55)')
         return None
 
     def on_depth(self, depth_m, now_ns, wall_s=None, stamp_ns=None, noise_std_m=None):
@@ -301,7 +303,8 @@ class ControlLoop:
                                                         or self._filter is not None):
             estimate = self._estimate(now_ns, reference, events)
             if not self.depth_stale and np.all(np.isfinite(estimate)):
-                u = float(feedback_law(u_ff, reference, estimate[:3], estimate[3], self._gain,
+                gain = self._gains.gain((now_ns - self._filter_start_ns) * 1e-9)
+                u = float(feedback_law(u_ff, reference, estimate[:3], estimate[3], gain,
                                        self.u_max))
                 used_feedback = True
         u = clamp(u, self.u_max)
@@ -440,7 +443,7 @@ class ControlLoop:
             if self._filter is not None:
                 events.append(('warn', f'{gap_ns * 1e-9:g} s between ticks: estimator '
                                        'restarted at the reference'))
-            self._filter = self._new_filter(reference)
+            self._filter = self._new_filter(reference, now_ns)
             return self._filter.estimate
         self._filter.predict(self._last_u, gap_ns * 1e-9)
         if reading is not None and not self._filter.update(*reading):
@@ -448,13 +451,14 @@ class ControlLoop:
         estimate = self._filter.estimate
         if not np.all(np.isfinite(estimate)):
             events.append(('error', 'estimate not finite: estimator restarted at the reference'))
-            self._filter = self._new_filter(reference)
+            self._filter = self._new_filter(reference, now_ns)
             estimate = self._filter.estimate
         return estimate
 
-    def _new_filter(self, reference):
-        """Return a filter started at ``reference`` (the finite reference state)."""
+    def _new_filter(self, reference, now_ns):
+        """Return a filter started at ``reference`` (the finite reference state) now."""
         start = np.where(np.isfinite(reference), reference, 0.0)
+        self._filter_start_ns = now_ns
         return DepthKalmanFilter(self.model, self.period_s, start, self._noise)
 
     def status(self):

@@ -16,15 +16,24 @@ After ``t_f`` the reference is the target at rest and ``u_ff = 0``: the feedback
 
 The gain ``K`` (``lqr_gain``) is a discrete LQR on the exact ZOH model at the control
 period, weighted by Bryson's rule: the tracking errors one is willing to see (default
-0.05 m, 1 cm/s, 1 mm/s^2) against the command one is willing to spend on them (default
-``DEFAULT_FEEDBACK_SHARE`` = 20 % of ``u_max``). That puts the regulator's poles at about
-0.024 rad/s (a complex pair) and 0.046 rad/s, 5 to 9 times ``a`` (so a +-20 % error in
-``a`` keeps the loop, filter included, stable: ``closed_loop_matrix`` and the tests), and
-slow enough that 0.05 m of gauge noise, through the filter, costs about a tenth of
-``u_max`` in command noise. Depth errors then stay within about 0.05 m with the robustness
-scenario's disturbances (``robustness``); the clip acts mostly in the first 100 s, while
-the filter's bias estimate converges. The planner leaves ``margin`` of the limit
-to the feedback: plan with ``ManeuverRequest(u_limit=planning_limit(model, margin))``.
+0.1 m, 1 cm/s, 1 mm/s^2) against the command one is willing to spend on them (default
+``DEFAULT_FEEDBACK_SHARE`` = 20 % of ``u_max``). That puts the regulator's poles several
+times faster than ``a`` (so a +-20 % error in ``a`` keeps the loop, filter included,
+stable: ``closed_loop_matrix`` and the tests), and slow enough that 0.05 m of gauge noise,
+through the filter, costs a small share of ``u_max`` in command noise.
+
+**Soft start** (``GainSchedule``). The filter starts with no knowledge of the water's
+disturbance and needs about 40 s of readings to see one of a tenth of ``u_max`` through
+0.05 m of gauge noise (it shows in depth as ``d t^3 / 6``). Meanwhile the vehicle falls off
+the plan; a full-gain correction of that lag, on top of a plan at its peak, holds the
+command at ``u_max`` for tens of seconds. So for the filter's first ``SOFT_START_S[0]``
+(200 s) the gain is the LQR of ``SOFT_START_FACTOR`` (3) times the tolerated errors; it
+blends linearly into the full gain by ``SOFT_START_S[1]`` (400 s), never in a step. The
+lag is then taken back slowly while the vehicle is deep, and the full gain holds the
+approach and the target. With the planner's ``DEFAULT_MARGIN`` (55 % of the limit left to
+the feedback), the robustness campaign of 20 000 runs keeps every run below 1 % of its
+samples at the clip (``docs/studies.md``). The planner leaves ``margin`` of the limit to
+the feedback: plan with ``ManeuverRequest(u_limit=planning_limit(model, margin))``.
 
 ``feedback=False`` (``TrackingController.feedforward``) is the paper's mode: ``K = 0``, no
 estimator, the clipped ``u_ff`` alone.
@@ -39,12 +48,16 @@ from .state_estimator import DepthKalmanFilter, discretize, FilterNoise, N_STATE
 from ..core.model import DepthModel
 from ..core.plan import held_command
 
-DEFAULT_MARGIN = 0.3
-"""Share of ``u_max`` the planner leaves to the feedback (plans use ``0.7 u_max``)."""
+DEFAULT_MARGIN = 0.55
+"""Share of ``u_max`` the planner leaves to the feedback (plans use ``0.45 u_max``)."""
 DEFAULT_FEEDBACK_SHARE = 0.2
 """Share of ``u_max`` the LQR weighting expects the tracking feedback to use."""
-DEFAULT_TOLERATED_ERRORS = (0.05, 1.0e-2, 1.0e-3)
+DEFAULT_TOLERATED_ERRORS = (0.1, 1.0e-2, 1.0e-3)
 """Bryson weights of the LQR: depth [m], velocity [m/s], acceleration [m/s^2] errors."""
+SOFT_START_S = (200.0, 400.0)
+"""Filter ages [s]: the soft gain until the first, blended into the full gain by the second."""
+SOFT_START_FACTOR = 3.0
+"""The soft gain is the LQR of this many times the tolerated errors."""
 
 
 def planning_limit(model, margin=DEFAULT_MARGIN):
@@ -74,6 +87,59 @@ def lqr_gain(model=DepthModel(), period_s=0.1, tolerated_errors=DEFAULT_TOLERATE
     scaled_gain = np.linalg.solve(gamma.T @ riccati @ gamma + np.eye(1),
                                   gamma.T @ riccati @ phi)[0]
     return feedback_u_mps3 * scaled_gain / scale
+
+
+@dataclass(frozen=True, eq=False)
+class GainSchedule:
+    """
+    The LQR gain over the filter's age [s]: ``soft`` until ``soft_until_s``, then ``full``.
+
+    Between ``soft_until_s`` and ``full_from_s`` the gain blends linearly, so the command
+    has no step (the module's "soft start"). ``constant(gain)`` is one gain at every age.
+    """
+
+    soft: np.ndarray
+    full: np.ndarray
+    soft_until_s: float = SOFT_START_S[0]
+    full_from_s: float = SOFT_START_S[1]
+
+    def __post_init__(self):
+        """Refuse gains that are not three finite numbers, or ages out of order."""
+        for name in ('soft', 'full'):
+            gain = np.asarray(getattr(self, name), dtype=float)
+            if gain.shape != (3,) or not np.all(np.isfinite(gain)):
+                raise ValueError(f'{name} gain must be 3 finite numbers, got {gain!r}')
+            object.__setattr__(self, name, gain)
+        if not 0.0 <= self.soft_until_s <= self.full_from_s:
+            raise ValueError('the soft start needs 0 <= soft_until_s <= full_from_s, got '
+                             f'{self.soft_until_s!r}, {self.full_from_s!r}')
+
+    @classmethod
+    def constant(cls, gain):
+        """Return the schedule of one gain ``(3,)`` at every age."""
+        return cls(gain, gain, 0.0, 0.0)
+
+    def gain(self, age_s):
+        """Return ``K`` ``(3,)`` for a filter ``age_s`` old (the full gain past the blend)."""
+        span = self.full_from_s - self.soft_until_s
+        if age_s >= self.full_from_s:
+            return self.full
+        if age_s <= self.soft_until_s or span == 0.0:
+            return self.soft
+        return self.soft + ((age_s - self.soft_until_s) / span) * (self.full - self.soft)
+
+
+def gain_schedule(model=DepthModel(), period_s=0.1, tolerated_errors=DEFAULT_TOLERATED_ERRORS):
+    """Return the controller's ``GainSchedule``: the soft start into ``lqr_gain``."""
+    soft = lqr_gain(model, period_s, SOFT_START_FACTOR * np.asarray(tolerated_errors, float))
+    return GainSchedule(soft, lqr_gain(model, period_s, tolerated_errors))
+
+
+def as_schedule(gain, model, period_s):
+    """Return ``gain`` as a ``GainSchedule``: ``None`` is ``gain_schedule``, ``(3,)`` constant."""
+    if gain is None:
+        return gain_schedule(model, period_s)
+    return gain if isinstance(gain, GainSchedule) else GainSchedule.constant(gain)
 
 
 def feedback_law(u_ff, reference_state, state_estimate, bias_estimate, gain, u_max):
@@ -142,10 +208,12 @@ class TrackingController:
     """
     Fly a trajectory (``plan.Plan.trajectory``) at a sampled period, with or without feedback.
 
-    Call ``command(t_since_start_s, depth_measurement_m)`` once per tick, in increasing
-    time; it returns the command to hold until the next tick and stores a ``ControlStep``
-    in ``last``. A missing reading (``None``, NaN, inf) means: predict only, report the
-    staleness. ``switch_trajectory`` replans in flight, keeping the estimate.
+    ``gain`` is a ``GainSchedule``, a gain ``(3,)`` for every age, or ``None`` (the soft
+    start, ``gain_schedule``), timed from the first tick, where the filter starts. Call
+    ``command(t_since_start_s, depth_measurement_m)`` once per tick, in increasing time; it
+    returns the command to hold until the next tick and stores a ``ControlStep`` in
+    ``last``. A missing reading (``None``, NaN, inf) means: predict only, report the
+    staleness. ``switch_trajectory`` replans in flight, keeping the estimate (and its age).
     """
 
     def __init__(self, trajectory, period_s=0.1, gain=None, noise=FilterNoise(),
@@ -154,12 +222,13 @@ class TrackingController:
         self.period_s = float(period_s)
         self.trajectory = trajectory
         self.feedback = bool(feedback)
-        self.gain = np.zeros(3) if not feedback else (
-            lqr_gain(self.model, self.period_s) if gain is None else np.asarray(gain, float))
+        self.gains = as_schedule(np.zeros(3) if not feedback else gain, self.model,
+                                 self.period_s)
         start = trajectory.states(0.0) if start_state is None else start_state
         self.estimator = (DepthKalmanFilter(self.model, self.period_s, start, noise)
                           if feedback else None)
         self._offset_s = 0.0
+        self._first_time_s = None  # the filter's start: its age sets the gain
         self._last_time_s = None
         self._last_u = 0.0
         self._last_reading_s = 0.0
@@ -192,7 +261,10 @@ class TrackingController:
             accepted = self.estimator.update(float(reading))
             estimate = self.estimator.estimate
             reference, state, bias = self.trajectory.states(local_s), estimate[:3], estimate[3]
-        u = float(feedback_law(u_ff, reference, state, bias, self.gain, self.model.u_max))
+        if self._first_time_s is None:
+            self._first_time_s = time_s
+        gain = self.gains.gain(time_s - self._first_time_s)
+        u = float(feedback_law(u_ff, reference, state, bias, gain, self.model.u_max))
         if accepted or self._last_time_s is None:
             self._last_reading_s = time_s
         self._last_time_s, self._last_u = time_s, u

@@ -15,7 +15,7 @@ the setpoints of a vehicle with a depth loop of its own: ``setpoint_pose``,
 
 ``mode``: ``feedforward`` (default, the paper's open loop: the exact mean of ``u_ref`` over
 the period) or ``feedback`` (Kalman filter on ``depth`` plus LQR state feedback; plans
-must leave a margin of ``u_max``, the planner's ``margin``, e.g. 0.3). With no usable
+must leave a margin of ``u_max``, the planner's ``margin``, e.g. 0.55). With no usable
 ``depth`` for ``depth_timeout_s`` (simulated) seconds the controller reports it (WARN in
 feedforward mode, ERROR in feedback mode, with the age) and, in feedback mode, flies the
 feedforward alone until readings return; the age is also judged on the steady clock (1 Hz):

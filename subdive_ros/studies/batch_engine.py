@@ -15,7 +15,8 @@ same draws and plans, and gives the same outcomes to round-off (``test_batch_eng
   8-sigma innovation: never seen) would need a covariance of its own: it is reported in
   ``gated`` and the caller flies it again with the reference;
 - the command: ``tracking_controller.feedback_law``, the very function the controller and
-  the node call.
+  the node call, with the gain of the filter's age (``GainSchedule``: every run's filter
+  starts at tick 0, so one gain a tick serves them all).
 
 Every operation across runs is element by element (no BLAS product, whose rounding
 depends on how many runs it sees), so a run's numbers are the same to the bit whatever
@@ -197,12 +198,13 @@ def _triangular_step(diagonals, inputs, state, drive, out):
 
 
 def fly_chunk(plans, start_states, plant_damping_per_s, constant_disturbance_mps3, rngs,
-              conditions, model, period_s, final_index, gain, noise, history_stride=0):
+              conditions, model, period_s, final_index, gains, noise, history_stride=0):
     """
     Fly open and closed loop for one chunk; return ``(open ModeRuns, closed ModeRuns, gated)``.
 
     ``plans`` ``(open, closed)`` ``batch_planning.ProfileBatch``; ``start_states`` ``(3, n)``;
-    ``final_index`` ``(2, n)`` the tick of ``t_final`` per mode; ``gain`` the LQR ``K``;
+    ``final_index`` ``(2, n)`` the tick of ``t_final`` per mode; ``gains`` the LQR's
+    ``tracking_controller.GainSchedule`` (the same age, so the same gain, for every run);
     ``noise`` the ``FilterNoise``; ``history_stride`` > 0 keeps depth and command every
     that many ticks. ``gated`` ``(n,)`` marks the runs whose filter would have refused a
     reading before their ``t_final``.
@@ -214,7 +216,7 @@ def fly_chunk(plans, start_states, plant_damping_per_s, constant_disturbance_mps
     opened, closed, gated = _fly_sorted(
         tuple(plan.take(order) for plan in plans), start_states[:, order],
         plant_damping_per_s[order], constant_disturbance_mps3[order],
-        [rngs[i] for i in order], conditions, model, period_s, final_index[:, order], gain,
+        [rngs[i] for i in order], conditions, model, period_s, final_index[:, order], gains,
         noise, history_stride)
     back = np.argsort(order)
     return _taken(opened, back), _taken(closed, back), gated[back]
@@ -228,7 +230,7 @@ def _taken(runs, index):
 
 
 def _fly_sorted(plans, start_states, plant_damping_per_s, constant_disturbance_mps3, rngs,
-                conditions, model, period_s, final_index, gain, noise, history_stride):
+                conditions, model, period_s, final_index, gains, noise, history_stride):
     """
     ``fly_chunk`` for runs sorted by their last tick, longest first.
 
@@ -241,7 +243,7 @@ def _fly_sorted(plans, start_states, plant_damping_per_s, constant_disturbance_m
     plant_diagonals = np.repeat(_diagonals(phi)[:, :, np.newaxis], 2, axis=2)
     plant_inputs = np.repeat(gamma[:, np.newaxis], 2, axis=1)
     n_steps = int(last_tick[0])
-    gains, variances = filter_gains(model, period_s, noise, n_steps)
+    filter_update, variances = filter_gains(model, period_s, noise, n_steps)
     transition, input_vector, _ = discretize(model, noise, period_s)
     filter_diagonals = _diagonals(transition)[:, :, np.newaxis]
     filter_inputs = input_vector[:, np.newaxis]
@@ -278,9 +280,9 @@ def _fly_sorted(plans, start_states, plant_damping_per_s, constant_disturbance_m
             stats[1].keep(k, plant[0, 1], None)
             innovation = plant[0, 1] + gauge[j] - estimate[0]
             innovations[j] = innovation
-            estimate[:N_STATES] += np.multiply.outer(gains[k], innovation)
-            u = feedback_law(u_ff[j], reference[:, j], estimate[:3], estimate[3], gain,
-                             model.u_max)
+            estimate[:N_STATES] += np.multiply.outer(filter_update[k], innovation)
+            u = feedback_law(u_ff[j], reference[:, j], estimate[:3], estimate[3],
+                             gains.gain(k * period_s), model.u_max)
             np.add(u_open[j], disturbance[j], out=drive[0])
             np.add(u, disturbance[j], out=drive[1])
             now = 1 - now

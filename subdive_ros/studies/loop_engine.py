@@ -16,19 +16,20 @@ from ..core.disturbances import WaterPlant
 
 
 def fly_run(trajectories, start_state, conditions, water_seed, model, period_s,
-            final_index, gain, noise, history_stride=0):
+            final_index, gains, noise, history_stride=0):
     """
     Fly one run's open and closed loop; return ``(open ModeRuns, closed ModeRuns)``, n = 1.
 
     ``trajectories`` ``(open, closed)``; ``conditions`` the run's ``WaterConditions``;
     ``water_seed`` what ``numpy.random.default_rng`` takes for its water (both modes fly
-    the same water); ``final_index`` ``(2,)`` the tick of ``t_final`` per mode.
+    the same water); ``final_index`` ``(2,)`` the tick of ``t_final`` per mode; ``gains``
+    the closed loop's ``GainSchedule``.
     """
     outcomes = []
     for mode, trajectory in enumerate(trajectories):
         plant = WaterPlant(conditions, model, period_s, start_state,
                            np.random.default_rng(water_seed))
-        controller = TrackingController(trajectory, period_s, gain, noise, feedback=mode == 1,
+        controller = TrackingController(trajectory, period_s, gains, noise, feedback=mode == 1,
                                         start_state=start_state)
         n_final = int(final_index[mode])
         depths, commands = np.empty(n_final + 1), np.empty(n_final)

@@ -25,9 +25,10 @@ Definitions (the README quotes them):
 - **broach** means the true depth is below 0 (above the surface) at any control sample
   (10 Hz) of ``[0, t_final]``.
 - **standoff**: with 0.05 m of gauge noise, aiming the vehicle at depth 0 would put it above
-  the surface about half the time. The closed loop aims at ``standoff_m`` (default 0.05 m,
-  the middle of the 0.1 m band), and its reference never goes shallower than that; the
-  filtered depth error (a few mm) then leaves more than 0.04 m on each side.
+  the surface about half the time. The closed loop aims at ``standoff_m`` (default 0.06 m,
+  a little deeper than the middle of the 0.1 m band: a broach is judged on every sample,
+  the band only at the end), and its reference never goes shallower than that. The final
+  depth spreads by about 0.01 m (one standard deviation), so 0.04 m is four of them.
 
 Each run's water (the slow disturbance's start, then per tick the gauge noise and the
 slow part's shock) comes from its own generator, ``default_rng(water_seed(config, run))``,
@@ -44,7 +45,7 @@ import numpy as np
 
 from .batch_planning import search_batch
 from ..control.state_estimator import FilterNoise
-from ..control.tracking_controller import DEFAULT_MARGIN, lqr_gain, planning_limit
+from ..control.tracking_controller import as_schedule, DEFAULT_MARGIN, planning_limit
 from ..core.disturbances import WaterConditions
 from ..core.model import DepthModel
 
@@ -78,8 +79,9 @@ class RobustnessConfig:
     """
     How the runs are flown: control period [s], margin and standoff [m], hold [s].
 
-    ``filter_noise`` tunes the closed loop's Kalman filter; ``gain`` its LQR gain
-    (``None``: ``tracking_controller.lqr_gain``). ``batch_size`` runs make a chunk;
+    ``filter_noise`` tunes the closed loop's Kalman filter; ``gain`` its LQR gain: a
+    ``GainSchedule``, one gain ``(3,)``, or ``None`` (the controller's soft start,
+    ``tracking_controller.gain_schedule``). ``batch_size`` runs make a chunk;
     ``engine`` is ``'batch'`` (``batch_engine``) or ``'loop'`` (``loop_engine``, the
     per-run reference). Neither changes the result: each run has its own generators.
     """
@@ -203,10 +205,8 @@ def plan_runs(config, start_states):
 
 
 def feedback_gain(config):
-    """Return the closed loop's LQR gain ``(3,)`` (``config.gain`` or ``lqr_gain``)."""
-    if config.gain is None:
-        return lqr_gain(config.model, config.control_period_s)
-    return np.asarray(config.gain, dtype=float)
+    """Return the closed loop's ``GainSchedule`` (``config.gain``, or the soft start)."""
+    return as_schedule(config.gain, config.model, config.control_period_s)
 
 
 def _statistics(values):
