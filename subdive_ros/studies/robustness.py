@@ -25,10 +25,11 @@ Definitions (the README quotes them):
 - **broach** means the true depth is below 0 (above the surface) at any control sample
   (10 Hz) of ``[0, t_final]``.
 - **standoff**: with 0.05 m of gauge noise, aiming the vehicle at depth 0 would put it above
-  the surface about half the time. The closed loop aims at ``standoff_m`` (default 0.06 m,
-  a little deeper than the middle of the 0.1 m band: a broach is judged on every sample,
-  the band only at the end), and its reference never goes shallower than that. The final
-  depth spreads by about 0.01 m (one standard deviation), so 0.04 m is four of them.
+  the surface about half the time. The closed loop aims at ``standoff_m`` (default
+  0.058 m, a little deeper than the middle of the 0.1 m band: a broach is judged on every
+  sample, the band only at the end), and its reference never goes shallower than that.
+  The final depth spreads by about 0.01 m (one standard deviation): 0.042 m is four of
+  them (``docs/studies.md``).
 
 Each run's water (the slow disturbance's start, then per tick the gauge noise and the
 slow part's shock) comes from its own generator, ``default_rng(water_seed(config, run))``,
@@ -90,7 +91,7 @@ class RobustnessConfig:
     seed: int = 0
     control_period_s: float = 0.1
     margin: float = DEFAULT_MARGIN
-    standoff_m: float = 0.06
+    standoff_m: float = 0.058
     hold_s: float = 120.0
     model: DepthModel = DepthModel()
     dispersions: Dispersions = Dispersions()
