@@ -47,7 +47,7 @@ def main(runs=20_000, loop_runs=3, workers=0):
     print(f'batch engine: {runs} runs in {wall:.1f} s wall, {cpu:.1f} s CPU '
           f'({1e3 * wall / runs:.2f} ms a run wall, {1e3 * cpu / runs:.2f} ms CPU); '
           f'targets {"HOLD" if held else "DO NOT HOLD"}; closed loop at u_max in at most '
-          f'{share:.2%} of the samples of a run (runs above 1 %: '
+          f'{share:.3%} of the samples of a run (runs above 1 %: '
           f'{int(np.count_nonzero(result.closed_loop.saturated_share > 0.01))}); '
           f'{result.searched_runs} plans by the reference search, '
           f'{result.reflown_runs} runs re-flown')

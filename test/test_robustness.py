@@ -29,6 +29,14 @@ def test_closed_loop_meets_the_targets_open_loop_does_not(result):
     assert np.max(closed.saturated_share) <= 0.01
 
 
+def test_no_run_of_the_default_campaign_spends_over_1_percent_of_it_at_u_max():
+    # Issue 11's target, on the README's campaign (200 runs, seed 0); the 20 000 runs of
+    # bench/bench_campaign.py hold it too (docs/studies.md).
+    closed = run_robustness(RobustnessConfig()).closed_loop
+    assert np.max(closed.saturated_share) <= 0.01
+    assert np.all(closed.surfaced) and not np.any(closed.broached)
+
+
 def test_draws_are_seeded_and_independent_of_batching(result):
     again = run_robustness(RobustnessConfig(n_runs=20, seed=1, batch_size=20))
     np.testing.assert_array_equal(again.start_states, result.start_states)

@@ -25,6 +25,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from subdive_ros.control.control_loop import ControlLoop
 from subdive_ros.control.state_estimator import FilterNoise
+from subdive_ros.control.tracking_controller import planning_limit
 from subdive_ros.core.disturbances import WaterConditions, WaterPlant
 from subdive_ros.core.fitted_laws import load_laws
 from subdive_ros.core.model import DepthModel
@@ -124,9 +125,9 @@ WATER = {'gauge_noise_std_m': 0.02, 'constant_disturbance_mps3': 2.5e-6, 'seed':
 """The issue's water: 2 cm of gauge noise, a tenth of u_max of constant disturbance."""
 RESET_DEPTH_M = 10.0
 LEAD_NS = 5 * 10**9
-FLOWN_NS = 325 * 10**9
-"""Past the plan's t_f (293 s for 10 m at 0.7 u_max) and 30 s of holding at the surface
-(from 30 m, 428 s: the same loop, 40 % more ticks to fly twice)."""
+FLOWN_NS = 375 * 10**9
+"""Past the plan's t_f (341 s for 10 m with the feedback's default margin) and 30 s of
+holding at the surface (from 30 m, 490 s: the same loop, 30 % more ticks to fly twice)."""
 
 
 def _closed_loop_over_dds(tmp_path, name, real_time_factor, plan):
@@ -185,8 +186,8 @@ def _closed_loop_offline(plan, ticks):
 
 
 def test_the_closed_loop_over_dds_is_deterministic_and_matches_the_offline_loop(tmp_path):
-    plan = plan_maneuver(ManeuverRequest(RESET_DEPTH_M, u_limit=0.7 * U_MAX), 'fitted',
-                         load_laws())
+    plan = plan_maneuver(ManeuverRequest(RESET_DEPTH_M, u_limit=planning_limit(DepthModel())),
+                         'fitted', load_laws())
     first = _closed_loop_over_dds(tmp_path, 'closed_loop_unpaced', 0.0, plan)
     second = _closed_loop_over_dds(tmp_path, 'closed_loop_paced', 20.0, plan)
     for a, b in zip(first[1:], second[1:]):
@@ -194,7 +195,8 @@ def test_the_closed_loop_over_dds_is_deterministic_and_matches_the_offline_loop(
     depths, applied = _closed_loop_offline(plan, len(first[1]))
     np.testing.assert_allclose(first[2], depths, rtol=0.0, atol=1e-9)
     np.testing.assert_allclose(first[3], applied, rtol=0.0, atol=1e-9)
-    assert np.max(np.abs(first[3])) > 0.5 * U_MAX and abs(first[2][-1]) < 0.1
+    assert np.max(np.abs(first[3])) > 0.4 * U_MAX and abs(first[2][-1]) < 0.1
+    assert np.mean(np.abs(first[3]) >= U_MAX) <= 0.01  # issue 11: the soft start's share
 
 
 class _Fleet(SpunNode):

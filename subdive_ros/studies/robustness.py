@@ -286,7 +286,7 @@ def format_robustness_table(result):
              _row('  max |u| / u_max', columns,
                   lambda c: f'{c["max_abs_u_mps3"] / summary["u_max_mps3"]:.3f}'),
              _row('  share of samples saturated (max)', columns,
-                  lambda c: f'{c["saturated_share"]["max"]:.2%}'),
+                  lambda c: f'{c["saturated_share"]["max"]:.3%}'),
              _row(f'  surfaced within {SURFACE_BAND_M:g} m', columns,
                   lambda c: f'{c["surfaced_share"]:.1%}'),
              _row('  broached runs (depth < 0)', columns, lambda c: str(c['broached_runs'])),
