@@ -10,6 +10,7 @@ from hypothesis import given, HealthCheck, settings, strategies as st
 import numpy as np
 import pytest
 from subdive_ros.control.control_loop import clamp, ControlLoop
+from subdive_ros.control.tracking_controller import feedback_law, gain_schedule
 from subdive_ros.core.disturbances import WaterConditions, WaterPlant
 from subdive_ros.core.fitted_laws import load_laws
 from subdive_ros.core.model import DepthModel
@@ -122,6 +123,24 @@ def test_feedback_surfaces_in_rough_water_and_feedforward_drifts():
     _, opened, open_ticks = _fly('feedforward', ROUGH_WATER, 60.0)
     assert abs(closed) < 0.1 and abs(opened) > 1.0
     assert max(abs(r.u) for r in closed_ticks + open_ticks) <= U_MAX
+
+
+def test_the_feedback_gain_starts_soft_and_is_timed_from_the_filters_start():
+    loop = ControlLoop(MODEL, PERIOD_NS, 'feedback', depth_timeout_s=1.0)
+    loop.offer_plan(MARGIN_PLAN.to_fields(), START_NS)
+    plant = WaterPlant(ROUGH_WATER, MODEL, PERIOD_S, (10.0, 0.0, 0.0), 1)
+    schedule, used = gain_schedule(MODEL, PERIOD_S), set()
+    for k in range(round(500.0 / PERIOD_S)):
+        loop.on_depth(plant.measure_depth_m(), k * PERIOD_NS)
+        result = loop.tick(k * PERIOD_NS)
+        plant.step(result.u)
+        if result.feedback:
+            gain = schedule.gain((k * PERIOD_NS - START_NS) * 1e-9)
+            estimate = loop._filter.estimate
+            assert result.u == feedback_law(result.u_ff, result.reference, estimate[:3],
+                                             estimate[3], gain, U_MAX)
+            used.add(tuple(gain))
+    assert {tuple(schedule.soft), tuple(schedule.full)} <= used and len(used) > 1000
 
 
 def test_depth_watchdog_falls_back_to_the_feedforward_and_recovers():
