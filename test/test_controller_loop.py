@@ -137,8 +137,9 @@ def test_the_feedback_gain_starts_soft_and_is_timed_from_the_filters_start():
         if result.feedback:
             gain = schedule.gain((k * PERIOD_NS - START_NS) * 1e-9)
             estimate = loop._filter.estimate
-            assert result.u == feedback_law(result.u_ff, result.reference, estimate[:3],
-                                             estimate[3], gain, U_MAX)
+            expected = feedback_law(result.u_ff, result.reference, estimate[:3], estimate[3],
+                                    gain, U_MAX)
+            assert result.u == expected
             used.add(tuple(gain))
     assert {tuple(schedule.soft), tuple(schedule.full)} <= used and len(used) > 1000
 
