@@ -155,6 +155,11 @@ def test_a_frozen_recorder_holds_the_unpaced_plant_and_a_killed_one_is_left_behi
               for _, _, msg in topics['/state']]
     references = [msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
                   for _, _, msg in topics['/reference']]
-    assert states[-1] > held_ns + window * STEP_NS, 'the bag ends before the thaw'
+    # The plant published nothing past ``held_ns`` until the thawed recorder caught up, so
+    # a state stamped after it was recorded after the thaw. (Not ``held_ns + window``: the
+    # recorder's progress counts what it received, and what it had not flushed when it was
+    # killed, up to ``flush_period_s`` = 1 s of wall time, tens of simulated seconds
+    # unpaced, is lost with it.)
+    assert states[-1] > held_ns, 'the bag ends before the thaw'
     assert breaks(states) == [], 'the bag lost state samples'
     assert breaks([s for s in references if s >= start_ns]) == [], 'the bag lost references'

@@ -50,8 +50,10 @@ def test_one_process_runs_both_nodes_with_their_own_parameters(tmp_path):
             assert age.double_value == 7.0  # -p: the planner's parameter
             assert u_max.double_value == planner_u_max.double_value == 2e-05  # -p: both
             assert sim_time.bool_value and planner_sim_time.bool_value
-            assert {('planner', '/sub1'), ('controller', '/sub1')} <= set(
-                probe.node.get_node_names_and_namespaces())
+            # Node names reach the graph by their own discovery message, which may come
+            # after the parameter services have answered: wait for it (rclpy's wait).
+            for name in ('/sub1/planner', '/sub1/controller'):
+                assert probe.node.wait_for_node(name, WAIT_S), f'{name} not in the graph'
             assert process.poll() is None, log_tail(process)
             process.send_signal(signal.SIGINT)
             assert process.wait(WAIT_S) == 0
