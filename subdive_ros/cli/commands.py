@@ -14,7 +14,6 @@ from .arguments import (depth_arg, finite_arg, fraction_arg, non_negative_arg, O
                         positive_arg, rate_hz_arg, run_count_arg, run_index_arg,
                         target_depth_arg, worker_count_arg)
 from .. import __version__
-from ..control.tracking_controller import DEFAULT_MARGIN
 from ..core.model import DepthModel
 from ..core.search import ManeuverRequest, NoAdmissibleProfile
 
@@ -263,7 +262,9 @@ def _robustness(args):
         start_velocity_mps=args.velocity_spread, damping_fraction=args.damping_spread,
         gauge_noise_std_m=args.gauge_noise, constant_disturbance_fraction=args.disturbance)
     config = RobustnessConfig(n_runs=args.runs, seed=args.seed,
-                              control_period_s=1.0 / args.rate, margin=args.margin,
+                              control_period_s=1.0 / args.rate,
+                              margin=RobustnessConfig.margin if args.margin is None
+                              else args.margin,
                               dispersions=dispersions, keep_histories=bool(args.plot),
                               batch_size=args.chunk_runs, engine=args.engine)
     if args.replay is not None:
@@ -454,8 +455,9 @@ def build_parser():
                         help='depth gauge noise std [m]')
     robust.add_argument('--disturbance', type=fraction_arg, default=0.1,
                         help='constant disturbance, share of u_max (random sign)')
-    robust.add_argument('--margin', type=fraction_arg, default=DEFAULT_MARGIN,
-                        help='share of u_max the closed-loop plan leaves to feedback')
+    robust.add_argument('--margin', type=fraction_arg, default=None,
+                        help='share of u_max the closed-loop plan leaves to feedback '
+                             "(default: the controller's, 0.55)")
     robust.add_argument('--chunk-runs', type=run_count_arg, default=2000,
                         help='runs flown together (memory: about 0.1 MB a run)')
     robust.add_argument('--workers', type=worker_count_arg, default=None,

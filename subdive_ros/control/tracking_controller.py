@@ -121,11 +121,11 @@ class GainSchedule:
 
     def gain(self, age_s):
         """Return ``K`` ``(3,)`` for a filter ``age_s`` old (the full gain past the blend)."""
-        span = self.full_from_s - self.soft_until_s
         if age_s >= self.full_from_s:
             return self.full
-        if age_s <= self.soft_until_s or span == 0.0:
+        if age_s <= self.soft_until_s:
             return self.soft
+        span = self.full_from_s - self.soft_until_s
         return self.soft + ((age_s - self.soft_until_s) / span) * (self.full - self.soft)
 
 
