@@ -224,15 +224,19 @@ class PlantNode(LeanNode):
         """
         Start tick ``t_k``: publish depth, state (and the clock).
 
-        First await (each bounded) an expected plan and room in the recorder's window.
+        First await (each bounded) an expected plan and room in the recorder's window. The
+        reset and its hold are taken together (``_take_reset``), so the hold, reported
+        stamped ``t_k``, is at the very tick of the reset.
         """
-        self._sync.await_plan(self._publish_diagnostics)  # a hold is reported
+        reset_to, hold = self._take_reset()
+        if hold:
+            self._sync.await_plan(self._publish_diagnostics)  # a hold is reported
         if self._recording.await_room():
             self.get_logger().warning(
                 f'the recorder made no progress for {self._recording.stall_s:g} s: no '
                 'longer waiting for it (its bag may miss samples from here)')
         self._report_recorder()
-        self._publish_tick(publish_clock)
+        self._publish_tick(publish_clock, reset_to)
 
     def close_tick(self, wait_s):
         """End tick ``t_k``: await the answer (at most ``wait_s`` wall), integrate, report."""
@@ -259,7 +263,7 @@ class PlantNode(LeanNode):
     def _on_timer(self):
         """Without ``drive_clock``: catch up with the node's clock, then publish at ``now``."""
         self._follow_clock()
-        self._publish_tick(publish_clock=False)
+        self._publish_tick(False, self._take_reset()[0])
         self._ticks += 1
 
     def _follow_clock(self):
@@ -281,10 +285,21 @@ class PlantNode(LeanNode):
             self._water.hold(self._command_held(self._sync.command), (now_ns - self._t_ns) * 1e-9)
         self._t_ns, self._following = now_ns, now_ns > 0
 
-    def _publish_tick(self, publish_clock):
-        """Apply a pending reset, publish depth/state (when due) and the clock at ``t_k``."""
+    def _take_reset(self):
+        """
+        Return the pending reset depth [m] (or ``None``) and whether the clock holds for it.
+
+        ``_on_initial_depth`` sets both under the same lock: taken apart, a reset requested
+        between the tick's hold check and its reset would be applied at ``t_k`` and held
+        for at ``t_k+1``, and a plan stamped after the reported hold would fly one tick
+        off the water's draws.
+        """
         with self._reset_lock:
             reset_to, self._reset_to = self._reset_to, None
+            return reset_to, self._sync.plan_expected
+
+    def _publish_tick(self, publish_clock, reset_to):
+        """Apply the reset ``reset_to`` (if any), publish depth/state (when due), the clock."""
         if reset_to is not None:
             with self._held_lock:
                 self._water, self._u_held = self._fresh_water(reset_to), 0.0
@@ -425,8 +440,8 @@ class PlantNode(LeanNode):
                                 f'until t={self._plan_end_ns * 1e-9:.3f} s')
         with self._reset_lock:
             self._reset_to = float(msg.data)
-        if not answered:
-            self._sync.expect_plan(self._p['plan_wait_s'])
+            if not answered:
+                self._sync.expect_plan(self._p['plan_wait_s'])
 
     def _answered_already(self, depth_m):
         """
