@@ -42,6 +42,10 @@ controller:
                                   # (reported; feedback mode then flies the feedforward)
     depth_timeout_wall_s: 2.0     # wall s (steady clock) without a depth reading before it is
                                   # stale too: reports a dead plant, whose clock has stopped
+    depth_period_s: 0.1           # read-only: the depth sensor's period [s] (the plant's
+                                  # publish_period_s); on simulated time a feedback tick at a
+                                  # multiple of it waits for its reading (0: none waits)
+    depth_wait_s: 0.25            # read-only: wall s such a tick waits (< command_wait_s)
     filter_gauge_noise_std_m: 0.05  # gauge noise the feedback filter assumes [m], read-only
     trusted_planner: planner      # read-only: plans from any other node are refused
     depth_source: depth           # read-only: depth (std_msgs/Float64) | pressure

@@ -29,6 +29,7 @@ SWITCH = replan(FIRST.trajectory, 0.4 * FIRST.trajectory.duration_s + 0.0123, 15
 MARGIN_PLAN = plan_maneuver(ManeuverRequest(10.0, 0.06, u_limit=0.7 * U_MAX), 'search')
 FITTED = plan_maneuver(ManeuverRequest(100.0), 'fitted', load_laws())
 MIN_TIME = plan_maneuver(ManeuverRequest(40.0), 'min-time')
+FIRST_READING = ('info', 'depth stream fresh: first reading')
 ROUGH_WATER = WaterConditions(gauge_noise_std_m=0.05, constant_disturbance_mps3=0.1 * U_MAX,
                               plant_damping_per_s=1.2 * MODEL.damping_per_s)
 
@@ -239,7 +240,7 @@ def test_the_wall_clock_watchdog_sees_a_stopped_clock_and_the_readings_return(mo
     loop = ControlLoop(MODEL, PERIOD_NS, mode, depth_timeout_s=1.0, depth_timeout_wall_s=2.0)
     loop.offer_plan(FITTED.to_fields(), START_NS)
     loop.on_depth(100.0, 10 * PERIOD_NS, wall_s=50.0)
-    assert loop.tick(10 * PERIOD_NS, wall_s=50.0).events == ()
+    assert loop.tick(10 * PERIOD_NS, wall_s=50.0).events == (FIRST_READING,)
     assert loop.watch_wall(51.9) == [] and not loop.depth_stale  # the clock stopped here
     [(level, text)] = loop.watch_wall(52.5)
     assert level == ('error' if mode == 'feedback' else 'warn') and 'stale' in text
@@ -256,7 +257,23 @@ def test_the_simulated_age_alone_still_makes_the_stream_stale():
     loop = ControlLoop(MODEL, PERIOD_NS, 'feedback', depth_timeout_s=1.0)
     loop.on_depth(100.0, 0, wall_s=0.0)
     events = [e for k in range(1, 13) for e in loop.tick(k * PERIOD_NS, wall_s=k * 1e-3).events]
-    assert [level for level, _ in events] == ['error'] and loop.depth_stale
+    assert events[0] == FIRST_READING
+    assert [level for level, _ in events[1:]] == ['error'] and loop.depth_stale
+
+
+@pytest.mark.parametrize('mode', ['feedforward', 'feedback'])
+def test_the_first_reading_is_an_event_and_a_filter_tick_without_a_reading_is_counted(mode):
+    loop = ControlLoop(MODEL, PERIOD_NS, mode)
+    loop.offer_plan(FITTED.to_fields(), START_NS)
+    assert loop.tick(0).events == ()
+    events, depth_m = [], FITTED.trajectory.states(0.0)[0]
+    for k in range(1, 40):
+        if k != 25:  # one tick of the flight without its reading
+            loop.on_depth(depth_m, k * PERIOD_NS)
+        events.extend(loop.tick(k * PERIOD_NS).events)
+    assert events == [FIRST_READING]
+    assert loop.predicted_ticks == (1 if mode == 'feedback' else 0)
+    assert loop.status()['predicted_ticks'] == loop.predicted_ticks
 
 
 def test_a_switch_whose_start_has_passed_is_refused_and_the_plan_in_force_goes_on():
@@ -344,3 +361,52 @@ def test_late_ticks_are_corrected_and_on_time_ones_give_the_plan_command_bit_for
     for k in range(1, ticks):
         result = loop.tick(k * PERIOD_NS)
         assert result.u == result.u_ff  # on time: no correction, not even a round-off
+
+
+def test_a_feedback_tick_on_the_lockstep_clock_awaits_its_reading():
+    """A reading sent after the last command (system clock) is this tick's; else wait."""
+    loop = ControlLoop(MODEL, PERIOD_NS, 'feedback', reading_period_ns=2 * PERIOD_NS)
+    loop.offer_plan(FITTED.to_fields(), START_NS)
+    loop.tick(0)
+    loop.issued(0, sent_ns=1000)
+    assert not loop.awaits_reading(2 * PERIOD_NS)  # no reading has come: nothing to wait for
+    loop.on_depth(100.0, 0, sent_ns=900)  # the reading of t=0, late: sent before the command
+    assert loop.awaits_reading(2 * PERIOD_NS)
+    assert not loop.awaits_reading(3 * PERIOD_NS)  # no reading is due at an odd tick
+    loop.on_depth(float('nan'), 0, sent_ns=1100)  # this tick's, refused: it came all the same
+    assert not loop.awaits_reading(2 * PERIOD_NS)
+    loop.tick(2 * PERIOD_NS)
+    loop.issued(2 * PERIOD_NS, sent_ns=2000)
+    loop.on_depth(100.0, 2 * PERIOD_NS, sent_ns=2100)  # the next tick's, early
+    assert not loop.awaits_reading(4 * PERIOD_NS)
+    loop.tick(4 * PERIOD_NS)
+    loop.issued(4 * PERIOD_NS, sent_ns=3000)
+    assert loop.awaits_reading(6 * PERIOD_NS)
+    [(level, text)] = loop.reading_overdue(6 * PERIOD_NS, 0.25)
+    assert level == 'warn' and 't=0.600 s' in text and loop.status()['overdue_readings'] == 1
+    loop.tick(6 * PERIOD_NS)
+    loop.issued(6 * PERIOD_NS, sent_ns=4000)
+    assert not loop.awaits_reading(8 * PERIOD_NS)  # a stream that stopped costs one wait
+    loop.on_depth(100.0, 6 * PERIOD_NS, sent_ns=4100)
+    loop.tick(8 * PERIOD_NS)
+    loop.issued(8 * PERIOD_NS, sent_ns=5000)
+    assert loop.awaits_reading(10 * PERIOD_NS)
+    loop.halt('clock jumped back')
+    assert not loop.awaits_reading(10 * PERIOD_NS)
+
+
+@pytest.mark.parametrize('mode, reading_period_ns', [('feedforward', PERIOD_NS),
+                                                     ('feedback', 0)])
+def test_no_tick_awaits_a_reading_in_feedforward_or_without_a_sensor_period(
+        mode, reading_period_ns):
+    loop = ControlLoop(MODEL, PERIOD_NS, mode, reading_period_ns=reading_period_ns)
+    loop.offer_plan(FITTED.to_fields(), START_NS)
+    loop.tick(0)
+    loop.issued(0, sent_ns=1000)
+    loop.on_depth(100.0, 0, sent_ns=900)
+    assert not loop.awaits_reading(PERIOD_NS)
+
+
+def test_a_reading_period_that_is_not_whole_nanoseconds_is_refused():
+    with pytest.raises(ValueError, match='reading period'):
+        ControlLoop(MODEL, PERIOD_NS, 'feedback', reading_period_ns=0.1)

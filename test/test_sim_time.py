@@ -150,6 +150,8 @@ def _closed_loop_over_dds(tmp_path, name, real_time_factor, plan):
         run.wait('plan subscribers', lambda: probe.matched(ifc.PLAN_TOPIC) >= 2)
         run.wait('the lockstep', lambda: probe.status(
             'plant', lambda v: v['lockstep'] == 'on') is not None)
+        run.wait('the controller hearing the depth', lambda: probe.status(
+            'controller', lambda v: v['depth_status'] == 'fresh') is not None)
         mark = probe.mark()
         run.initial_depth.publish(Float64(data=RESET_DEPTH_M))
         run.wait('the clock held for a plan', lambda: probe.status(
@@ -158,11 +160,15 @@ def _closed_loop_over_dds(tmp_path, name, real_time_factor, plan):
         start_ns = reset_ns + LEAD_NS
         plans.publish(ifc.plan_to_msg(plan.to_fields(), Time(nanoseconds=start_ns)))
         run.wait_sim('the end of the flight', start_ns + FLOWN_NS, timeout=180.0)
+        run.wait('a report of the controller after the flight', lambda: any(
+            item[2] == 'controller' and item[1] >= start_ns + FLOWN_NS
+            for item in probe.statuses))
         with probe.condition:
             states = [(stamp, effort, depth) for _, stamp, effort, depth in probe.states
                       if reset_ns <= stamp <= start_ns + FLOWN_NS]
-            plant = probe.last_values('plant')
+            plant, controller = probe.last_values('plant'), probe.last_values('controller')
     assert plant['missed_answers'] == '0', 'the lockstep gave up on the controller'
+    assert controller['predicted_ticks'] == '0', 'a tick came before its depth reading'
     stamps = np.array([stamp for stamp, _, _ in states]) - reset_ns
     assert np.array_equal(stamps, np.arange(len(states)) * STEP_NS), 'a state was lost'
     return (reset_ns, stamps, np.array([depth for _, _, depth in states]),
@@ -197,6 +203,71 @@ def test_the_closed_loop_over_dds_is_deterministic_and_matches_the_offline_loop(
     np.testing.assert_allclose(first[3], applied, rtol=0.0, atol=1e-9)
     assert np.max(np.abs(first[3])) > 0.4 * U_MAX and abs(first[2][-1]) < 0.1
     assert np.mean(np.abs(first[3]) >= U_MAX) <= 0.01  # issue 11: the soft start's share
+
+
+LATE_BY_S = 0.05
+"""How late the test's plant sends each depth reading after its clock [wall s]."""
+
+
+def test_a_depth_reading_that_comes_after_its_clock_is_waited_for(tmp_path):
+    """
+    The test is the plant, and each reading of ``t_k`` comes 50 ms after ``/clock = t_k``.
+
+    DDS does not order two topics, so the controller must not count on the plant's order
+    (the reading, then the clock). To the controller a reading sent 50 ms after its clock
+    is one sent before it and delivered 50 ms late: either is sent after the command of
+    ``t_k-1`` and before that of ``t_k`` (the first one before its clock, as the plant
+    does). Each feedback tick waits for its reading, and the commands are those of the
+    offline loop that has every reading in time, to the bit. Unfixed, every tick ran
+    before its reading, a tick late from then on.
+    """
+    from rosgraph_msgs.msg import Clock
+    plan = plan_maneuver(ManeuverRequest(RESET_DEPTH_M, u_limit=planning_limit(DepthModel())),
+                         'fitted', load_laws())
+    start_ns, ticks = 2 * 10**9, 60
+    overrides = {'controller': {'mode': 'feedback', 'trusted_planner': 'fault_probe'}}
+    with Pipeline(tmp_path, 'late_readings', overrides, nodes=('controller',),
+                  topics=('reference', '/diagnostics')) as run:
+        probe = run.probe
+        clock = probe.publisher(Clock, ifc.CLOCK_TOPIC, ifc.CLOCK_QOS)
+        depth = probe.publisher(Float64, ifc.DEPTH_TOPIC, ifc.STREAM_QOS)
+        plans = probe.publisher(JointState, ifc.PLAN_TOPIC, ifc.LATCHED_QOS)
+        run.wait('the controller on clock, depth and plan', lambda: all(
+            probe.matched(topic) >= 1
+            for topic in (ifc.CLOCK_TOPIC, ifc.DEPTH_TOPIC, ifc.PLAN_TOPIC)))
+        plans.publish(ifc.plan_to_msg(plan.to_fields(), Time(nanoseconds=start_ns)))
+        run.wait('the plan in force', lambda: probe.status(
+            'controller', lambda v: 'plan_start_s' in v) is not None)
+        water = WaterPlant(WaterConditions(**{k: v for k, v in WATER.items() if k != 'seed'}),
+                           DepthModel(), STEP_S, (RESET_DEPTH_M, 0.0, 0.0), WATER['seed'])
+        readings, commands = [], []
+        for k in range(1, ticks + 1):
+            readings.append(water.measure_depth_m())
+            if k == 1:  # the lockstep's order: the reading of t_k, then the clock
+                depth.publish(Float64(data=readings[-1]))
+            clock.publish(Clock(clock=Time(nanoseconds=k * STEP_NS).to_msg()))
+            if k > 1:  # then as if DDS delivered each reading 50 ms after its clock
+                threading.Event().wait(LATE_BY_S)
+                depth.publish(Float64(data=readings[-1]))
+            run.wait(f'the answer to tick {k}', lambda k=k: any(
+                stamp == k * STEP_NS for _, stamp, _, _ in probe.references))
+            commands.append(next(effort for _, stamp, effort, _ in probe.references
+                                 if stamp == k * STEP_NS))
+            water.step(commands[-1])
+        mark = probe.mark()
+        run.wait('a report after the last tick', lambda: probe.status(
+            'controller', after=mark) is not None)
+        controller = probe.status('controller', after=mark)[5]
+    loop = ControlLoop(DepthModel(), STEP_NS, 'feedback', 1.0, FilterNoise(0.05), 2.0)
+    assert loop.offer_plan(plan.to_fields(), start_ns) == 'in force'
+    offline = []
+    for k, reading in enumerate(readings, start=1):
+        loop.on_depth(reading, k * STEP_NS)
+        offline.append(loop.tick(k * STEP_NS).u)
+    assert commands == offline, 'a tick ran before its reading'
+    assert controller['ticks_waited_for_reading'] == str(ticks - 1)  # all but the first
+    assert controller['overdue_readings'] == '0' and controller['predicted_ticks'] == '0'
+    assert loop.predicted_ticks == 0 and sum(u != 0.0 for u in commands) > ticks // 2
 
 
 class _Fleet(SpunNode):

@@ -35,9 +35,15 @@ commands m/s^3, depths m (positive down).
   predicts only and the command falls back to the clipped feedforward until a reading
   comes again. In feedback mode the watchdog runs from the first tick, in feedforward mode
   (depth is not used there, only reported) from the first reading. A reading is taken as
-  the depth at the next tick. The age is judged twice: on the node's clock at every tick
-  (older than ``depth_timeout_s`` simulated) and on the steady wall clock by
-  ``watch_wall`` (older than ``depth_timeout_wall_s``), called from a wall-clock timer:
+  the depth at the next tick; a tick of a running filter with none is counted
+  (``predicted_ticks``: in lockstep with a reading every tick it stays 0), and on the
+  lockstep's clock a tick whose reading has not come yet waits for it
+  (``awaits_reading``). The first reading is an event (reported at once): a client
+  waits for it before it starts a maneuver, because the depth subscription matches its
+  publisher on its own, and a filter that ran before it had would fly differently. The
+  age is judged twice: on the node's clock at every tick (older than
+  ``depth_timeout_s`` simulated) and on the steady wall clock by ``watch_wall`` (older
+  than ``depth_timeout_wall_s``), called from a wall-clock timer:
   simulated time stops with the plant that drives it, so without the wall rule a dead
   plant would leave the stream "fresh" forever. Either rule makes it stale; it is back
   when a reading comes again.
@@ -109,11 +115,16 @@ class ControlLoop:
 
     def __init__(self, model, period_ns, mode='feedforward', depth_timeout_s=1.0,
                  filter_noise=FilterNoise(), depth_timeout_wall_s=2.0,
-                 correct_late_ticks=False):
+                 correct_late_ticks=False, reading_period_ns=0):
         if mode not in MODES:
             raise ValueError(f'mode must be one of {", ".join(MODES)}, got {mode!r}')
         if not (isinstance(period_ns, int) and period_ns > 0):
             raise ValueError(f'period must be a whole number of ns > 0, got {period_ns!r}')
+        if not (isinstance(reading_period_ns, int) and reading_period_ns >= 0):
+            raise ValueError('the reading period must be a whole number of ns >= 0, got '
+                             f'{reading_period_ns!r}')
+        self.reading_period_ns = reading_period_ns
+        """The sensor's period on the lockstep's clock [ns] (``awaits_reading``; 0: none)."""
         self.model = model
         self.u_max = model.u_max
         self.period_ns = period_ns
@@ -141,6 +152,10 @@ class ControlLoop:
         self._last_depth_wall_s = None
         self._watch_from_wall_s = None
         self._sim_stale = self._wall_stale = False
+        self._heard = False  # whether a reading has come (its first is an event)
+        self._reading_overdue = False  # a due reading did not come: ticks wait no more
+        self._reading_sent_ns = None  # when the newest reading was sent [ns, system clock]
+        self._answered_ns = None  # when the last command went out [ns, system clock]
         self._last_tick_ns = None
         self._last_u = 0.0
         self._previous_u = 0.0  # the command held until the last one was issued
@@ -150,6 +165,10 @@ class ControlLoop:
         self.depth_wall_age_s = None
         self.refused_readings = 0
         self.gated_readings = 0
+        self.predicted_ticks = 0
+        """Ticks of a running filter with no reading since the last tick: it only predicted."""
+        self.overdue_readings = 0
+        """Ticks that waited for their reading (``awaits_reading``) in vain."""
         self.switches = 0
         self.late_plans = 0
         self.dropped_plans = 0
@@ -242,7 +261,8 @@ class ControlLoop:
                     'left for the feedback (plan with the planner margin, e.g. 0.55)')
         return None
 
-    def on_depth(self, depth_m, now_ns, wall_s=None, stamp_ns=None, noise_std_m=None):
+    def on_depth(self, depth_m, now_ns, wall_s=None, stamp_ns=None, noise_std_m=None,
+                 sent_ns=None):
         """
         Take a gauge reading received at ``now_ns``; return why it is refused, or ``None``.
 
@@ -250,18 +270,56 @@ class ControlLoop:
         judged on the wall clock). ``stamp_ns``: the time the sensor took it (a stamped
         message, ``depth_sources``), from which its age is judged (``None``: ``now_ns``);
         ``noise_std_m``: the sensor's own noise [m] for the filter (``None``: the filter's).
+        ``sent_ns``: when it was sent [ns, the system clock: the DDS source timestamp], for
+        ``awaits_reading`` (``None``: unknown, no tick waits for the next one).
         """
+        self._reading_sent_ns = sent_ns
         if not (isinstance(depth_m, float) and np.isfinite(depth_m)
                 and MIN_DEPTH_M <= depth_m <= MAX_DEPTH_M):
             self.refused_readings += 1
             return (f'depth reading {depth_m!r} refused: not a finite depth in '
                     f'[{MIN_DEPTH_M:g}, {MAX_DEPTH_M:g}] m')
-        self._reading = (depth_m, noise_std_m)
+        self._reading, self._reading_overdue = (depth_m, noise_std_m), False
         self._last_depth_ns = now_ns if stamp_ns is None else stamp_ns
         if wall_s is not None:
             self._last_depth_wall_s, self.depth_wall_age_s = wall_s, 0.0
             self._wall_stale = False  # reported as back by the next judgement
         return None
+
+    def awaits_reading(self, now_ns):
+        """
+        Tell whether the feedback tick at ``now_ns`` must wait for its depth reading.
+
+        In lockstep the plant publishes the reading of ``t_k`` and then ``/clock = t_k``,
+        but on two topics: nothing in DDS orders their delivery, and a tick run before
+        its reading came would predict only and take the reading a tick late, and every
+        reading after it (a test's plant that sends the clock first showed it). A
+        reading that came since the last tick does not tell which tick it is of: the
+        late one of ``t_k-1`` and the early one of ``t_k`` both come between the two
+        ticks. The lockstep's own order does: the plant sends the reading of ``t_k``
+        only after the command of ``t_k-1`` has reached it. So the reading of this tick
+        has come if the newest reading was sent (its DDS source timestamp) after the last
+        command went out (``issued``), both on the system clock of this host. A tick at
+        a multiple of ``reading_period_ns`` (the sensor's period on the same clock as the
+        ticks) without it waits: the node runs it when a reading comes, or after a
+        bounded wait with ``reading_overdue``. Only once a reading has come, and not again
+        after an overdue one until a reading comes: a stream that stopped costs one wait,
+        not one a tick.
+        """
+        return (self.reading_period_ns > 0 and self.feedback and self.active is not None
+                and self.halted is None and self._last_depth_ns is not None
+                and not self._reading_overdue and self._answered_ns is not None
+                and self._reading_sent_ns is not None
+                and self._reading_sent_ns <= self._answered_ns
+                and now_ns % self.reading_period_ns == 0)
+
+    def reading_overdue(self, now_ns, waited_s):
+        """Give up waiting for the reading of ``now_ns``; return the event that says so."""
+        self._reading_overdue = True
+        self.overdue_readings += 1
+        return [('warn', f'no depth reading for the tick at t={now_ns * 1e-9:.3f} s after '
+                         f'{waited_s:g} s of wall time: flown without it (is depth_period_s '
+                         "the sensor's period?)")]
 
     def tick(self, now_ns, wall_s=None):
         """
@@ -314,9 +372,11 @@ class ControlLoop:
                                used_feedback, tuple(events))
         return self.last
 
-    def issued(self, at_ns):
+    def issued(self, at_ns, sent_ns=None):
         """
         Record when the command of the last tick went out [ns, the loop's clock].
+
+        ``sent_ns``: the same moment on the system clock [ns], for ``awaits_reading``.
 
         The node reads its clock just before it publishes the command, after the tick's
         work (a plan's first evaluation, a log line) has taken milliseconds, and more on a
@@ -325,6 +385,7 @@ class ControlLoop:
         taken as issued at its tick.
         """
         self._issued_ns = at_ns
+        self._answered_ns = sent_ns
 
     def _realize(self, now_ns):
         """
@@ -393,10 +454,14 @@ class ControlLoop:
         if self._last_depth_ns is None and not self.feedback:
             self.depth_age_s = None
             return []
+        events = []
+        if self._last_depth_ns is not None and not self._heard:
+            self._heard = True
+            events.append(('info', 'depth stream fresh: first reading'))
         since_ns = self._watch_from_ns if self._last_depth_ns is None else self._last_depth_ns
         self.depth_age_s = max(0, now_ns - since_ns) * 1e-9
         self._sim_stale = self.depth_age_s > self.depth_timeout_s
-        return self._judge()
+        return events + self._judge()
 
     def watch_wall(self, wall_s):
         """
@@ -446,7 +511,9 @@ class ControlLoop:
             self._filter = self._new_filter(reference, now_ns)
             return self._filter.estimate
         self._filter.predict(self._last_u, gap_ns * 1e-9)
-        if reading is not None and not self._filter.update(*reading):
+        if reading is None:
+            self.predicted_ticks += 1
+        elif not self._filter.update(*reading):
             self.gated_readings += 1
         estimate = self._filter.estimate
         if not np.all(np.isfinite(estimate)):
@@ -472,7 +539,9 @@ class ControlLoop:
                   'depth_wall_age_s': ('' if self.depth_wall_age_s is None
                                        else self.depth_wall_age_s),
                   'refused_readings': self.refused_readings,
-                  'gated_readings': self.gated_readings, 'plan_switches': self.switches,
+                  'gated_readings': self.gated_readings,
+                  'predicted_ticks': self.predicted_ticks,
+                  'overdue_readings': self.overdue_readings, 'plan_switches': self.switches,
                   'late_plans': self.late_plans, 'dropped_plans': self.dropped_plans}
         for prefix, scheduled in (('plan', self.active), ('pending', self.pending)):
             if scheduled is not None:

@@ -10,7 +10,8 @@ starts last, once the others are in the graph: a clock running from the start wo
 the lockstep (or the plant's free run) take the two cores while the others import and
 discover (it made start-up take 4-5 s). Then it waits for the planner and the plant
 matched on ``initial_depth``, the plant's lockstep ``on`` (the controller answers its
-ticks), the planner's ``clock: running`` and the recorder ``ready`` on ``/diagnostics``
+ticks), the controller's first depth reading (``depth_status: fresh``), the planner's
+``clock: running`` and the recorder ``ready`` on ``/diagnostics``
 (each node reports these at once), publishes the initial depth, takes the plan, follows
 simulated time (the stamps of those reports) until it passes ``plan start + t_f +
 settle_s``, stops the nodes (plant first, so the streams end; then controller and planner

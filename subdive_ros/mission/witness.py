@@ -253,6 +253,9 @@ class MissionWitness(SpunNode):
         """
         Wait for the nodes, publish the initial depth, follow the maneuver to its end.
 
+        The controller's depth subscription matches the plant's publisher on its own, too:
+        it must have had its first reading (``depth_status`` fresh, reported at once)
+        before the maneuver, or a feedback loop would start its filter without readings.
         The recorder's ``ready`` says that its readers have matched the publishers; each
         publisher matches the reader on its own, later: in a fleet of four the first 16-27
         states of two vehicles' maneuvers were missing from the bag (volatile streams sent
@@ -268,6 +271,8 @@ class MissionWitness(SpunNode):
             'planner', 'plant'} <= self._subscribers_of('initial_depth'), startup)
         self._wait('the plant in lockstep with the controller',
                    lambda: self._reported('plant', 'lockstep') == 'on', startup)
+        self._wait('the controller hearing the depth',
+                   lambda: self._reported('controller', 'depth_status') == 'fresh', startup)
         self._wait('the planner on simulated time',
                    lambda: self._reported('planner', 'clock') == 'running', startup)
         self._wait('recorder ready', lambda: self._reported('recorder', 'ready') == 'true',

@@ -20,8 +20,10 @@ must leave a margin of ``u_max``, the planner's ``margin``, e.g. 0.55). With no 
 feedforward mode, ERROR in feedback mode, with the age) and, in feedback mode, flies the
 feedforward alone until readings return; the age is also judged on the steady clock (1 Hz):
 older than ``depth_timeout_wall_s`` wall seconds is stale too, so a dead plant (the clock)
-is reported. A restarted controller picks up the latched plan and flies it from
-``t - plan start``.
+is reported. On simulated time a feedback tick whose reading has not come yet (DDS may
+deliver ``/clock`` first) waits for it, at most ``depth_wait_s`` wall
+(``ControlLoop.awaits_reading``). A restarted controller picks up the latched plan and
+flies it from ``t - plan start``.
 
 The depth comes from ``depth_source`` (``depth_input``, ``control/depth_sources.py``):
 ``depth`` (``std_msgs/Float64``, the default), ``pressure`` (``sensor_msgs/FluidPressure``)
@@ -104,8 +106,18 @@ class ControllerNode(ManagedNode):
         noise_m = declare(self, 'filter_gauge_noise_std_m', 0.05,
                           'Gauge noise the feedback filter assumes [m]', 1e-4, 10.0,
                           read_only=True)
+        reading_period_s = declare(
+            self, 'depth_period_s', 0.1, "The depth sensor's period [s] (the plant's "
+            'publish_period_s): on simulated time a feedback tick at a multiple of it waits '
+            'for its reading (at most depth_wait_s wall); 0: no tick waits', 0.0, 3600.0,
+            read_only=True)
+        self._reading_wait_s = declare(
+            self, 'depth_wait_s', 0.25, 'Wall s a feedback tick on simulated time waits for '
+            "its depth reading (below the plant's command_wait_s)", 1e-3, 60.0,
+            read_only=True)
         period_ns = round(1e9 / rate_hz)
-        self._loop_settings = (damping, period_ns, mode, FilterNoise(gauge_noise_std_m=noise_m))
+        self._loop_settings = (damping, period_ns, mode, FilterNoise(gauge_noise_std_m=noise_m),
+                               round(reading_period_s * 1e9))
         self._loop = self._new_loop(u_max, depth_timeout_s, wall_timeout_s)
         ChangeChecks(self, {name: _refusal(lambda value, name=name: check_depth_timeout(
             value, name)) for name in ('depth_timeout_s', 'depth_timeout_wall_s')},
@@ -142,6 +154,11 @@ class ControllerNode(ManagedNode):
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(period_ns * 1e-9, self._on_tick)
         self.create_timer(1.0, self._on_steady_timer, clock=steady)
+        self._waiting = None  # the time of a tick waiting for its reading (awaits_reading)
+        self._waited_ticks = 0  # ticks that came before their reading and waited for it
+        self._reading_timer = self.create_timer(self._reading_wait_s, self._on_reading_overdue,
+                                                clock=steady)
+        self._reading_timer.cancel()
         self._clock_guard = ClockGuard(self, self._on_clock_events)
         self.start_lifecycle()
 
@@ -152,10 +169,11 @@ class ControllerNode(ManagedNode):
         On the wall clock (``use_sim_time`` false) the feedforward corrects its own late
         ticks (``ControlLoop._realize``); on simulated time the lockstep times every tick.
         """
-        damping, period_ns, mode, noise = self._loop_settings
+        damping, period_ns, mode, noise, reading_period_ns = self._loop_settings
+        sim_time = self.get_parameter('use_sim_time').value
         return ControlLoop(DepthModel(damping, u_max), period_ns, mode, depth_timeout_s,
-                           noise, depth_timeout_wall_s,
-                           correct_late_ticks=not self.get_parameter('use_sim_time').value)
+                           noise, depth_timeout_wall_s, correct_late_ticks=not sim_time,
+                           reading_period_ns=reading_period_ns if sim_time else 0)
 
     def configure(self):
         """Start from a fresh loop (no plan, filter unset) with the limits in force now."""
@@ -228,29 +246,31 @@ class ControllerNode(ManagedNode):
             self._in_force_pub.publish(ifc.plan_to_msg(active.fields,
                                                        Time(nanoseconds=active.start_ns)))
 
-    def _on_depth(self, msg):
+    def _on_depth(self, msg, info):
         """Pass a gauge reading to the loop (when active); log (throttled) one it refuses."""
         if not self.active:
             return
         reason = self._loop.on_depth(msg.data, self.get_clock().now().nanoseconds,
-                                     time.monotonic())
+                                     time.monotonic(), sent_ns=info['source_timestamp'])
         if reason is not None:
             self.get_logger().error(reason, throttle_duration_sec=THROTTLE_S)
+        self._reading_came()
 
-    def _on_sensor(self, msg):
+    def _on_sensor(self, msg, info):
         """Convert and check a stamped pressure or odometry reading, then pass it on."""
         if not self.active:
             return
         now_ns = self.get_clock().now().nanoseconds
         try:
             reading = reading_of(self._source, msg, now_ns)
+            reason = self._loop.on_depth(reading.depth_m, now_ns, time.monotonic(),
+                                         reading.stamp_ns, reading.noise_std_m,
+                                         info['source_timestamp'])
         except ReadingRefused as error:
-            self.get_logger().error(str(error), throttle_duration_sec=THROTTLE_S)
-            return
-        reason = self._loop.on_depth(reading.depth_m, now_ns, time.monotonic(),
-                                     reading.stamp_ns, reading.noise_std_m)
+            reason = str(error)
         if reason is not None:
             self.get_logger().error(reason, throttle_duration_sec=THROTTLE_S)
+        self._reading_came()
 
     def _on_zero_depth(self, request, response):
         """Take the last pressure reading as the surface; answer what was done, or why not."""
@@ -280,17 +300,55 @@ class ControllerNode(ManagedNode):
 
     def _on_tick(self):
         """
-        Publish the command held over the coming period and the reference now (if active).
+        Tick now, or, if its depth reading has not come yet, once it comes.
 
-        The command goes out first, its issue time told to the loop: everything else of
-        the tick waits until the vehicle has it.
+        A tick still waiting is dropped: the clock moved on without its answer.
         """
+        self._waiting = None
+        self._reading_timer.cancel()
         if not self.active:
             return
         now = self.get_clock().now()
         self._report(self._judge_clock())
+        if self._loop.awaits_reading(now.nanoseconds):
+            self._waited_ticks += 1
+            self._waiting = (now, time.monotonic())
+            self._reading_timer.reset()
+            return
+        self._tick(now)
+
+    def _reading_came(self):
+        """Run the tick that waits for its reading if this one (used or refused) was it."""
+        if self._waiting is not None and not self._loop.awaits_reading(
+                self._waiting[0].nanoseconds):
+            self._run_waiting([])
+
+    def _on_reading_overdue(self):
+        """Run the waiting tick without its reading: ``depth_wait_s`` has passed."""
+        if self._waiting is None:
+            self._reading_timer.cancel()
+            return
+        now, since_s = self._waiting
+        self._run_waiting(self._loop.reading_overdue(now.nanoseconds,
+                                                     time.monotonic() - since_s))
+
+    def _run_waiting(self, events):
+        """Stop the wait, report ``events`` and run the tick that waited (if still active)."""
+        self._reading_timer.cancel()
+        (now, _), self._waiting = self._waiting, None
+        self._report(events)
+        if self.active:
+            self._tick(now)
+
+    def _tick(self, now):
+        """
+        Publish the command held over the coming period and the reference ``now``.
+
+        The command goes out first, its issue time told to the loop: everything else of
+        the tick waits until the vehicle has it.
+        """
         result = self._loop.tick(now.nanoseconds, time.monotonic())
-        self._loop.issued(self.get_clock().now().nanoseconds)
+        self._loop.issued(self.get_clock().now().nanoseconds, time.time_ns())
         self._u_pub.publish(Float64(data=result.u))
         self._latch_plan_in_force()
         if result.phase != self._state:
@@ -373,7 +431,8 @@ class ControllerNode(ManagedNode):
         values = {'state': self._state, 'refused_plans': self._refused,
                   'last_refusal': self._last_refusal, 'last_u': self._last_u,
                   'u_max': loop.u_max, 'period_s': loop.period_s,
-                  'last_event': self._last_event[1]}
+                  'last_event': self._last_event[1],
+                  'ticks_waited_for_reading': self._waited_ticks}
         values.update(loop.status())
         values.update(self._source.status())
         values.update(self._clock_guard.status())
