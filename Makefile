@@ -8,10 +8,13 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 
 .PHONY: demo test bench figures clean
 
-$(STAMP): requirements.txt setup.py package.xml
+# colcon-core requires pytest-rerunfailures (only for `colcon test --retest-until-pass`,
+# which is never used here): it is removed, so that no test can be retried.
+$(STAMP): requirements.txt setup.py package.xml Makefile
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -r requirements.txt
+	$(BIN)/pip uninstall --quiet --yes pytest-rerunfailures
 	$(BIN)/pip install --quiet --no-deps -e .
 	touch $(STAMP)
 
