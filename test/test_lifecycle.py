@@ -70,8 +70,12 @@ def test_lifecycle_transitions_through_the_services_and_inactive_commands_nothin
         with probe.condition:
             reference_ns = probe.references[-1][1]
             assert probe.u_refs and any(u != 0.0 for _, u in probe.u_refs)
+        # Sent with the reference, but on a topic of its own: DDS may deliver it later.
+        run.wait('the setpoint sent with the last reference', lambda: any(
+            item[1] == reference_ns for item in probe.setpoints))
+        with probe.condition:
             setpoint = [item for item in probe.setpoints if item[1] == reference_ns]
-        assert setpoint and setpoint[0][2] < -1.0  # ENU: z = -depth, below the surface
+        assert setpoint[0][2] < -1.0  # ENU: z = -depth, below the surface
 
         mark = probe.mark()
         assert change(run, 'controller', Transition.TRANSITION_DEACTIVATE)
