@@ -58,11 +58,14 @@ def _mission_rig(session, plant_params, controller_params):
            'commands': rh.subscribe(probe, Float64, ifc.U_REF_TOPIC, ifc.COMMAND_QOS),
            'diagnostics': rh.subscribe(probe, DiagnosticArray, ifc.DIAGNOSTICS_TOPIC,
                                        ifc.DIAGNOSTICS_QOS),
-           'plans': rh.MatchedPublisher(probe, JointState, ifc.PLAN_TOPIC, ifc.LATCHED_QOS)}
+           'plans': rh.MatchedPublisher(probe, JointState, ifc.PLAN_TOPIC, ifc.LATCHED_QOS),
+           'initial_depth': rh.MatchedPublisher(probe, Float64, ifc.INITIAL_DEPTH_TOPIC,
+                                                ifc.COMMAND_QOS)}
     out['controller'] = session.add(ControllerNode, parameter_overrides=rh.overrides(
         use_sim_time=True, trusted_planner='probe', **controller_params))
     plant_params.setdefault('real_time_factor', 0.0)
-    session.add(PlantNode, parameter_overrides=rh.overrides(plan_wait_s=0.0, **plant_params))
+    plant_params.setdefault('plan_wait_s', 0.0)
+    session.add(PlantNode, parameter_overrides=rh.overrides(**plant_params))
     assert out['plans'].wait_matched(2) and out['commands'].wait_for(lambda m: len(m) > 5)
     return out
 
@@ -71,6 +74,31 @@ def _publish_plan(rig, plan, lead_s=5.0):
     """Publish ``plan`` to start ``lead_s`` after the plant's latest state; return start [ns]."""
     now_ns = ifc.stamp_to_ns(rig['states'].snapshot()[-1].header.stamp)
     start_ns = now_ns + round(lead_s * 1e9)
+    rig['plans'].publish(ifc.plan_to_msg(plan.to_fields(), Time(nanoseconds=start_ns)))
+    return start_ns
+
+
+def _publish_plan_after_a_hold(rig, plan, depth_m, lead_s=5.0):
+    """
+    Reset the plant to ``depth_m``, publish ``plan`` ``lead_s`` after the held tick.
+
+    The plant holds its clock at the reset until the plan comes and reports the tick it
+    holds: the plan's start is then ahead of the plant's clock for sure. The probe's
+    latest state is not: an unpaced plant runs free until the controller answers, and the
+    probe may still be taking that backlog (seen once: a plan stamped 5 s after the
+    latest state arrived 68 s late and was flown from its middle).
+    """
+    assert rig['initial_depth'].wait_matched(1)
+    seen = len(rig['diagnostics'].snapshot())
+    rig['initial_depth'].publish(Float64(data=depth_m))
+
+    def held(messages):
+        return [array for array in messages[seen:] for status in array.status
+                if status.name == 'plant'
+                and ifc.diagnostic_values(status)['clock_held_for_plan'] == 'true']
+    assert rig['diagnostics'].wait_for(lambda messages: bool(held(messages)))
+    held_ns = ifc.stamp_to_ns(held(rig['diagnostics'].snapshot())[0].header.stamp)
+    start_ns = held_ns + round(lead_s * 1e9)
     rig['plans'].publish(ifc.plan_to_msg(plan.to_fields(), Time(nanoseconds=start_ns)))
     return start_ns
 
@@ -123,9 +151,9 @@ def _fly_rough(mode, plan, hold_s):
     with rh.ros_session() as session:
         # A generous wait per tick: on a loaded machine the lockstep must never give up on
         # the controller, or the closed loop would fly held commands.
-        rig = _mission_rig(session, dict(ROUGH, initial_depth_m=10.0, command_wait_s=10.0),
-                           {'mode': mode})
-        start_ns = _publish_plan(rig, plan)
+        rig = _mission_rig(session, dict(ROUGH, initial_depth_m=10.0, command_wait_s=10.0,
+                                         plan_wait_s=60.0), {'mode': mode})
+        start_ns = _publish_plan_after_a_hold(rig, plan, 10.0)
         final = _state_after(rig, start_ns + round((plan.trajectory.duration_s + hold_s) * 1e9))
         commands = np.array([m.data for m in rig['commands'].snapshot()])
         assert np.all(np.isfinite(commands))
