@@ -12,8 +12,8 @@ seconds:
   that do nothing but pass them. They are plain rclpy nodes, each spun by a
   ``SingleThreadedExecutor``, without parameter services or QoS-event handlers:
   - a world: one node publishes ``/clock``, then each vehicle's ``depth`` and ``state``,
-    and goes on to the next tick once every vehicle's ``u_ref`` for this one has come;
-    it also takes each ``reference``, as the plants do;
+    and goes on to the next tick once every vehicle's ``reference`` of this tick has come
+    (its ``u_ref`` goes out just before); it also takes each ``u_ref``, as the plants do;
   - one process per vehicle: a node on simulated time, taking ``depth``, whose 0.1 s
     timer publishes ``u_ref`` and ``reference``;
   - a recorder and a witness: raw subscriptions to each vehicle's four streams, kept in
