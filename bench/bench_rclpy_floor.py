@@ -28,7 +28,6 @@ machine. Run: ``.venv/bin/python bench/bench_rclpy_floor.py [--vehicles 4] [--de
 """
 
 import argparse
-import gc
 import os
 import resource
 import subprocess
@@ -37,6 +36,7 @@ import time
 
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
+from bench_fleet import cpu_s as process_cpu_s  # noqa: E402
 from domains import bench_domain_id, DOMAIN_COUNT, FIRST_DOMAIN_ID  # noqa: E402
 from subdive_ros.mission import run_fleet  # noqa: E402
 from subdive_ros.mission.processes import dds_environment  # noqa: E402
@@ -54,8 +54,7 @@ START_WAIT_S = 1.0
 
 def cpu_s():
     """Return the CPU seconds (user + system) of this process and its reaped children."""
-    return sum(usage.ru_utime + usage.ru_stime for usage in (
-        resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)))
+    return process_cpu_s(resource.RUSAGE_SELF) + process_cpu_s(resource.RUSAGE_CHILDREN)
 
 
 def _spin_until(executor, done, what):
@@ -232,16 +231,21 @@ def run_role(argv):
 def fly_floor(namespaces, ticks, domain_id):
     """Fly the floor's lockstep for ``ticks`` ticks; return (wall s, CPU s, what it printed)."""
     env = dict(os.environ, **dds_environment(), ROS_DOMAIN_ID=str(domain_id))
-    command = [sys.executable, __file__, '--namespaces', *namespaces, '--role']
+
+    def command(role, names, *extra):
+        return [sys.executable, __file__, '--role', role, '--namespaces', *names, *extra]
+
     start_cpu, start = cpu_s(), time.monotonic()
-    others = [subprocess.Popen(command + [role], env=env, stdout=subprocess.PIPE, text=True)
-              for role in RECORDERS]
-    others += [subprocess.Popen([sys.executable, __file__, '--namespaces', name, '--role',
-                                 'vehicle'], env=env) for name in namespaces]
-    world = subprocess.run(command + ['world', '--ticks', str(ticks)], env=env,
-                           stdout=subprocess.PIPE, text=True, check=False)
-    for process in others:
-        process.terminate()
+    others = []
+    try:
+        others += [subprocess.Popen(command(role, namespaces), env=env, stdout=subprocess.PIPE,
+                                    text=True) for role in RECORDERS]
+        others += [subprocess.Popen(command('vehicle', [name]), env=env) for name in namespaces]
+        world = subprocess.run(command('world', namespaces, '--ticks', str(ticks)), env=env,
+                               stdout=subprocess.PIPE, text=True, check=False)
+    finally:
+        for process in others:
+            process.terminate()
     printed = [world.stdout.strip()] + [process.communicate()[0].strip()
                                         for process in others[:len(RECORDERS)]]
     for process in others:
@@ -266,9 +270,7 @@ def main(argv=None):
                       real_time_factor=0.0)
     package_cpu = cpu_s() - start_cpu
     ticks = round(max(v.plan_start_s + v.t_f_s for v in fleet.vehicles) * 1e9 / STEP_NS)
-    # The runner's finished witnesses (reference cycles) still read /clock until collected,
-    # and would count as a vehicle's reader: the floor flies in the next domain, clear.
-    gc.collect()
+    # A domain of its own: nothing left of the package's run is counted as a floor reader.
     floor_domain = FIRST_DOMAIN_ID + (domain_id + 1 - FIRST_DOMAIN_ID) % DOMAIN_COUNT
     floor_wall, floor_cpu, printed = fly_floor(namespaces, ticks, floor_domain)
     vehicle_ticks = args.vehicles * ticks
