@@ -178,6 +178,30 @@ def test_lockstep_never_takes_a_late_command_for_the_current_tick():
     assert sync.await_answer(0.05) == 4.0 and sync.missed == 1 and not sync.answering
 
 
+def test_lockstep_takes_answers_from_the_thread_that_receives_them():
+    sync = Lockstep()
+    inbox, calls = [], []
+
+    def receive(timeout_s):  # what an Inbox does: deliver what has come, in this thread
+        calls.append(timeout_s)
+        while inbox:
+            inbox.pop(0)()
+        return True
+
+    sync.begin_tick(100)
+    inbox += [lambda: sync.on_command(1.0)]  # came while free-running: heard at once
+    assert sync.await_answer(1.0, receive) == 1.0 and sync.answering and calls == [0.0]
+    sync.begin_tick(200)
+    inbox += [lambda: sync.on_command(2.0), lambda: sync.on_reference(200, 2.0)]
+    assert sync.await_answer(1.0, receive) == 2.0 and sync.missed == 0
+    sync.begin_tick(300)
+    calls.clear()
+    inbox += [lambda: sync.on_command(3.0)]  # a command without its reference: waited for
+    assert sync.await_answer(0.05, receive) == 3.0 and sync.missed == 1
+    assert not sync.answering and calls[0] == 0.0 and len(calls) >= 2
+    assert all(0.0 < t <= 0.05 for t in calls[1:])  # each wait bounded by the time left
+
+
 def test_the_timeout_report_says_the_safe_command_is_applied():
     with rh.ros_session() as session:
         _, _, diagnostics = _timed_out_plant(session)

@@ -139,6 +139,27 @@ def test_records_every_message_and_the_latched_plan(ros_context, tmp_path, stora
     assert plan.header.stamp.sec == 12
 
 
+def test_the_recorded_topics_are_subscriptions_of_the_recorder_node(ros_context, tmp_path):
+    # Taken by the recorder's intake thread, not its executor: the graph still shows them
+    # as the recorder's own, as `ros2 node info /recorder` would.
+    graph = Node('graph', context=ros_context)
+    subscribers = {}
+
+    def publish_and_look(pubs):
+        expected = publish_streams(pubs)
+        for topic in expected:
+            subscribers[topic] = {(info.node_name, info.node_namespace) for info in
+                                  graph.get_subscriptions_info_by_topic(f'/{topic}')}
+        return expected
+
+    try:
+        counts = record(ros_context, tmp_path / 'bag', publish_and_look, before=publish_plan)
+    finally:
+        graph.destroy_node()
+    assert counts == {'/depth': N_MESSAGES, '/state': N_MESSAGES, '/plan': 1}
+    assert all(('recorder', '/') in nodes for nodes in subscribers.values()), subscribers
+
+
 def test_metadata_is_what_jazzy_ros2_bag_reads(ros_context, tmp_path):
     bag_path = tmp_path / 'bag'
     record(ros_context, bag_path, publish_streams, before=publish_plan)

@@ -53,13 +53,30 @@ class Lockstep:
                 self._effort = effort
                 self._cond.notify_all()
 
-    def await_answer(self, wait_s):
-        """Return the command for the current tick, waiting at most ``wait_s`` wall seconds."""
+    def await_answer(self, wait_s, receive=None):
+        """
+        Return the command for the current tick, waiting at most ``wait_s`` wall seconds.
+
+        ``receive(timeout_s)``: what delivers the answers to this thread, if they come to
+        it rather than from another thread's callbacks (the plant's tick thread reading
+        its ``Inbox``): called at once with 0 (so a controller that answers again is
+        heard while free-running), then, until the answer or the deadline, with the
+        time left; it returns once something arrived or the time is up, false once
+        nothing more can come (shut down).
+        """
         def answered():
             return self._stopped or self._fresh and (not self._references
                                                      or self._effort == self.command)
+        if receive is not None:
+            deadline, timeout_s = time.monotonic() + wait_s, 0.0
+            while receive(timeout_s):
+                timeout_s = deadline - time.monotonic()
+                with self._cond:
+                    if timeout_s <= 0.0 or not self.answering or answered():
+                        break
         with self._cond:
-            if self.answering and wait_s > 0.0 and not self._cond.wait_for(answered, wait_s):
+            if self.answering and wait_s > 0.0 and not self._cond.wait_for(
+                    answered, wait_s if receive is None else 0.0):
                 self.missed += 1
                 self.answering = self._references = False
             return self.command

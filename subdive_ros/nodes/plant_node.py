@@ -73,6 +73,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from . import interfaces as ifc
 from .depth_input import declare_gauge
+from .inbox import Inbox
 from .node_runtime import ChangeChecks, declare, LeanNode, run_node
 from .trust import PublisherWatch
 from ..control.limits import LOWER
@@ -144,9 +145,18 @@ class PlantNode(LeanNode):
         self._pressure_msg, self._odometry_msg = self._sensor_messages(water.gauge_noise_std_m)
         self._diag_pub = self.create_publisher(DiagnosticArray, ifc.DIAGNOSTICS_TOPIC,
                                                ifc.DIAGNOSTICS_QOS)
-        self.create_subscription(Float64, ifc.U_REF_TOPIC, self._on_command, ifc.COMMAND_QOS)
-        self.create_subscription(JointTrajectory, ifc.REFERENCE_TOPIC, self._on_reference,
-                                 ifc.STREAM_QOS)
+        self._inbox = None  # the answers, read by the tick thread when ticked
+        if drive_clock or ticked_by_world:
+            self._inbox = Inbox(self)
+            self._inbox.subscribe(Float64, ifc.U_REF_TOPIC, ifc.COMMAND_QOS, self._on_command,
+                                  with_info=True)
+            self._inbox.subscribe(JointTrajectory, ifc.REFERENCE_TOPIC, ifc.STREAM_QOS,
+                                  self._on_reference)
+        else:
+            self.create_subscription(Float64, ifc.U_REF_TOPIC, self._on_command,
+                                     ifc.COMMAND_QOS)
+            self.create_subscription(JointTrajectory, ifc.REFERENCE_TOPIC, self._on_reference,
+                                     ifc.STREAM_QOS)
         self.create_subscription(Float64, ifc.INITIAL_DEPTH_TOPIC, self._on_initial_depth,
                                  ifc.COMMAND_QOS, event_callbacks=SubscriptionEventCallbacks())
         self.create_subscription(JointState, ifc.PLAN_TOPIC, self._on_plan, ifc.LATCHED_QOS)
@@ -236,11 +246,12 @@ class PlantNode(LeanNode):
                 f'the recorder made no progress for {self._recording.stall_s:g} s: no '
                 'longer waiting for it (its bag may miss samples from here)')
         self._report_recorder()
+        self._inbox.take()  # what came between the ticks answers no tick to come
         self._publish_tick(publish_clock, reset_to)
 
     def close_tick(self, wait_s):
         """End tick ``t_k``: await the answer (at most ``wait_s`` wall), integrate, report."""
-        self._advance(self._sync.await_answer(wait_s))
+        self._advance(self._sync.await_answer(wait_s, self._inbox.wait))
         if self._sync.answering != self._lockstep_reported:  # report it at once
             self._lockstep_reported = self._sync.answering
             self._publish_diagnostics()
@@ -518,12 +529,16 @@ class PlantNode(LeanNode):
         self._stop.set()
         self._sync.stop()
         self._recording.stop()
+        if self._inbox is not None:
+            self._inbox.wake()
 
     def destroy_node(self):
         """Stop the tick thread, then destroy the node."""
         self.stop_ticks()
         if self._thread is not None:
             self._thread.join(timeout=5.0)
+        if self._inbox is not None:
+            self._inbox.destroy()
         return super().destroy_node()
 
 

@@ -22,6 +22,9 @@ the RIHS01 type hash of the rosbags Jazzy typestore, and the QoS the publishers 
   queue of ``queue_depth``.
 - Timestamps: the node clock at reception, i.e. simulated time under ``use_sim_time``
   (what ``ros2 bag record --use-sim-time`` does) and wall time otherwise.
+- The recorded topics are taken by an intake thread of the node's own (``inbox.py``),
+  not by the executor, which would walk every entity of the node for each message that
+  comes alone; the executor keeps the clock, the timers and the services.
 - Health on ``/diagnostics``: status ``recorder``, with the bag path, the count per
   topic, ``flushed`` (messages on disk), ``files`` and ``ready = true`` once every topic
   is subscribed and matched to a publisher.
@@ -43,6 +46,7 @@ from datetime import datetime
 import importlib
 from pathlib import Path
 import sys
+import threading
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -56,6 +60,7 @@ from rosbags.rosbag2 import WriterError
 from rosbags.typesys import get_typestore, Stores
 from sensor_msgs.msg import JointState
 
+from .inbox import Inbox
 from .interfaces import (DEPTH_TOPIC, DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, PLAN_IN_FORCE_TOPIC,
                          PLAN_TOPIC, PROGRESS_EVERY, PROGRESS_QOS, RECORDER_PROGRESS_TOPIC,
                          REFERENCE_TOPIC, STATE_TOPIC, U_REF_TOPIC)
@@ -159,6 +164,10 @@ class RecorderNode(LeanNode):
             'chunk_size_bytes': chunk_size_bytes, 'max_bag_size_bytes': max_bag_size_bytes,
             'max_bag_duration_s': max_bag_duration_s}
         self._error_guard = self.create_guard_condition(self._on_write_error)
+        self._intake, self._closing = Inbox(self), threading.Event()
+        self._gaps_lock = threading.Lock()  # the intake adds, the status reads
+        self._intake_thread = threading.Thread(target=self._take_in, name='recorder_intake',
+                                               daemon=True)
         self._recording = RecordingThread(lambda: open_bag(self.bag_path, storage, **options),
                                           flush_period_s, lambda _: self._error_guard.trigger())
         self._writer = self._recording
@@ -170,6 +179,7 @@ class RecorderNode(LeanNode):
             self._progress = self.create_publisher(JointState, RECORDER_PROGRESS_TOPIC,
                                                    PROGRESS_QOS)
             self.create_timer(status_period_s, self._publish_status, clock=steady)
+            self._intake_thread.start()
             self._discover()
             self.get_logger().info(f'recording {", ".join(self.counts)} to '
                                    f'{self.bag_path} ({storage})')
@@ -195,10 +205,10 @@ class RecorderNode(LeanNode):
                 topic, type_name, [bag_qos(info.qos_profile) for info in offered])
             cls = message_class(type_name)
             stamped = 'header' in cls.get_fields_and_field_types()
-            self._recorded[topic] = self.create_subscription(
-                cls, topic, self._writer_callback(topic, connection, cls if stamped else None),
-                subscription_qos([info.qos_profile for info in offered], self._queue_depth),
-                raw=True)
+            self._recorded[topic] = self._intake.subscribe(
+                cls, topic, subscription_qos([info.qos_profile for info in offered],
+                                             self._queue_depth),
+                self._writer_callback(topic, connection, cls if stamped else None), raw=True)
             self._waiting.remove(topic)
             self.get_logger().info(f'{topic}: subscribed ({type_name})')
             self._publish_status()
@@ -212,11 +222,21 @@ class RecorderNode(LeanNode):
                 stamp_ns = self.get_clock().now().nanoseconds
                 self._writer.write(connection, stamp_ns, data)
                 self.counts[topic] += 1
-                self._gaps.on_message(topic, stamp_ns, time.monotonic())
+                with self._gaps_lock:
+                    self._gaps.on_message(topic, stamp_ns, time.monotonic())
                 if (stamped_class is not None and self.counts[topic] % PROGRESS_EVERY == 0
                         and self._recording.error is None):
                     self._report_progress(topic, deserialize_message(data, stamped_class))
         return record
+
+    def _take_in(self):
+        """Hand every recorded message to the writer as it comes (the intake thread)."""
+        try:
+            while not self._closing.is_set() and self._intake.wait():
+                pass
+        except Exception:  # the context shut down (a signal) under the wait
+            if self.context.ok() and not self._closing.is_set():
+                raise
 
     def _report_progress(self, topic, msg):
         """Publish that every sample of ``topic`` up to ``msg``'s stamp is received."""
@@ -263,14 +283,19 @@ class RecorderNode(LeanNode):
 
     def _report_gaps(self, status):
         """Add the silent streams and the closed gaps to ``status`` (WARN while silent)."""
-        gaps = self._gaps.report(time.monotonic())
+        with self._gaps_lock:
+            gaps = self._gaps.report(time.monotonic())
         status.values += [KeyValue(key=key, value=value) for key, value in gaps.items()]
         if gaps['silent_topics']:
             status.level = max(status.level, DiagnosticStatus.WARN)
             status.message += f'; silent: {gaps["silent_topics"]}'
 
     def close(self):
-        """Close the bag (writes ``metadata.yaml``); idempotent."""
+        """Stop the intake, then close the bag (writes ``metadata.yaml``); idempotent."""
+        self._closing.set()
+        self._intake.wake()
+        if self._intake_thread.is_alive():
+            self._intake_thread.join(timeout=5.0)
         if self._writer is not None:
             writer, self._writer = self._writer, None
             writer.close()
