@@ -1,6 +1,7 @@
 """Tests of trusted sources: messages judged by their publisher's gid against the graph."""
 
 import threading
+from types import SimpleNamespace
 
 import pytest
 from std_msgs.msg import Float64
@@ -9,7 +10,7 @@ import ros_helpers as rh  # noqa: I100 -- sets the DDS environment before rclpy 
 from subdive_ros.nodes import interfaces as ifc
 from subdive_ros.nodes.node_runtime import LeanNode
 from subdive_ros.nodes.trust import (fully_qualified, publisher_nodes, PublisherWatch,
-                                     resolve_node, TrustedSubscription)
+                                     resolve_node, TrustedSubscription, UNKNOWN_NODE)
 
 pytestmark = pytest.mark.ros
 
@@ -79,6 +80,30 @@ def rclpy_node(session, name):
     session.nodes.append(node)
     session.executor.add_node(node)
     return node
+
+
+class _Graph:
+    """A node's view of the graph as discovery fills it in: counted before named."""
+
+    def __init__(self):
+        self.publishers = []
+
+    def count_publishers(self, topic):
+        return len(self.publishers)
+
+    def get_publishers_info_by_topic(self, topic):
+        return [SimpleNamespace(node_namespace=namespace, node_name=name)
+                for namespace, name in self.publishers]
+
+
+def test_a_publisher_counted_before_the_graph_named_it_is_named_at_the_next_look():
+    graph = _Graph()
+    watch = PublisherWatch(graph, '/plan')
+    graph.publishers = [('/', 'stranger'), ('_NODE_NAMESPACE_UNKNOWN_', UNKNOWN_NODE)]
+    unnamed = f'_NODE_NAMESPACE_UNKNOWN_/{UNKNOWN_NODE}'
+    assert watch.others({'/planner'}) == ['/stranger', unnamed]
+    graph.publishers = [('/', 'stranger'), ('/', 'planner')]  # as many: now named
+    assert watch.others({'/planner'}) == ['/stranger']
 
 
 def test_a_publisher_the_graph_does_not_name_yet_is_waited_for_then_refused_in_time():

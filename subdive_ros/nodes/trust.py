@@ -66,13 +66,17 @@ def publisher_nodes(node, topic):
 
 class PublisherWatch:
     """
-    The nodes publishing a topic, re-read from the graph only when their number changes.
+    The nodes publishing a topic, re-read from the graph when their number changes.
 
     ``count_publishers`` is a cheap count in the graph cache; the endpoint list behind
     ``publisher_nodes`` builds a Python object per endpoint and was seen to take 2 ms on
     average, 117 ms at worst, on a loaded machine: too much to ask every second of an
     executor that also answers the lockstep. A publisher replaced by another within one
-    check goes unseen until the count changes again.
+    check goes unseen until the count changes again. The list is also re-read while the
+    graph cannot yet name one of them (``UNKNOWN_NODE``): the graph learns a publisher's
+    node after the publisher, and a list read in between, kept until the count changed,
+    named the planner ``_NODE_NAME_UNKNOWN_`` for the rest of a maneuver (seen once in
+    ``test_security.py``, in a fresh-clone pass).
     """
 
     def __init__(self, node, topic):
@@ -82,7 +86,7 @@ class PublisherWatch:
     def others(self, allowed):
         """Return the nodes publishing the topic other than ``allowed`` (fully qualified)."""
         count = self._node.count_publishers(self.topic)
-        if count != self._count:
+        if count != self._count or any(name.endswith(UNKNOWN_NODE) for name in self._nodes):
             self._count, self._nodes = count, publisher_nodes(self._node, self.topic)
         return [name for name in self._nodes if name not in allowed]
 
