@@ -12,7 +12,8 @@ machine's load hits both alike. Prints per fleet and layout:
 - CPU milliseconds per vehicle tick: the node processes' CPU (user + system of the reaped
   children, ``RUSAGE_CHILDREN``: world, recorder, planners, controllers, start-up
   included) over vehicles x ticks; the runner's own (its witnesses, ``RUSAGE_SELF``)
-  apart;
+  apart; then, on a line of its own, each node process's CPU seconds (``/proc``, sampled
+  every ``SAMPLE_S``: which process the CPU is, ``world``, ``recorder``, ``vehicle /sub1``);
 - DDS participants, counted, not inferred: the metatraffic unicast ports Fast DDS binds in
   the domain (``7400 + 250 d + 10 + 2 i`` for participant ``i``, ``/proc/net/udp``),
   sampled while the fleet flies, the runner's own (one witness per vehicle, and this
@@ -116,12 +117,46 @@ def lo_bytes():
     return int(rows['lo'][0]), list(rows) == ['lo']
 
 
+def node_process_cpu_s():
+    """
+    Return ``{pid: (role, CPU s)}`` of this process's children now (``/proc``).
+
+    The role is the node module a child runs (``world``, ``recorder``, ``vehicle``...),
+    with its namespace (``vehicle /sub1``): a child's own user + system time, which
+    ``RUSAGE_CHILDREN`` only gives for all of them together, once they are reaped.
+    """
+    ticks, found = os.sysconf('SC_CLK_TCK'), {}
+    for pid in filter(str.isdigit, os.listdir('/proc')):
+        try:
+            with open(f'/proc/{pid}/stat', encoding='ascii') as stat:
+                fields = stat.read().rpartition(')')[2].split()
+            with open(f'/proc/{pid}/cmdline', 'rb') as cmdline:
+                args = cmdline.read().decode(errors='replace').split('\0')
+        except OSError:  # gone meanwhile
+            continue
+        module = next((arg for arg in ' '.join(args).split() if arg.startswith(
+            'subdive_ros.nodes.')), None)
+        if int(fields[1]) != os.getpid() or module is None:
+            continue
+        namespace = next((arg[6:] for arg in args if arg.startswith('__ns:=')), '')
+        role = module.removeprefix('subdive_ros.nodes.').removesuffix('_node')
+        found[int(pid)] = (f'{role} {namespace}'.strip(), (int(fields[11]) + int(fields[12]))
+                           / ticks)
+    return found
+
+
 class GraphSampler(SpunNode):
-    """This benchmark's probe in the domain: the most participants and nodes seen at once."""
+    """
+    This benchmark's probe in the domain: the most participants and nodes seen at once.
+
+    It also keeps each node process's CPU as last sampled (``node_cpu_s``: an exited
+    process keeps its last sample, up to ``SAMPLE_S`` short of its total).
+    """
 
     def __init__(self, domain_id):
         super().__init__('bench_probe', domain_id)
         self.participants, self.nodes = 0, 0
+        self.node_cpu_s = {}
         self.changed = threading.Condition()
         self._stop = threading.Event()
 
@@ -131,7 +166,9 @@ class GraphSampler(SpunNode):
     def _sample(self):
         while not self._stop.wait(SAMPLE_S):
             names = self.node.get_node_names_and_namespaces()
+            cpu = node_process_cpu_s()
             with self.changed:
+                self.node_cpu_s.update(cpu)
                 self.nodes = max(self.nodes, sum(name not in RUNNER_NODES for name, _ in names))
                 self.participants = max(self.participants,
                                         participants_in_domain(self.domain_id))
@@ -174,6 +211,11 @@ def fly_fleet(count, layout, depth_m, bag, end_s, reference):
           f'{sampler.participants - count - 1:12d}  {sampler.nodes:5d}  '
           f'{(lo_after - lo_before) / 1e6:5.2f}  {lost:4d}  {sum(fleet.missed_answers):6d}  '
           f'{identical:>11d}/{count}', flush=True)
+    by_role = {}
+    for role, seconds in sampler.node_cpu_s.values():
+        by_role[role] = by_role.get(role, 0.0) + seconds
+    print('          CPU s per node process: ' + ', '.join(
+        f'{role} {seconds:.1f}' for role, seconds in sorted(by_role.items())), flush=True)
     ok = lost == 0 and identical == count
     if (count, depth_m) == (TARGET_FLEET, TARGET_DEPTH_M) and fleet.wall_time_s >= WALL_TARGET_S:
         print(f'MISSED: {count} vehicles ({layout}) took {fleet.wall_time_s:.1f} s '
