@@ -225,13 +225,10 @@ class MissionWitness(SpunNode):
 
     def take_witnessed(self):
         """Move what the witness subscriptions have queued into ``raw`` (in arrival order)."""
+        from ..nodes.node_runtime import taken_messages
         with self._condition:
             for topic, subscription in self._witnessed.items():
-                with subscription.handle:
-                    taken = subscription.handle.take_message(subscription.msg_type, True)
-                    while taken is not None:
-                        self.raw[topic].append(bytes(taken[0]))
-                        taken = subscription.handle.take_message(subscription.msg_type, True)
+                self.raw[topic].extend(bytes(data) for data, _ in taken_messages(subscription))
 
     def _sim_now_ns(self):
         """Return the simulated time [ns] of the latest plant or recorder report."""

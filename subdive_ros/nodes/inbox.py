@@ -22,6 +22,8 @@ from rclpy.guard_condition import GuardCondition
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.utilities import timeout_sec_to_nsec
 
+from .node_runtime import taken_messages
+
 
 class _NotExecuted(CallbackGroup):
     """A callback group whose entities no executor waits on or runs."""
@@ -67,16 +69,11 @@ class Inbox:
     def take(self):
         """Call the callbacks of every message received so far, topic by topic, in order."""
         for subscription, callback, with_info in self._entries:
-            with subscription.handle:
-                taken = subscription.handle.take_message(subscription.msg_type,
-                                                         subscription.raw)
-                while taken is not None:
-                    if with_info:
-                        callback(*taken)
-                    else:
-                        callback(taken[0])
-                    taken = subscription.handle.take_message(subscription.msg_type,
-                                                             subscription.raw)
+            for msg, info in taken_messages(subscription):
+                if with_info:
+                    callback(msg, info)
+                else:
+                    callback(msg)
 
     def wait(self, timeout_s=None):
         """

@@ -47,6 +47,20 @@ class LeanNode(Node):
             SubscriptionEventCallbacks(use_default_callbacks=False)), **kwargs)
 
 
+def taken_messages(subscription):
+    """
+    Yield ``(message, info)`` for every sample queued on a subscription no executor takes.
+
+    Taken one by one, oldest first, without a callback (raw bytes for a ``raw``
+    subscription); ``info`` is the message info (``source_timestamp``, ...).
+    """
+    with subscription.handle:
+        taken = subscription.handle.take_message(subscription.msg_type, subscription.raw)
+        while taken is not None:
+            yield taken
+            taken = subscription.handle.take_message(subscription.msg_type, subscription.raw)
+
+
 class LatestMessage:
     """
     The newest message on a topic, read when a node needs it rather than at each arrival.
@@ -70,12 +84,9 @@ class LatestMessage:
 
     def take(self):
         """Return the newest message received since the last ``take``, or ``None``."""
-        latest, handle = None, self._subscription.handle
-        with handle:
-            taken = handle.take_message(self._subscription.msg_type, False)
-            while taken is not None:
-                latest = taken[0]
-                taken = handle.take_message(self._subscription.msg_type, False)
+        latest = None
+        for latest, _ in taken_messages(self._subscription):
+            pass
         return latest
 
     def destroy(self):
