@@ -17,12 +17,13 @@ from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402 -- after the envir
 import numpy as np  # noqa: E402
 import rclpy  # noqa: E402
 from rclpy.event_handler import PublisherEventCallbacks  # noqa: E402
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
+from rclpy.executors import ExternalShutdownException  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 from subdive_ros.nodes import interfaces as ifc  # noqa: E402
 from subdive_ros.nodes.interfaces import diagnostic_values  # noqa: E402
+from subdive_ros.nodes.service_desk import ServiceDeskExecutor  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 
 WAIT_S = 20.0
@@ -51,12 +52,16 @@ def ros_session():
 
 
 class Session:
-    """A private rclpy context, its executor thread, and the nodes added to it."""
+    """
+    A private rclpy context, its executor thread, and the nodes added to it.
+
+    The executor is the nodes' own (``run_nodes``): a ``ServiceDeskExecutor``.
+    """
 
     def __init__(self):
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor = ServiceDeskExecutor(context=self.context)
         self.nodes = []
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()

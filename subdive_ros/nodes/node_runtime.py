@@ -15,12 +15,13 @@ from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile
 from rclpy.signals import SignalHandlerOptions
 
+from .service_desk import ServiceDeskExecutor
 from ..control.limits import loosening, LOWER
 
 
@@ -170,6 +171,9 @@ def run_nodes(node_classes, args=None, startup_errors=()):
     """
     Run nodes in one executor until Ctrl-C or SIGTERM, then shut down cleanly.
 
+    The executor is a ``ServiceDeskExecutor``: it walks the nodes' services only while
+    a request waits (``service_desk``).
+
     One node per process is the usual ``main()``; several (``node_classes``, made in that
     order, destroyed in the reverse) is what a component container does: one context, so
     one DDS participant, and one executor for all of them (``nodes/vehicle_node.py``).
@@ -190,9 +194,9 @@ def run_nodes(node_classes, args=None, startup_errors=()):
     """
     signal.signal(signal.SIGINT, _leave_sigint_to_rclpy)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.ALL)
-    nodes, node_class = [], node_classes[0]
+    nodes, node_class, executor = [], node_classes[0], None
     try:
-        executor = SingleThreadedExecutor()
+        executor = ServiceDeskExecutor()
         for node_class in node_classes:
             nodes.append(node_class())
             executor.add_node(nodes[-1])
@@ -207,6 +211,8 @@ def run_nodes(node_classes, args=None, startup_errors=()):
         if rclpy.ok():
             raise
     finally:
+        if executor is not None:
+            executor.shutdown()
         for node in reversed(nodes):
             node.destroy_node()
         rclpy.try_shutdown()
