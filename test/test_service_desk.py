@@ -1,5 +1,5 @@
 """
-The service desk: services left out of the executor's walk until a request waits.
+The service desk: services and QoS events left out of the executor's walk until one waits.
 
 In process, with the executor the nodes run under (``ros_helpers.Session``); then the
 package's ``vehicle`` as its own process, asked by a probe of the test's own.
@@ -13,6 +13,9 @@ from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
 from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.event_handler import EventHandler, SubscriptionEventCallbacks
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float64
 
 import ros_helpers as rh  # noqa: I100 -- sets the DDS environment before rclpy starts
 from subdive_ros.nodes.controller_node import ControllerNode
@@ -68,6 +71,36 @@ def test_idle_services_are_not_walked_and_requests_are_answered():
         assert reply.values[0].double_value == 12.5
         on_executor(session, lambda: None)  # the desk closed as the callback ended
         assert walked(executor, services) == []
+
+
+def test_an_incompatible_publisher_is_reported_through_the_desk():
+    with rh.ros_session() as session:
+        node = LeanNode('desk', context=session.context)
+        reported = threading.Event()
+        node.create_subscription(
+            Float64, 'numbers', lambda _: None,
+            QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE),
+            event_callbacks=SubscriptionEventCallbacks(
+                incompatible_qos=lambda _: reported.set()))
+        session.nodes.append(node)
+        session.executor.add_node(node)  # its event handlers go to the desk as it is added
+        handlers = [w for w in node.waitables if isinstance(w, EventHandler)]
+        assert handlers and walked(session.executor, handlers) == []
+        session.probe().create_publisher(
+            Float64, 'numbers', QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+        assert reported.wait(rh.WAIT_S), 'the incompatible-QoS event never reached its callback'
+        on_executor(session, lambda: None)
+        assert walked(session.executor, handlers) == []
+
+
+def test_an_entity_made_after_the_node_was_added_stays_in_the_walk():
+    with rh.ros_session() as session:
+        node = session.add(LeanNode, node_name='desk')
+        later = node.create_service(GetState, 'later', lambda request, response: response)
+        assert walked(session.executor, [later]) == [later]
+        client = session.probe().create_client(GetState, '/later')
+        assert client.wait_for_service(timeout_sec=rh.WAIT_S)
+        answered([client.call_async(GetState.Request())])
 
 
 def test_a_burst_of_requests_to_two_services_is_answered_in_full():

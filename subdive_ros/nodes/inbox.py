@@ -68,18 +68,17 @@ class Inbox:
 
     def take(self):
         """Call the callbacks of every message received so far, topic by topic, in order."""
-        for subscription, callback, with_info in self._entries:
-            for msg, info in taken_messages(subscription):
-                if with_info:
-                    callback(msg, info)
-                else:
-                    callback(msg)
+        self._take(self._entries)
 
     def wait(self, timeout_s=None):
         """
-        Wait for a message (or ``wake``), then ``take``; return ``False`` once shut down.
+        Wait for a message (or ``wake``), then take it; return ``False`` once shut down.
 
         ``timeout_s``: at most this many wall seconds (``None``: until something comes).
+        Only the subscriptions that the wait found ready are taken from: the recorder's
+        intake waits on some 25 of them and is woken for most messages alone, and trying
+        each of them at every wake-up cost more than the wait. A message that comes to
+        another one meanwhile makes the next wait return at once.
         """
         entries = self._entries
         context = self._node.context
@@ -95,8 +94,20 @@ class Inbox:
                 wait_set.add_subscription(subscription.handle)
             wait_set.add_guard_condition(self._wake.handle)
             wait_set.wait(-1 if timeout_s is None else timeout_sec_to_nsec(max(timeout_s, 0.0)))
-        self.take()
+            ready = set(wait_set.get_ready_entities('subscription'))
+            ready_entries = [entry for entry in entries if entry[0].handle.pointer in ready]
+        self._take(ready_entries)
         return context.ok()
+
+    @staticmethod
+    def _take(entries):
+        """Call the callbacks of every message received on ``entries``, topic by topic."""
+        for subscription, callback, with_info in entries:
+            for msg, info in taken_messages(subscription):
+                if with_info:
+                    callback(msg, info)
+                else:
+                    callback(msg)
 
     def wake(self):
         """End a ``wait`` in progress at once (a new subscription, or shutdown)."""

@@ -1,30 +1,33 @@
 """
-Services that the executor walks only while a request waits (``ServiceDeskExecutor``).
+Services and QoS events, walked by the executor only while one waits (``ServiceDeskExecutor``).
 
 At every wake-up, rclpy's executor rebuilds its wait set from every entity of every node
-it spins, and a node of this package has 13-14 services: six parameter services, five
-lifecycle services, the type-description service and its own. They are idle all
-mission long, yet they were 27 of the 46 entities that a ``vehicle`` walked at each of
-its ~4 wake-ups a tick. With the services left out of the walk until a request comes,
-the walk took 215-245 us instead of 339 us a wake-up (CPU time of the thread, blocking
-excluded; README, Scaling).
+it spins. A node of this package has 13-14 services (six parameter services, five
+lifecycle services, the type-description service and its own), and the planner four
+QoS-event handlers (incompatible QoS on the operator's inputs). They are idle all
+mission long, yet they were 31 of the 46 entities that a ``vehicle`` walked at each of
+its ~4 wake-ups a tick. Left out of the walk until a request or an event comes, the
+walk took 215-245 us instead of 339 us a wake-up without the services, and 170-186 us
+without the event handlers too (CPU time of the thread, blocking excluded; README,
+Scaling).
 
-``ServiceDeskExecutor`` is a ``SingleThreadedExecutor`` that hands the services of each
-node it is given to a ``ServiceDesk``. The desk's thread waits on those services alone
-(a wait set of its own, which only reports that a request waits: it takes nothing).
-When one does, the desk opens: its callback group lets the executor see the services,
-and it wakes the executor. The executor then takes and answers the request in its own
-thread, as before, so a service callback never runs beside the node's other callbacks.
-Once the executor has run a service callback, the desk closes and its thread waits
-again; a second request that came meanwhile opens it again at once. The two never wait
-on a service at the same time: the thread waits only while the desk is closed, and the
-executor sees the services only while it is open.
+``ServiceDeskExecutor`` is a ``SingleThreadedExecutor`` that hands the services and
+QoS-event handlers of each node it is given to a ``ServiceDesk``. The desk's thread
+waits on them alone (a wait set of its own, which only reports that one is ready: it
+takes nothing). When one is, the desk opens: its callback group lets the executor see
+them, and it wakes the executor. The executor then takes the request (or the event) and
+runs its callback in its own thread, as before, so such a callback never runs beside
+the node's other callbacks. Once the executor has run one, the desk closes and its
+thread waits again; a second one that came meanwhile opens it again at once. The two
+never wait on an entity at the same time: the thread waits only while the desk is
+closed, and the executor sees its entities only while it is open.
 """
 
 from contextlib import ExitStack
 import threading
 
 from rclpy.callback_groups import CallbackGroup
+from rclpy.event_handler import EventHandler
 from rclpy.exceptions import InvalidHandle
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.guard_condition import GuardCondition
@@ -43,20 +46,20 @@ class _OpenOnRequest(CallbackGroup):
         return self._desk.is_open()
 
     def beginning_execution(self, entity):
-        """Let the executor run the service while the desk is open."""
+        """Let the executor run the entity's callback while the desk is open."""
         return self._desk.is_open()
 
     def ending_execution(self, entity):
-        """Close the desk: a service callback has run."""
+        """Close the desk: one of its callbacks has run."""
         self._desk.served()
 
 
 class ServiceDesk:
     """
-    The services of some nodes, waited on by a thread of their own until a request comes.
+    The services and QoS-event handlers of some nodes, waited on by a thread of their own.
 
     ``wake`` is called (from the desk's thread) when the desk opens: the executor's
-    ``wake``, so that its next walk sees the services.
+    ``wake``, so that its next walk sees them.
     """
 
     def __init__(self, context, wake):
@@ -64,7 +67,9 @@ class ServiceDesk:
         self._wake_executor = wake
         self._group = _OpenOnRequest(self)
         self._lock = threading.Lock()
-        self._services = {}  # service -> the callback group it had
+        self._released = threading.Condition(self._lock)  # the thread's wait has ended
+        self._entities = {}  # service or event handler -> the callback group it had
+        self._waiting_on = frozenset()  # the entities of the thread's wait in progress
         self._open = threading.Event()
         self._closed = threading.Event()
         self._idle = threading.Event()  # set when the desk closes after a request
@@ -73,13 +78,17 @@ class ServiceDesk:
         context.on_shutdown(self._stop)
 
     def add(self, node):
-        """Take over the services ``node`` has now (it keeps them; only the group changes)."""
+        """
+        Take over the services and event handlers ``node`` has now (only their group).
+
+        Only while no executor walks them: a node not yet added to one.
+        """
         with self._lock:
-            for service in node.services:
-                if service not in self._services:
-                    self._services[service] = service.callback_group
-                    service.callback_group = self._group
-                    self._group.add_entity(service)
+            for entity in _desk_entities(node):
+                if entity not in self._entities:
+                    self._entities[entity] = entity.callback_group
+                    entity.callback_group = self._group
+                    self._group.add_entity(entity)
             if self._thread is None and not self._closed.is_set():
                 self._thread = threading.Thread(target=self._run, daemon=True,
                                                 name='service_desk')
@@ -87,25 +96,34 @@ class ServiceDesk:
         self._wake.trigger()
 
     def give_back(self, node):
-        """Return ``node``'s services to the callback groups they had."""
+        """
+        Return ``node``'s services and event handlers to the callback groups they had.
+
+        Once the desk's thread has left any wait on them: then another executor may walk
+        them.
+        """
+        entities = _desk_entities(node)
         with self._lock:
-            for service in list(node.services):
-                group = self._services.pop(service, None)
+            for entity in entities:
+                group = self._entities.pop(entity, None)
                 if group is not None:
-                    service.callback_group = group
-        self._wake.trigger()
+                    entity.callback_group = group
+            self._wake.trigger()
+            while (not self._closed.is_set() and threading.current_thread() is not self._thread
+                   and not self._waiting_on.isdisjoint(entities)):
+                self._released.wait()
 
     def is_open(self):
-        """Return whether a request waits for the executor."""
+        """Return whether a request (or an event) waits for the executor."""
         return self._open.is_set()
 
     def served(self):
-        """Close the desk (the executor ran a service callback); its thread waits again."""
+        """Close the desk (the executor ran one of its callbacks); its thread waits again."""
         self._open.clear()
         self._idle.set()
 
     def close(self):
-        """Stop the desk's thread and wait for it to end; the services stay where they are."""
+        """Stop the desk's thread and wait for it to end; the entities stay in its group."""
         self._stop()
         thread = self._thread
         if thread is not None and thread is not threading.current_thread():
@@ -116,6 +134,8 @@ class ServiceDesk:
         self._closed.set()
         self._idle.set()
         self._wake.trigger()
+        with self._lock:
+            self._released.notify_all()
 
     def _run(self):
         """Wait for a request; open the desk and wake the executor; wait until it served."""
@@ -135,46 +155,75 @@ class ServiceDesk:
         self._open.clear()
 
     def _request_waits(self):
-        """Wait on the services (and the wake-up); return whether a request waits."""
+        """Wait on the desk's entities (and the wake-up); return whether one is ready."""
         with self._lock:
-            services = list(self._services)
+            entities = list(self._entities)
+            self._waiting_on = frozenset(entities)
+        try:
+            return self._wait_on(entities)
+        finally:
+            with self._lock:
+                self._waiting_on = frozenset()
+                self._released.notify_all()
+
+    def _wait_on(self, entities):
+        """Wait on ``entities`` (and the wake-up); return whether one of them is ready."""
         with ExitStack() as handles:
             handles.enter_context(self._wake.handle)
             handles.enter_context(self._context.handle)
-            held = []
-            for service in services:
+            services, events = [], []
+            for entity in entities:
                 try:
-                    handles.enter_context(service.handle)
+                    handles.enter_context(entity if isinstance(entity, EventHandler)
+                                          else entity.handle)
                 except InvalidHandle:  # destroyed with its node: nothing more to wait on
                     with self._lock:
-                        self._services.pop(service, None)
+                        self._entities.pop(entity, None)
                     continue
-                held.append(service)
-            wait_set = _rclpy.WaitSet(0, 1, 0, 0, len(held), 0, self._context.handle)
+                (events if isinstance(entity, EventHandler) else services).append(entity)
+            wait_set = _rclpy.WaitSet(0, 1, 0, 0, len(services), len(events),
+                                      self._context.handle)
             wait_set.clear_entities()
-            for service in held:
+            for service in services:
                 wait_set.add_service(service.handle)
+            for event in events:
+                event.add_to_wait_set(wait_set)
             wait_set.add_guard_condition(self._wake.handle)
             wait_set.wait(-1)
-            return bool(wait_set.get_ready_entities('service')) and not self._closed.is_set()
+            ready = (bool(wait_set.get_ready_entities('service'))
+                     or any(event.is_ready(wait_set) for event in events))
+            return ready and not self._closed.is_set()
+
+
+def _desk_entities(node):
+    """Return the entities of ``node`` that wait at a desk: services, QoS-event handlers."""
+    return list(node.services) + [waitable for waitable in node.waitables
+                                  if isinstance(waitable, EventHandler)]
 
 
 class ServiceDeskExecutor(SingleThreadedExecutor):
-    """A ``SingleThreadedExecutor`` whose nodes' services wait at a ``ServiceDesk``."""
+    """
+    A ``SingleThreadedExecutor`` whose nodes' services and QoS events wait at a desk.
+
+    A node's entities go to the desk when the node is added, before the executor can
+    walk them: those it makes later stay in the executor's walk, as with rclpy's own
+    executor (moved meanwhile, an event handler could be in the executor's wait set and
+    the desk's at once).
+    """
 
     def __init__(self, *, context=None):
         super().__init__(context=context)
         self._desk = ServiceDesk(self._context, self.wake)
 
     def add_node(self, node):
-        """Add ``node``, its services to the desk; return whether it was added."""
-        added = super().add_node(node)
-        if added:
-            self._desk.add(node)
-        return added
+        """Add ``node``, its services and event handlers to the desk; return if it was."""
+        if node in self.get_nodes():
+            return False
+        self._desk.add(node)
+        return super().add_node(node)
 
     def remove_node(self, node):
-        """Remove ``node``; its services go back to their own callback groups."""
+        """Remove ``node``; its desk's entities go back to their own callback groups."""
         super().remove_node(node)
         self._desk.give_back(node)
 
