@@ -13,8 +13,10 @@ is named, and every process is stopped.
 import json
 import os
 from pathlib import Path
+import signal
 import subprocess
 import sys
+import time
 
 from mission_helpers import domain_id_for, ros_environment
 import pytest
@@ -155,3 +157,44 @@ def test_a_depth_one_planner_refuses_fails_the_fleet_at_once_with_its_reason():
     assert completed.returncode == 1
     assert 'vehicle /sub2: the planner refused the initial depth' in completed.stderr
     assert 'max_operating_depth_m' in completed.stderr or '1500' in completed.stderr
+
+
+def children_of(pid):
+    """Return ``{pid: command line}`` of the live processes whose parent is ``pid``."""
+    found = {}
+    for entry in Path('/proc').iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            parent = int((entry / 'stat').read_text().rpartition(')')[2].split()[1])
+            if parent == pid:
+                found[int(entry.name)] = (entry / 'cmdline').read_bytes().replace(b'\0', b' ')
+        except (OSError, IndexError, ValueError):
+            continue  # gone meanwhile
+    return found
+
+
+@pytest.mark.parametrize('depths', [['100'], ['100', '100']], ids=['one', 'fleet'])
+def test_a_sigterm_to_the_runner_stops_every_node_it_started(depths):
+    runner = subprocess.Popen([str(Path(sys.executable).with_name('subdive')), 'mission',
+                               '--depth', *depths, '--rtf', '0'], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True,
+                              env=ros_environment(domain_id_for(f'fleet_sigterm_{len(depths)}')))
+    try:
+        deadline = time.monotonic() + 180.0
+        started = {}
+        while not any(b'plant_node' in c or b'world_node' in c for c in started.values()):
+            assert runner.poll() is None, runner.communicate()
+            assert time.monotonic() < deadline, f'the nodes did not start: {started}'
+            started.update(children_of(runner.pid))
+            time.sleep(0.2)  # a poll of /proc: the runner says nothing until it ends
+        runner.send_signal(signal.SIGTERM)
+        _, stderr = runner.communicate(timeout=120.0)
+    finally:
+        if runner.poll() is None:
+            runner.kill()
+    assert runner.returncode == 128 + signal.SIGTERM, stderr
+    assert 'Traceback' not in stderr, stderr
+    still = [pid for pid in started if Path(f'/proc/{pid}').exists()
+             and b'zombie' not in Path(f'/proc/{pid}/status').read_bytes().lower()]
+    assert not still, f'left running: {[started[pid] for pid in still]}'

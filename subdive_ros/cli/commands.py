@@ -7,6 +7,7 @@ Every subcommand prints a human-readable report by default and one JSON object w
 
 import json
 import math
+import signal
 import sys
 import time
 
@@ -528,10 +529,23 @@ def build_parser():
     return parser
 
 
+def _exit_on_sigterm(signum, frame):
+    """
+    End ``subdive`` on SIGTERM as on Ctrl-C: by an exception, so that cleanup runs.
+
+    Python's default for SIGTERM ends the process at once, ``finally`` blocks skipped:
+    ``kill <pid>`` (or ``timeout``) on a ``subdive mission`` left its recorder, world and
+    vehicles running, the world still flying. Raised in the main thread, ``SystemExit``
+    (status 143, as a shell reports a SIGTERM) runs the ``finally`` that stops them.
+    """
+    raise SystemExit(128 + signum)
+
+
 def main(argv=None):
-    """Run ``subdive``; return its exit status."""
+    """Run ``subdive``; return its exit status (143 after a SIGTERM, all nodes stopped)."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)
     try:
         return args.handler(args)
     except NoAdmissibleProfile as error:

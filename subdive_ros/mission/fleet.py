@@ -255,10 +255,11 @@ def _fly_all(names, depths_m, witnesses, timeout_s, settle_s, wall_start, on_fai
     Fly every vehicle's maneuver at once (a thread each); return their outcomes in order.
 
     The first failure calls ``on_failure`` (which stops the world, so that every other
-    vehicle's wait ends at once) and is the error raised.
+    vehicle's wait ends at once) and is the error raised. Interrupted (SIGTERM, Ctrl-C),
+    the threads are abandoned to the caller's cleanup.
     """
     outcomes, errors = [None] * len(names), []
-    lock = threading.Lock()
+    lock, abandoned = threading.Lock(), threading.Event()
 
     def fly(index):
         try:
@@ -270,13 +271,20 @@ def _fly_all(names, depths_m, witnesses, timeout_s, settle_s, wall_start, on_fai
                 first = len(errors) == 1
             if first:
                 on_failure()
+        except Exception:  # noqa: B902 -- the witness torn down under it (see below)
+            if not abandoned.is_set():
+                raise
 
     threads = [threading.Thread(target=fly, args=(index,), name=f'fly_{name}')
                for index, name in enumerate(names)]
     for thread in threads:
         thread.start()
-    for thread in threads:
-        thread.join()
+    try:
+        for thread in threads:
+            thread.join()
+    except BaseException:  # SIGTERM (SystemExit) or Ctrl-C: the caller stops every process
+        abandoned.set()  # and closes the witnesses, whose threads then end without a word
+        raise
     if errors:
         raise errors[0]
     return outcomes
