@@ -31,7 +31,8 @@ U = rh.PLANT_RIG_U
 def test_plant_integrates_the_held_command_exactly():
     with rh.ros_session() as session:
         _, _, _, states, _ = rh.plant_rig(session, initial_depth_m=50.0)
-        assert states.wait_for(lambda m: sum(ifc.msg_to_state(x)[1] == U for x in m) >= 40)
+        # 41 states with the command: 40 steps under it, even if no state came before
+        assert states.wait_for(lambda m: sum(ifc.msg_to_state(x)[1] == U for x in m) >= 41)
         stamps, x, u = rh.unpack_states(states.snapshot())
         model = DepthModel()
         consecutive = np.flatnonzero(np.diff(stamps) == round(STEP_S * 1e9))

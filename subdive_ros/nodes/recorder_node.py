@@ -296,6 +296,7 @@ class RecorderNode(LeanNode):
         self._intake.wake()
         if self._intake_thread.is_alive():
             self._intake_thread.join(timeout=5.0)
+        self._intake.destroy()
         if self._writer is not None:
             writer, self._writer = self._writer, None
             writer.close()

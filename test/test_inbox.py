@@ -1,0 +1,126 @@
+"""
+The Inbox: subscriptions read by a thread of the node's own, on a wait set kept between waits.
+
+In process: a reading thread of the test's own, as the recorder's intake and the plant's
+tick thread are, and a probe of the test's own publishing.
+"""
+
+import threading
+
+from rclpy.event_handler import PublisherEventCallbacks
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float64
+
+import ros_helpers as rh  # noqa: I100 -- sets the DDS environment before rclpy starts
+from subdive_ros.nodes.inbox import Inbox
+from subdive_ros.nodes.node_runtime import LeanNode
+
+QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+
+
+class CountedPublisher:
+    """A probe's publisher whose test waits on its matched-reader count (events, no polling)."""
+
+    def __init__(self, node, topic):
+        self._condition = threading.Condition()
+        self._count = 0
+        self.publisher = node.create_publisher(
+            Float64, topic, QOS, event_callbacks=PublisherEventCallbacks(matched=self._matched))
+
+    def _matched(self, info):
+        with self._condition:
+            self._count = info.current_count
+            self._condition.notify_all()
+
+    def wait_count(self, count):
+        """Return whether exactly ``count`` readers are matched within ``rh.WAIT_S``."""
+        with self._condition:
+            return self._condition.wait_for(lambda: self._count == count, rh.WAIT_S)
+
+
+class Reader:
+    """A thread that waits on an ``Inbox`` until stopped, and the values it took, by topic."""
+
+    def __init__(self, inbox):
+        self.inbox = inbox
+        self.values = {}
+        self._condition = threading.Condition()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def subscribe(self, topic):
+        """Subscribe the inbox to ``topic`` (from the calling thread, as the recorder does)."""
+        self.values[topic] = []
+        self.inbox.subscribe(Float64, topic, QOS, lambda msg: self._took(topic, msg))
+
+    def _took(self, topic, msg):
+        assert threading.current_thread() is self._thread, 'a callback ran off the reader'
+        with self._condition:
+            self.values[topic].append(msg.data)
+            self._condition.notify_all()
+
+    def _run(self):
+        while not self._stop.is_set() and self.inbox.wait():
+            pass
+
+    def start(self):
+        """Start waiting."""
+        self._thread.start()
+
+    def wait_values(self, topic, values):
+        """Return whether ``topic``'s values are ``values`` within ``rh.WAIT_S``."""
+        with self._condition:
+            return self._condition.wait_for(lambda: self.values[topic] == values, rh.WAIT_S)
+
+    def stop(self):
+        """End the thread's waits and wait until it has ended."""
+        self._stop.set()
+        self.inbox.wake()
+        self._thread.join(rh.WAIT_S)
+        assert not self._thread.is_alive(), 'the reader did not end'
+
+
+def test_a_subscription_added_during_a_wait_is_read_and_the_kept_wait_set_lets_go():
+    with rh.ros_session() as session:
+        node = session.add(LeanNode, node_name='inbox_reader')
+        probe = session.probe()
+        reader = Reader(Inbox(node))
+        reader.subscribe('first')
+        first = CountedPublisher(probe, 'first')
+        reader.start()
+        assert first.wait_count(1)
+        first.publisher.publish(Float64(data=1.0))
+        assert reader.wait_values('first', [1.0])
+
+        reader.subscribe('second')  # the reader is in a wait on a set without it
+        second = CountedPublisher(probe, 'second')
+        assert second.wait_count(1)
+        second.publisher.publish(Float64(data=2.0))
+        first.publisher.publish(Float64(data=3.0))
+        assert reader.wait_values('second', [2.0])
+        assert reader.wait_values('first', [1.0, 3.0])
+
+        reader.stop()
+        reader.inbox.destroy()
+        session.destroy(node)  # its readers leave DDS only once no wait set holds them
+        assert first.wait_count(0), 'the node is destroyed but its reader of first stays'
+        assert second.wait_count(0), 'the node is destroyed but its reader of second stays'
+
+
+def test_the_kept_wait_set_holds_its_readers_until_destroy():
+    with rh.ros_session() as session:
+        node = session.add(LeanNode, node_name='inbox_holder')
+        probe = session.probe()
+        reader = Reader(Inbox(node))
+        reader.subscribe('held')
+        held = CountedPublisher(probe, 'held')
+        reader.start()
+        assert held.wait_count(1)
+        held.publisher.publish(Float64(data=1.0))
+        assert reader.wait_values('held', [1.0])
+        reader.stop()
+        session.destroy(node)
+        probe.create_subscription(Float64, 'held', lambda _: None, QOS)
+        assert held.wait_count(2), 'the probe reader never matched'
+        reader.inbox.destroy()
+        assert held.wait_count(1), 'the released reader never left DDS'
