@@ -6,10 +6,9 @@ it spins. A node of this package has 13-14 services (six parameter services, fiv
 lifecycle services, the type-description service and its own), and the planner four
 QoS-event handlers (incompatible QoS on the operator's inputs). They are idle all
 mission long, yet they were 31 of the 46 entities that a ``vehicle`` walked at each of
-its ~4 wake-ups a tick. Left out of the walk until a request or an event comes, the
-walk took 215-245 us instead of 339 us a wake-up without the services, and 170-186 us
-without the event handlers too (CPU time of the thread, blocking excluded; README,
-Scaling).
+its ~4 wake-ups a tick, and the walks half of its CPU. Left out of the walk until a
+request or an event comes, they took a walk from 339 us to 185-240 us (CPU time of the
+thread, blocking excluded; README, Scaling).
 
 ``ServiceDeskExecutor`` is a ``SingleThreadedExecutor`` that hands the services and
 QoS-event handlers of each node it is given to a ``ServiceDesk``. The desk's thread
