@@ -174,6 +174,11 @@ class MatchedPublisher:
         with self._condition:
             return self._condition.wait_for(lambda: self._count >= count, timeout)
 
+    def wait_count(self, count, timeout=WAIT_S):
+        """Return whether exactly ``count`` subscriptions are matched within ``timeout``."""
+        with self._condition:
+            return self._condition.wait_for(lambda: self._count == count, timeout)
+
     def publish(self, msg):
         """Publish ``msg``."""
         self.publisher.publish(msg)

@@ -7,7 +7,6 @@ tick thread are, and a probe of the test's own publishing.
 
 import threading
 
-from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64
 
@@ -16,26 +15,6 @@ from subdive_ros.nodes.inbox import Inbox
 from subdive_ros.nodes.node_runtime import LeanNode
 
 QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-
-
-class CountedPublisher:
-    """A probe's publisher whose test waits on its matched-reader count (events, no polling)."""
-
-    def __init__(self, node, topic):
-        self._condition = threading.Condition()
-        self._count = 0
-        self.publisher = node.create_publisher(
-            Float64, topic, QOS, event_callbacks=PublisherEventCallbacks(matched=self._matched))
-
-    def _matched(self, info):
-        with self._condition:
-            self._count = info.current_count
-            self._condition.notify_all()
-
-    def wait_count(self, count):
-        """Return whether exactly ``count`` readers are matched within ``rh.WAIT_S``."""
-        with self._condition:
-            return self._condition.wait_for(lambda: self._count == count, rh.WAIT_S)
 
 
 class Reader:
@@ -80,23 +59,32 @@ class Reader:
         assert not self._thread.is_alive(), 'the reader did not end'
 
 
+def reading(session, name, topic):
+    """
+    Return a node, a probe, a ``Reader`` of the node's ``Inbox`` on ``topic``, a publisher.
+
+    Once the reader has taken the publisher's first message (1.0).
+    """
+    node = session.add(LeanNode, node_name=name)
+    probe = session.probe()
+    reader = Reader(Inbox(node))
+    reader.subscribe(topic)
+    publisher = rh.MatchedPublisher(probe, Float64, topic, QOS)
+    reader.start()
+    assert publisher.wait_count(1)
+    publisher.publish(Float64(data=1.0))
+    assert reader.wait_values(topic, [1.0])
+    return node, probe, reader, publisher
+
+
 def test_a_subscription_added_during_a_wait_is_read_and_the_kept_wait_set_lets_go():
     with rh.ros_session() as session:
-        node = session.add(LeanNode, node_name='inbox_reader')
-        probe = session.probe()
-        reader = Reader(Inbox(node))
-        reader.subscribe('first')
-        first = CountedPublisher(probe, 'first')
-        reader.start()
-        assert first.wait_count(1)
-        first.publisher.publish(Float64(data=1.0))
-        assert reader.wait_values('first', [1.0])
-
+        node, probe, reader, first = reading(session, 'inbox_reader', 'first')
         reader.subscribe('second')  # the reader is in a wait on a set without it
-        second = CountedPublisher(probe, 'second')
+        second = rh.MatchedPublisher(probe, Float64, 'second', QOS)
         assert second.wait_count(1)
-        second.publisher.publish(Float64(data=2.0))
-        first.publisher.publish(Float64(data=3.0))
+        second.publish(Float64(data=2.0))
+        first.publish(Float64(data=3.0))
         assert reader.wait_values('second', [2.0])
         assert reader.wait_values('first', [1.0, 3.0])
 
@@ -109,15 +97,7 @@ def test_a_subscription_added_during_a_wait_is_read_and_the_kept_wait_set_lets_g
 
 def test_the_kept_wait_set_holds_its_readers_until_destroy():
     with rh.ros_session() as session:
-        node = session.add(LeanNode, node_name='inbox_holder')
-        probe = session.probe()
-        reader = Reader(Inbox(node))
-        reader.subscribe('held')
-        held = CountedPublisher(probe, 'held')
-        reader.start()
-        assert held.wait_count(1)
-        held.publisher.publish(Float64(data=1.0))
-        assert reader.wait_values('held', [1.0])
+        node, probe, reader, held = reading(session, 'inbox_holder', 'held')
         reader.stop()
         session.destroy(node)
         probe.create_subscription(Float64, 'held', lambda _: None, QOS)
