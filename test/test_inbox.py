@@ -18,25 +18,22 @@ QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 
 
 class Reader:
-    """A thread that waits on an ``Inbox`` until stopped, and the values it took, by topic."""
+    """A thread that waits on an ``Inbox`` until stopped, and what it took (``Collector``s)."""
 
     def __init__(self, inbox):
         self.inbox = inbox
-        self.values = {}
-        self._condition = threading.Condition()
+        self.collected = {}
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
 
     def subscribe(self, topic):
         """Subscribe the inbox to ``topic`` (from the calling thread, as the recorder does)."""
-        self.values[topic] = []
-        self.inbox.subscribe(Float64, topic, QOS, lambda msg: self._took(topic, msg))
+        collector = self.collected[topic] = rh.Collector()
 
-    def _took(self, topic, msg):
-        assert threading.current_thread() is self._thread, 'a callback ran off the reader'
-        with self._condition:
-            self.values[topic].append(msg.data)
-            self._condition.notify_all()
+        def took(msg):
+            assert threading.current_thread() is self._thread, 'a callback ran off the reader'
+            collector(msg)
+        self.inbox.subscribe(Float64, topic, QOS, took)
 
     def _run(self):
         while not self._stop.is_set() and self.inbox.wait():
@@ -48,8 +45,7 @@ class Reader:
 
     def wait_values(self, topic, values):
         """Return whether ``topic``'s values are ``values`` within ``rh.WAIT_S``."""
-        with self._condition:
-            return self._condition.wait_for(lambda: self.values[topic] == values, rh.WAIT_S)
+        return self.collected[topic].wait_for(lambda msgs: [m.data for m in msgs] == values)
 
     def stop(self):
         """End the thread's waits and wait until it has ended."""
