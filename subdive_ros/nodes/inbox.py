@@ -28,6 +28,8 @@ from .node_runtime import taken_messages
 class _NotExecuted(CallbackGroup):
     """A callback group whose entities no executor waits on or runs."""
 
+    answers_as_a_whole = True  # never, for each entity: the lean walk asks once
+
     def can_execute(self, entity):
         """Return ``False``: the entity is left out of every executor's wait set."""
         return False

@@ -28,13 +28,16 @@ import threading
 from rclpy.callback_groups import CallbackGroup
 from rclpy.event_handler import EventHandler
 from rclpy.exceptions import InvalidHandle
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.guard_condition import GuardCondition
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+from .lean_executor import LeanExecutor
 
 
 class _OpenOnRequest(CallbackGroup):
     """The desk's callback group: executable only while the desk is open."""
+
+    answers_as_a_whole = True  # the same for each entity: the lean walk asks once
 
     def __init__(self, desk):
         super().__init__()
@@ -200,7 +203,7 @@ def _desk_entities(node):
                                   if isinstance(waitable, EventHandler)]
 
 
-class ServiceDeskExecutor(SingleThreadedExecutor):
+class ServiceDeskExecutor(LeanExecutor):
     """
     A ``SingleThreadedExecutor`` whose nodes' services and QoS events wait at a desk.
 
