@@ -223,18 +223,32 @@ def test_restarted_controller_commands_0_until_the_plan_then_the_plan_command(
     """
     Until the latched plan is delivered it commands the idle 0 (the safe command too).
 
-    Read from the u_ref stream alone, in its own order: DDS keeps the order within a
-    topic, not across ``u_ref`` and ``reference``, so the first plan command is the first
-    non-zero u_ref (the plan's command at the restart is not 0: see the test above), and
-    it is the command of the first reference's tick.
+    Read from the u_ref stream alone, in its own order: the first plan command is the
+    first non-zero u_ref (the plan's command at the restart is not 0: see the test above).
+    Its tick is not in the message; it is found among the ticks near the first reference
+    the probe has: the restarted controller's ``u_ref`` and ``reference`` writers each
+    match the probe on their own, so either stream may have begun a few ticks later than
+    the other (seen with two tests at a time). From that tick on, every u_ref is the
+    plan's command, tick after tick.
     """
     run = controller_restart
+    trajectory, start_ns = flown(run['fields']), run['start_ns']
     commands = [u for _, u in run['u_refs']]
     first = next(index for index, u in enumerate(commands) if u != 0.0)
-    stamp = run['references'][0][1]
-    expected = held_command(flown(run['fields']), (stamp - run['start_ns']) * 1e-9, STEP_S)
-    assert commands[first] == pytest.approx(expected, abs=EXACT, rel=0.0)
-    assert 0.0 not in commands[first:first + 19], 'a 0 after the plan was delivered'
+
+    def plan_commands(tick_ns, count):
+        return [held_command(trajectory, (tick_ns + k * STEP_NS - start_ns) * 1e-9, STEP_S)
+                for k in range(count)]
+
+    near = run['references'][0][1]
+    ticks = [tick for tick in range(near - 30 * STEP_NS, near + 31 * STEP_NS, STEP_NS)
+             if plan_commands(tick, 1)[0] == pytest.approx(commands[first], abs=EXACT, rel=0)]
+    assert len(ticks) == 1, f'the first plan command {commands[first]} is the command of ' \
+        f'{len(ticks)} ticks near the first reference'
+    flown_commands = commands[first:]
+    assert len(flown_commands) >= 10
+    assert flown_commands == pytest.approx(plan_commands(ticks[0], len(flown_commands)),
+                                           abs=EXACT, rel=0.0)
 
 
 def test_plant_applies_the_safe_command_without_u_ref_and_follows_it_again(tmp_path):
