@@ -202,9 +202,17 @@ def fly_fleet(count, layout, depth_m, bag, end_s, reference):
     sim_s = max(v.plan_start_s for v in vehicles) + end_s
     vehicle_ticks = count * sim_s / STEP_S
     lost = sum(sum(v.lost_messages.values()) for v in vehicles)
-    identical = sum(relative_states(bag, v.plan_start_s, v.plan_start_s + end_s,
-                                    f'/{name}') == reference
-                    for name, v in zip(fleet.namespaces, vehicles))
+    identical = 0
+    for name, vehicle in zip(fleet.namespaces, vehicles):
+        states = relative_states(bag, vehicle.plan_start_s, vehicle.plan_start_s + end_s,
+                                 f'/{name}')
+        identical += states == reference
+        if states != reference:
+            differs = next((index for index, (state, solo) in enumerate(zip(states, reference))
+                            if state != solo), min(len(states), len(reference)))
+            print(f'/{name}: {len(states)} states against {len(reference)} solo; the first '
+                  f'that differs, #{differs}: {states[differs:differs + 1]} against '
+                  f'{reference[differs:differs + 1]}')
     print(f'{count:8d}  {layout:8s}  {fleet.wall_time_s:6.1f}  '
           f'{max(v.maneuver_wall_s for v in vehicles) / end_s:12.4f}  '
           f'{children * 1e3 / vehicle_ticks:25.2f}  {runner * 1e3 / vehicle_ticks:6.2f}  '

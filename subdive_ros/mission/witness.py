@@ -258,6 +258,11 @@ class MissionWitness(SpunNode):
         states of two vehicles' maneuvers were missing from the bag (volatile streams sent
         before the world's writers knew the recorder). So the plan is asked for only once
         the recorder has received each ``TICKED_TOPICS`` stream of the vehicle.
+
+        The maneuver has ended once a report is stamped after ``end_ns``: the plant's
+        report stamped ``end_ns`` itself may come before the state of that tick is
+        published (its time advances at the close of the tick before, the state goes out
+        at the open of the next), and the runner stops the plant (the world) at once.
         """
         from std_msgs.msg import Float64
 
@@ -298,7 +303,7 @@ class MissionWitness(SpunNode):
         self._wait('simulated time at the plan start', lambda: self._sim_now_ns() >= start_ns,
                    deadline)
         maneuver_wall = time.monotonic()
-        self._wait('the end of the maneuver', lambda: self._sim_now_ns() >= end_ns, deadline)
+        self._wait('the end of the maneuver', lambda: self._sim_now_ns() > end_ns, deadline)
         maneuver_wall = time.monotonic() - maneuver_wall
         return {'fields': fields, 'start_ns': start_ns, 'end_ns': end_ns,
                 'maneuver_wall_s': maneuver_wall, 'startup_wall_s': startup_wall,
