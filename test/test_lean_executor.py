@@ -8,6 +8,7 @@ that is not one of rclpy's own about each entity. Every node process of the pack
 under it (``run_nodes``), so the multi-process tests drive it too.
 """
 
+import contextlib
 import time
 
 import pytest
@@ -33,6 +34,17 @@ def context():
     rclpy.init(context=context)
     yield context
     rclpy.shutdown(context=context)
+
+
+@contextlib.contextmanager
+def spun_by(executor, node):
+    """Add ``node`` to ``executor``; at the end, shut the executor down, destroy the node."""
+    executor.add_node(node)
+    try:
+        yield executor
+    finally:
+        executor.shutdown()
+        node.destroy_node()
 
 
 def matched(node, topic, subscriptions):
@@ -83,12 +95,8 @@ def flown(context, make_executor):
         publishers[0].publish(Float64(data=float(value)))
         publishers[1].publish(Float64(data=10.0 + value))
     guard.trigger()
-    executor.add_node(node)
-    try:
+    with spun_by(executor, node):
         spin_until_idle(executor)
-    finally:
-        executor.shutdown()
-        node.destroy_node()
     return log
 
 
@@ -101,19 +109,14 @@ def test_the_lean_walk_runs_what_rclpy_runs_in_the_same_order(context):
 
 @pytest.mark.parametrize('kind', sorted(EXECUTORS))
 def test_spin_once_waits_for_its_timeout_and_no_longer(context, kind):
-    executor = EXECUTORS[kind](context=context)
     node = LeanNode('idle', context=context, start_parameter_services=False)
-    executor.add_node(node)
-    try:
+    with spun_by(EXECUTORS[kind](context=context), node) as executor:
         started = time.monotonic()
         executor.spin_once(timeout_sec=0)
         at_once = time.monotonic() - started
         started = time.monotonic()
         executor.spin_once(timeout_sec=0.3)
         waited = time.monotonic() - started
-    finally:
-        executor.shutdown()
-        node.destroy_node()
     assert at_once < 0.25
     assert 0.3 <= waited < 5.0
 
@@ -121,19 +124,15 @@ def test_spin_once_waits_for_its_timeout_and_no_longer(context, kind):
 def test_a_coroutine_task_awaits_a_future_that_a_timer_completes(context):
     executor = LeanExecutor(context=context)
     node = LeanNode('tasks', context=context, start_parameter_services=False)
-    executor.add_node(node)
     done_by_timer = Future(executor=executor)
     timer = node.create_timer(0.01, lambda: (done_by_timer.set_result(42.0), timer.cancel()))
 
     async def twice():
         return 2.0 * await done_by_timer
 
-    try:
+    with spun_by(executor, node):
         task = executor.create_task(twice)
         executor.spin_until_future_complete(task, timeout_sec=rh.WAIT_S)
-    finally:
-        executor.shutdown()
-        node.destroy_node()
     assert task.done()
     assert task.result() == 84.0
 
@@ -147,16 +146,12 @@ def test_a_destroyed_subscription_is_not_waited_on_and_the_others_go_on(context)
     gone = node.create_subscription(Float64, 'gone', lambda msg: executor.log.append(
         ('gone', msg.data)), QOS)
     publishers = {topic: matched(node, topic, 1) for topic in ('kept', 'gone')}
-    executor.add_node(node)
-    try:
+    with spun_by(executor, node):
         spin_until_idle(executor)
         assert node.destroy_subscription(gone)
-        for topic, publisher in publishers.items():
+        for publisher in publishers.values():
             publisher.publish(Float64(data=1.0))
         spin_until_idle(executor)
-    finally:
-        executor.shutdown()
-        node.destroy_node()
     assert executor.log == [('kept', 1.0)]
 
 
@@ -189,10 +184,6 @@ def test_a_group_that_is_not_rclpys_own_is_asked_about_each_entity(context):
             (topic, msg.data)), QOS, callback_group=group)
     for topic in ('refused', 'allowed'):
         matched(node, topic, 1).publish(Float64(data=2.0))
-    executor.add_node(node)
-    try:
+    with spun_by(executor, node):
         spin_until_idle(executor)
-    finally:
-        executor.shutdown()
-        node.destroy_node()
     assert executor.log == [('allowed', 2.0)]

@@ -1,5 +1,5 @@
 """
-rclpy's single-threaded executor with a walk that costs a fraction of its own (``LeanExecutor``).
+A single-threaded executor whose walk costs three quarters of rclpy's (``LeanExecutor``).
 
 At each wake-up, rclpy's executor walks every entity of every node: it asks each one's
 callback group whether it may run (a lock and a weak reference per entity), holds each
@@ -20,7 +20,9 @@ What it yields, and when, is rclpy's: pending tasks first, then the ready waitab
 then per node its timers, subscriptions, guard conditions, clients and services, each
 through rclpy's own ``_make_handler``, so tasks, coroutines, callback groups, shutdown,
 timeouts and wait conditions behave as in ``SingleThreadedExecutor``.
-``bench/bench_executor_walk.py`` prints the CPU of a walk, side by side with rclpy's.
+``bench/bench_executor_walk.py`` prints the CPU of a walk, side by side with rclpy's:
+over a vehicle's two nodes, 155 against 203 us, and 95 us with the idle services at the
+desk (``ServiceDeskExecutor``, a ``LeanExecutor``), of which the wait itself is about 20.
 """
 
 import time
