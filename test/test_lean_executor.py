@@ -9,6 +9,7 @@ under it (``run_nodes``), so the multi-process tests drive it too.
 """
 
 import contextlib
+import threading
 import time
 
 import pytest
@@ -187,3 +188,32 @@ def test_a_group_that_is_not_rclpys_own_is_asked_about_each_entity(context):
     with spun_by(executor, node):
         spin_until_idle(executor)
     assert executor.log == [('allowed', 2.0)]
+
+
+def test_a_callback_run_costs_one_wait_not_two(context):
+    """
+    The thread that ran a callback walks next: no trigger of its own makes that wait empty.
+
+    rclpy's handler triggers the executor's guard condition twice per callback, and the
+    wait after each callback returned at once with nothing to do (3.4 waits a tick in a
+    vehicle, 2.3 without those triggers). Each message here is sent once the previous
+    one has been taken, so each needs a wake-up of its own.
+    """
+    executor = LeanExecutor(context=context)
+    node = LeanNode('counted', context=context, start_parameter_services=False)
+    taken = threading.Semaphore(0)
+    node.create_subscription(Float64, 'counted', lambda _: taken.release(), QOS)
+    publisher = matched(node, 'counted', 1)
+    waits = []
+    wait = executor._wait
+    executor._wait = lambda *args: (waits.append(None), wait(*args))[1]
+    messages = 20
+    with spun_by(executor, node):
+        spinning = threading.Thread(target=executor.spin, daemon=True)
+        spinning.start()
+        for value in range(messages):
+            publisher.publish(Float64(data=float(value)))
+            assert taken.acquire(timeout=rh.WAIT_S), f'message {value} was not taken'
+        waited = len(waits)
+    spinning.join(timeout=rh.WAIT_S)
+    assert messages <= waited <= messages + 2

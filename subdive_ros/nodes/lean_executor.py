@@ -14,12 +14,18 @@ left them (``service_desk``). This walk does the same, in the same order, for le
 - the handles are held and let go directly, not through an ``ExitStack``;
 - the wait set is kept while the counts of its entities stay the same, and cleared and
   filled again for each wait;
-- a ready entity is found by its handle in a set, not by a search of a list.
+- a ready entity is found by its handle in a set, not by a search of a list;
+- running a callback does not trigger the executor's guard condition. rclpy's handler
+  triggers it twice per callback, so that the walks of other threads see the entity
+  again; here the thread that ran it walks next, so each trigger only made the next wait
+  return at once, with nothing to do: one empty walk after each wake-up. A wake-up from
+  another thread (``wake``: a node added, a future done, the desk opening) still ends a
+  wait at once.
 
 What it yields, and when, is rclpy's: pending tasks first, then the ready waitables,
 then per node its timers, subscriptions, guard conditions, clients and services, each
-through rclpy's own ``_make_handler``, so tasks, coroutines, callback groups, shutdown,
-timeouts and wait conditions behave as in ``SingleThreadedExecutor``.
+as the task of rclpy's handler (less the triggers), so tasks, coroutines, callback
+groups, shutdown, timeouts and wait conditions behave as in ``SingleThreadedExecutor``.
 ``bench/bench_executor_walk.py`` prints the CPU of a walk, side by side with rclpy's:
 over a vehicle's two nodes, 155 against 203 us, and 95 us with the idle services at the
 desk (``ServiceDeskExecutor``, a ``LeanExecutor``), of which the wait itself is about 20.
@@ -33,6 +39,7 @@ from rclpy.executors import (ConditionReachedException, ExternalShutdownExceptio
                              ShutdownException, SingleThreadedExecutor, TimeoutException,
                              TimeoutObject)
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.task import Task
 from rclpy.utilities import timeout_sec_to_nsec
 from rclpy.waitable import NumberOfEntities
 
@@ -119,6 +126,32 @@ class LeanExecutor(SingleThreadedExecutor):
             self._wait_set_counts = counts
         self._wait_set.clear_entities()
         return self._wait_set
+
+    def _make_handler(self, entity, node, take_from_wait_list):
+        """
+        Return the task that takes and runs ``entity``'s work: rclpy's, less its triggers.
+
+        The walk that follows it is this thread's own, and sees the entity again.
+        """
+        entity._executor_event = True  # out of the walks until it is taken
+
+        async def handler(entity, is_shutdown, work_tracker):
+            if is_shutdown or not entity.callback_group.beginning_execution(entity):
+                entity._executor_event = False
+                return
+            with work_tracker:
+                call_coroutine = take_from_wait_list(entity)
+                entity._executor_event = False
+                try:
+                    if call_coroutine is not None:
+                        await call_coroutine()
+                finally:
+                    entity.callback_group.ending_execution(entity)
+
+        task = Task(handler, (entity, self._is_shutdown, self._work_tracker), executor=self)
+        with self._tasks_lock:
+            self._tasks.append((task, entity, node))
+        return task
 
     def _wait_for_ready_callbacks(self, timeout_sec=None, nodes=None,
                                   condition=lambda: False):
