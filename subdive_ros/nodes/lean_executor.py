@@ -1,11 +1,12 @@
 """
-A single-threaded executor whose walk costs three quarters of rclpy's (``LeanExecutor``).
+A single-threaded executor that walks less often, for less, than rclpy's (``LeanExecutor``).
 
 At each wake-up, rclpy's executor walks every entity of every node: it asks each one's
 callback group whether it may run (a lock and a weak reference per entity), holds each
-handle through an ``ExitStack`` and makes a wait set afresh. A ``vehicle`` wakes up about
-four times a tick, and those walks were half of its CPU even after the idle services
-left them (``service_desk``). This walk does the same, in the same order, for less:
+handle through an ``ExitStack`` and makes a wait set afresh. A ``vehicle`` waited 3.4
+times a tick, and those walks were half of its CPU even after the idle services left
+them (``service_desk``). This walk does the same, in the same order, for less, and 2.3
+times a tick:
 
 - a callback group is asked once a walk, not once per entity, when its answer does not
   depend on the entity: rclpy's own two kinds (``MutuallyExclusiveCallbackGroup``,
@@ -17,10 +18,10 @@ left them (``service_desk``). This walk does the same, in the same order, for le
 - a ready entity is found by its handle in a set, not by a search of a list;
 - running a callback does not trigger the executor's guard condition. rclpy's handler
   triggers it twice per callback, so that the walks of other threads see the entity
-  again; here the thread that ran it walks next, so each trigger only made the next wait
-  return at once, with nothing to do: one empty walk after each wake-up. A wake-up from
-  another thread (``wake``: a node added, a future done, the desk opening) still ends a
-  wait at once.
+  again; here the thread that ran it walks next, so each trigger only made the next
+  wait return at once, with nothing to do (``test_lean_executor``: at most 22 waits for
+  20 messages, 42 with the triggers). A wake-up from another thread (``wake``: a node
+  added, a future done, the desk opening) still ends a wait at once.
 
 What it yields, and when, is rclpy's: pending tasks first, then the ready waitables,
 then per node its timers, subscriptions, guard conditions, clients and services, each
