@@ -2,8 +2,8 @@
 Helpers of the multi-process tests: a DDS domain of the test's own, kept on loopback.
 
 Every test process and every node it starts gets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``
-(nothing leaves loopback) and a ``ROS_DOMAIN_ID`` derived from the test name and the pid
-(``domain_slices.domain_of``): runs side by side rarely meet, and the workers of one run never.
+(nothing leaves loopback) and a ``ROS_DOMAIN_ID`` derived from the test name and the pid,
+so that runs side by side don't hear each other.
 
 ``Pipeline`` runs node processes for one test (``subdive_ros.mission.start_nodes``),
 kills, signals and restarts them by pid, and stops every one it started (asserting them
@@ -15,7 +15,6 @@ import os
 import threading
 import zlib
 
-from domain_slices import domain_of
 from subdive_ros.mission import SpunNode
 
 FIRST_DOMAIN_ID = 110
@@ -25,8 +24,7 @@ DOMAIN_COUNT = 100
 
 def domain_id_for(name):
     """Return a domain id of the test ``name`` in this process (stable within a run)."""
-    key = zlib.crc32(f'{name}:{os.getpid()}'.encode())
-    return domain_of(FIRST_DOMAIN_ID, DOMAIN_COUNT, key)
+    return FIRST_DOMAIN_ID + zlib.crc32(f'{name}:{os.getpid()}'.encode()) % DOMAIN_COUNT
 
 
 def ros_environment(domain_id, base=None):
