@@ -228,8 +228,10 @@ def test_restarted_controller_commands_0_until_the_plan_then_the_plan_command(
     Its tick is not in the message; it is found among the ticks near the first reference
     the probe has: the restarted controller's ``u_ref`` and ``reference`` writers each
     match the probe on their own, so either stream may have begun a few ticks later than
-    the other (seen with two tests at a time). From that tick on, every u_ref is the
-    plan's command, tick after tick.
+    the other (seen with two tests at a time). Every later u_ref is the plan's command at
+    a later tick, not always the next one: a controller later than the plant's
+    ``command_wait_s`` (0.5 s here) finds the clock a tick on, and its timer skips the
+    tick it missed (seen once under load: the second command was the one two ticks on).
     """
     run = controller_restart
     trajectory, start_ns = flown(run['fields']), run['start_ns']
@@ -247,8 +249,12 @@ def test_restarted_controller_commands_0_until_the_plan_then_the_plan_command(
         f'{len(ticks)} ticks near the first reference'
     flown_commands = commands[first:]
     assert len(flown_commands) >= 10
-    assert flown_commands == pytest.approx(plan_commands(ticks[0], len(flown_commands)),
-                                           abs=EXACT, rel=0.0)
+    tick = ticks[0]
+    for command in flown_commands[1:]:
+        later = [tick + k * STEP_NS for k in range(1, 31)]
+        tick = next((t for t in later if plan_commands(t, 1)[0] == pytest.approx(
+            command, abs=EXACT, rel=0.0)), None)
+        assert tick is not None, f'u_ref {command} is no plan command after the one before'
 
 
 def test_plant_applies_the_safe_command_without_u_ref_and_follows_it_again(tmp_path):
