@@ -238,22 +238,21 @@ def test_restarted_controller_commands_0_until_the_plan_then_the_plan_command(
     commands = [u for _, u in run['u_refs']]
     first = next(index for index, u in enumerate(commands) if u != 0.0)
 
-    def plan_commands(tick_ns, count):
-        return [held_command(trajectory, (tick_ns + k * STEP_NS - start_ns) * 1e-9, STEP_S)
-                for k in range(count)]
+    def is_plan_command(u, tick_ns):
+        return u == pytest.approx(held_command(trajectory, (tick_ns - start_ns) * 1e-9, STEP_S),
+                                  abs=EXACT, rel=0.0)
 
     near = run['references'][0][1]
     ticks = [tick for tick in range(near - 30 * STEP_NS, near + 31 * STEP_NS, STEP_NS)
-             if plan_commands(tick, 1)[0] == pytest.approx(commands[first], abs=EXACT, rel=0)]
+             if is_plan_command(commands[first], tick)]
     assert len(ticks) == 1, f'the first plan command {commands[first]} is the command of ' \
         f'{len(ticks)} ticks near the first reference'
     flown_commands = commands[first:]
     assert len(flown_commands) >= 10
     tick = ticks[0]
     for command in flown_commands[1:]:
-        later = [tick + k * STEP_NS for k in range(1, 31)]
-        tick = next((t for t in later if plan_commands(t, 1)[0] == pytest.approx(
-            command, abs=EXACT, rel=0.0)), None)
+        later = (tick + k * STEP_NS for k in range(1, 31))
+        tick = next((t for t in later if is_plan_command(command, t)), None)
         assert tick is not None, f'u_ref {command} is no plan command after the one before'
 
 
