@@ -2,8 +2,9 @@
 Benchmark one executor walk over a vehicle's nodes: rclpy's, the lean one, and with the desk.
 
 A ``vehicle`` (planner and controller in one executor) walks its 46 entities at each
-wake-up: 3.4 a tick with rclpy's handler, 2.3 with the lean one. Prints the CPU time of the spinning thread per walk (``spin_once`` with no
-wait, nothing ready, so no callback is timed) for rclpy's ``SingleThreadedExecutor``,
+wake-up: 3.4 a tick with rclpy's handler, 2.3 with the lean one. Prints the CPU time
+of the spinning thread per walk (``spin_once`` with no wait, nothing ready, so no
+callback is timed) for rclpy's ``SingleThreadedExecutor``,
 the package's ``LeanExecutor`` and ``ServiceDeskExecutor`` (the lean walk, the idle
 services at the desk: what every node process runs), alternating in blocks, and each
 one's ratio to rclpy's. One process, DDS on loopback.
