@@ -15,7 +15,7 @@ import time
 import pytest
 import rclpy
 from rclpy.callback_groups import CallbackGroup, MutuallyExclusiveCallbackGroup
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.qos import QoSProfile
 from rclpy.task import Future
 from std_msgs.msg import Float64
@@ -217,3 +217,25 @@ def test_a_callback_run_costs_one_wait_not_two(context):
         waited = len(waits)
     spinning.join(timeout=rh.WAIT_S)
     assert messages <= waited <= messages + 2
+
+
+def test_a_signal_ends_the_spin_even_before_the_context_is_shut_down(context):
+    """
+    The signal thread of rclpy triggers the signal guard conditions, then shuts down.
+
+    A wait woken in between found the context still up and waited again, for ever (a
+    recorder that never closed its bag after SIGINT). The trigger alone, the context up,
+    is that moment held still: the lean walk ends its spin; rclpy's walks on.
+    """
+    results = {}
+    for kind in ('rclpy', 'lean'):
+        node = LeanNode(f'signalled_{kind}', context=context, start_parameter_services=False)
+        with spun_by(EXECUTORS[kind](context=context), node) as executor:
+            executor._sigint_gc.trigger()
+            try:
+                executor.spin_once(timeout_sec=0.5)
+                results[kind] = 'spun on'
+            except ExternalShutdownException:
+                results[kind] = 'ended'
+        assert context.ok()
+    assert results == {'rclpy': 'spun on', 'lean': 'ended'}

@@ -8,7 +8,8 @@ same command (the controller publishes both in one timer callback). The referenc
 a late command harmless: a ``u_ref`` meant for ``t_{k-1}`` that arrives after ``t_k`` was
 published cannot pass for the answer to ``t_k``. With no answer in time the plant holds
 the last command and free-runs until a ``u_ref`` arrives again. After an ``initial_depth``
-reset the clock also waits (bounded) for the plan it triggers.
+reset the clock also waits (bounded) for the plan it triggers, and after a plan that came
+before its ``initial_depth``, for that ``initial_depth`` (``expect``, ``arrived``).
 """
 
 import threading
@@ -31,7 +32,8 @@ class Lockstep:
         self._fresh = False
         self._effort = None
         self._references = False
-        self._plan_deadline = None
+        self._deadlines = {}
+        """What the clock is held for (``'plan'``, ``'reset'``) -> until when [s, monotonic]."""
 
     def begin_tick(self, tick_ns):
         """Start tick ``t_k``: what arrives from now on answers it."""
@@ -81,39 +83,39 @@ class Lockstep:
                 self.answering = self._references = False
             return self.command
 
-    def expect_plan(self, wait_s):
-        """Hold the clock for at most ``wait_s`` wall seconds, until ``plan_arrived``."""
+    def expect(self, what, wait_s):
+        """Hold the clock for ``what`` (``'plan'``, ``'reset'``) at most ``wait_s`` wall s."""
         with self._cond:
-            self._plan_deadline = time.monotonic() + wait_s
+            self._deadlines[what] = time.monotonic() + wait_s
 
-    @property
-    def plan_expected(self):
-        """Return whether the clock is held (or about to be) for a plan."""
+    def expected(self, what):
+        """Return whether the clock is held (or about to be) for ``what``."""
         with self._cond:
-            return self._plan_deadline is not None
+            return what in self._deadlines
 
-    def plan_arrived(self):
-        """Release a clock held by ``expect_plan``."""
+    def arrived(self, what):
+        """Release a clock held for ``what`` by ``expect``."""
         with self._cond:
-            self._plan_deadline = None
+            self._deadlines.pop(what, None)
             self._cond.notify_all()
 
-    def await_plan(self, announce=None):
+    def await_arrival(self, what, announce=None):
         """
-        Block while a plan is expected (bounded by its deadline).
+        Block while ``what`` is expected (bounded by its deadline), then expect it no more.
 
         ``announce()`` is called (without the lock) once a hold begins, before the wait.
         """
         with self._cond:
-            if self._plan_deadline is None:
+            if what not in self._deadlines:
                 return
         if announce is not None:
             announce()
         with self._cond:
-            if self._plan_deadline is not None:
-                self._cond.wait_for(lambda: self._plan_deadline is None or self._stopped,
-                                    max(0.0, self._plan_deadline - time.monotonic()))
-                self._plan_deadline = None
+            deadline = self._deadlines.get(what)
+            if deadline is not None:
+                self._cond.wait_for(lambda: what not in self._deadlines or self._stopped,
+                                    max(0.0, deadline - time.monotonic()))
+                self._deadlines.pop(what, None)
 
     def stop(self):
         """Wake every wait for good (shutdown)."""

@@ -96,7 +96,9 @@ class Inbox:
         self._entries = []  # (subscription, callback, with_info)
         self._kept = None  # the reading thread's _KeptWaitSet
         self._wake = GuardCondition(None, None, context=node.context)
-        node.context.on_shutdown(self.wake)  # a wait ends with the context (a signal)
+        # A wait ends with rclpy.shutdown(). A signal shuts rcl down without calling this
+        # (rclpy#532): the owner's close or destroy wakes its thread then.
+        node.context.on_shutdown(self.wake)
 
     def subscribe(self, msg_type, topic, qos, callback, with_info=False, raw=False):
         """

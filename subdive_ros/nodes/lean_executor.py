@@ -21,12 +21,20 @@ times a tick:
   again; here the thread that ran it walks next, so each trigger only made the next
   wait return at once, with nothing to do (``test_lean_executor``: at most 22 waits for
   20 messages, 42 with the triggers). A wake-up from another thread (``wake``: a node
-  added, a future done, the desk opening) still ends a wait at once.
+  added, a future done, the desk opening) still ends a wait at once;
+- a signal ends the spin even when the wait woke before the context was shut down.
+  rclpy's signal thread first triggers every executor's signal guard condition, then
+  shuts the contexts down. rclpy's walk, woken in between, finds the context still up
+  and waits again, with nothing left to wake it: a recorder sent SIGINT after a write
+  error never closed its bag, once in 14 runs at a load of 2 on 2 cores (its threads
+  dumped by ``faulthandler``: the main thread in this wait). Here a wait that the
+  signal's guard condition ended raises ``ExternalShutdownException`` at once.
 
 What it yields, and when, is rclpy's: pending tasks first, then the ready waitables,
 then per node its timers, subscriptions, guard conditions, clients and services, each
 as the task of rclpy's handler (less the triggers), so tasks, coroutines, callback
-groups, shutdown, timeouts and wait conditions behave as in ``SingleThreadedExecutor``.
+groups, shutdown, timeouts and wait conditions behave as in ``SingleThreadedExecutor``
+(signals, as above, end the spin where rclpy's may not).
 ``bench/bench_executor_walk.py`` prints the CPU of a walk, side by side with rclpy's:
 over a vehicle's two nodes, 155 against 203 us, and 95 us with the idle services at the
 desk (``ServiceDeskExecutor``, a ``LeanExecutor``), of which the wait itself is about 20.
@@ -234,6 +242,9 @@ class LeanExecutor(SingleThreadedExecutor):
         ``deadline_ns``: ``None`` waits without a limit, 0 does not wait. Return the handles
         found ready and the wait set (which the waitables read); guard conditions found
         triggered are marked so. The walk holds every handle until its ``release``.
+
+        :raise ExternalShutdownException: once the context is shut down, or a signal's
+            guard condition woke the wait (its shutdown follows; see the module's docstring).
         """
         timers, subscriptions, guards, clients, services = (
             walk.held(kind) for kind in walk.KINDS)
@@ -265,7 +276,9 @@ class LeanExecutor(SingleThreadedExecutor):
                       else max(deadline_ns - time.monotonic_ns(), 0))
         if self._is_shutdown:
             raise ShutdownException()
-        if not self._context.ok():
+        triggered = set(wait_set.get_ready_entities('guard_condition'))
+        if not self._context.ok() or (self._sigint_gc is not None
+                                      and self._sigint_gc.handle.pointer in triggered):
             raise ExternalShutdownException()
         ready = set()
         for kind, waited in (('subscription', subscriptions), ('timer', timers),
@@ -275,7 +288,6 @@ class LeanExecutor(SingleThreadedExecutor):
                 pointers = set(pointers)
                 ready.update(entity.handle for entity in waited
                              if entity.handle.pointer in pointers)
-        triggered = set(wait_set.get_ready_entities('guard_condition'))
         for guard in guards:
             if guard.handle.pointer in triggered:
                 guard._executor_triggered = True

@@ -26,6 +26,10 @@ the planner's clock, lies the same number of ticks ahead at any speed. The hold 
 reported on ``/diagnostics`` as it begins (``clock_held_for_plan``, stamped with the
 tick ``t_k`` it holds), and the reset, at ``t_k``, draws the water's noise afresh from
 ``seed``: a plan stamped a fixed time after ``t_k`` flies the same run, draw for draw.
+The planner's plan may come first: a plan from rest to the surface, while none is in
+force, starting ahead of the clock where the plant is not at rest, holds the clock (at
+most ``plan_wait_s``, ``clock_held_for_reset``) for its ``initial_depth``, and that
+reset is applied before the plan starts, never after: one that comes later is refused.
 
 Water (``disturbances.WaterPlant``), each off by default and read-only: gauge noise
 ``gauge_noise_std_m``, a constant and a slowly varying (Gauss-Markov) disturbance added to
@@ -132,8 +136,9 @@ class PlantNode(LeanNode):
         self._sync = Lockstep()
         self._reset_lock = threading.Lock()
         self._held_lock = threading.Lock()  # the command held and its status, read together
-        self._reset_to, self._plan_end_ns, self._timed_out = None, 0, False
+        self._requested_depth, self._plan_end_ns, self._timed_out = None, 0, False
         self._latest_plan = None  # (fields, start_ns) of the last plan received
+        self._reset_awaiting_plan = None  # the depth of a reset whose plan has not come
         self._lockstep_reported = False
         self._rejected, self._last_rejection = 0, ''
         self._depth_pub = self.create_publisher(Float64, ifc.DEPTH_TOPIC, ifc.STREAM_QOS)
@@ -234,13 +239,15 @@ class PlantNode(LeanNode):
         """
         Start tick ``t_k``: publish depth, state (and the clock).
 
-        First await (each bounded) an expected plan and room in the recorder's window. The
-        reset and its hold are taken together (``_take_reset``), so the hold, reported
-        stamped ``t_k``, is at the very tick of the reset.
+        First await (each bounded) an ``initial_depth`` whose plan came first, an expected
+        plan and room in the recorder's window. The reset and its hold are decided
+        together (``_take_reset``), so the hold, reported stamped ``t_k``, is at the very
+        tick of the reset. Each hold is reported as it begins.
         """
+        self._sync.await_arrival('reset', self._publish_diagnostics)
         reset_to, hold = self._take_reset()
         if hold:
-            self._sync.await_plan(self._publish_diagnostics)  # a hold is reported
+            self._sync.await_arrival('plan', self._publish_diagnostics)
         if self._recording.await_room():
             self.get_logger().warning(
                 f'the recorder made no progress for {self._recording.stall_s:g} s: no '
@@ -298,16 +305,28 @@ class PlantNode(LeanNode):
 
     def _take_reset(self):
         """
-        Return the pending reset depth [m] (or ``None``) and whether the clock holds for it.
+        Decide the ``initial_depth`` taken since the last tick, at this tick ``t_k``.
 
-        ``_on_initial_depth`` sets both under the same lock: taken apart, a reset requested
-        between the tick's hold check and its reset would be applied at ``t_k`` and held
-        for at ``t_k+1``, and a plan stamped after the reported hold would fly one tick
-        off the water's draws.
+        Return the depth to reset to [m] (or ``None``) and whether the clock holds for a
+        plan. Decided here, where the reset is applied, and not when the message is taken:
+        between the two the clock may pass the start of a plan that came first (seen under
+        load: a reset 137 ms after the controller began that plan, the vehicle 1.04 m off
+        at the end). The reset and the hold are decided under one lock with the plans
+        (``_on_plan``): a plan between the two would be held for at ``t_k+1``, and a plan
+        stamped after the reported hold would fly one tick off the water's draws.
         """
         with self._reset_lock:
-            reset_to, self._reset_to = self._reset_to, None
-            return reset_to, self._sync.plan_expected
+            depth_m, self._requested_depth = self._requested_depth, None
+            if depth_m is None or self._answered_already(depth_m):
+                return depth_m, self._sync.expected('plan')
+            in_force_until_ns = self._plan_end_ns
+            if self._t_ns >= in_force_until_ns:
+                self._reset_awaiting_plan = depth_m
+                self._sync.expect('plan', self._p['plan_wait_s'])
+                return depth_m, True
+        self._reject(f'initial_depth {depth_m!r} ignored: a plan is in force until '
+                     f't={in_force_until_ns * 1e-9:.3f} s')
+        return None, self._sync.expected('plan')
 
     def _publish_tick(self, publish_clock, reset_to):
         """Apply the reset ``reset_to`` (if any), publish depth/state (when due), the clock."""
@@ -419,16 +438,46 @@ class PlantNode(LeanNode):
             self._sync.on_reference(ifc.stamp_to_ns(msg.header.stamp), msg.points[0].effort[0])
 
     def _on_plan(self, msg):
-        """Remember until when a plan is in force (no reset before it ends)."""
+        """
+        Remember until when a plan is in force (no reset before it ends).
+
+        A plan that came before the ``initial_depth`` it answers holds the clock for it
+        (``_awaits_its_reset``), unless the plant follows the wall clock, which holds for
+        nothing.
+        """
         try:
             fields, start_ns = ifc.msg_to_plan_fields(msg)
             end_ns = start_ns + round(ifc.plan_duration_s(fields) * 1e9)
         except (ValueError, KeyError, OverflowError):
             return
-        self._plan_end_ns = max(self._plan_end_ns, end_ns)
-        self._latest_plan = (fields, start_ns)
-        self._sync.plan_arrived()
+        with self._reset_lock:
+            if not self._wall_clock and self._awaits_its_reset(fields, start_ns):
+                self._sync.expect('reset', self._p['plan_wait_s'])
+            self._plan_end_ns = max(self._plan_end_ns, end_ns)
+            self._latest_plan = (fields, start_ns)
+            self._reset_awaiting_plan = None
+        self._sync.arrived('plan')
         self._publish_diagnostics()
+
+    def _awaits_its_reset(self, fields, start_ns):
+        """
+        Tell whether a plan just received answers an ``initial_depth`` not received yet.
+
+        The planner and the plant hear the same ``initial_depth``, and nothing orders the
+        planner's plan after it here. Such a plan goes from rest at a depth to the surface,
+        comes while no plan is in force, starts ahead of the clock, and this plant is not
+        at rest at its start already, nor about to be (an ``initial_depth`` of that depth
+        taken, or reset to and awaiting its plan). Without a hold, the clock ran past the
+        start before the late ``initial_depth`` came, and the vehicle flew its plan from
+        where it was (seen once under load: 31 m off).
+        """
+        depth_m = fields.get('start_depth')
+        return (self._t_ns >= self._plan_end_ns and start_ns > self._t_ns
+                and fields.get('target_depth') == 0.0
+                and fields.get('start_velocity') == 0.0
+                and fields.get('start_acceleration') == 0.0
+                and depth_m not in (self._requested_depth, self._reset_awaiting_plan)
+                and tuple(float(v) for v in self._x) != (depth_m, 0.0, 0.0))
 
     def _on_recorder_progress(self, msg):
         """Take the recorder's progress on this plant's ``state`` topic."""
@@ -442,26 +491,24 @@ class PlantNode(LeanNode):
             self._publish_diagnostics()
 
     def _on_initial_depth(self, msg):
-        """Move to rest at ``msg.data`` metres at the next tick, unless a plan is in force."""
+        """
+        Take a request to move to rest at ``msg.data`` m; the next tick decides it.
+
+        Of several taken between two ticks, the newest is decided (as the planner keeps the
+        newest request of a storm).
+        """
         if not (math.isfinite(msg.data) and msg.data >= 0.0):
             return self._reject(f'initial_depth {msg.data!r} must be a finite depth >= 0 m')
-        answered = self._answered_already(msg.data)
-        if self._t_ns < self._plan_end_ns and not answered:
-            return self._reject(f'initial_depth {msg.data!r} ignored: a plan is in force '
-                                f'until t={self._plan_end_ns * 1e-9:.3f} s')
         with self._reset_lock:
-            self._reset_to = float(msg.data)
-            if not answered:
-                self._sync.expect_plan(self._p['plan_wait_s'])
+            self._requested_depth = float(msg.data)
+        self._sync.arrived('reset')
 
     def _answered_already(self, depth_m):
         """
-        Tell whether the last plan, not started yet, starts at rest at ``depth_m``.
+        Tell whether the last plan starts at rest at ``depth_m`` after this tick.
 
-        Such a plan is the planner's answer to this very ``initial_depth``, delivered first:
-        the planner and the plant hear the same message, and nothing orders the plan after
-        it here. Refused as "a plan is in force", the reset never happened (seen once under
-        heavy load: a vehicle flew its plan from the wrong depth and ended 31 m off).
+        Such a plan is the planner's answer to this very ``initial_depth``, delivered first
+        (``_awaits_its_reset``): the reset is applied at this tick, before the plan starts.
         """
         if self._latest_plan is None:
             return False
@@ -507,7 +554,8 @@ class PlantNode(LeanNode):
                   'lockstep': 'on' if self._sync.answering else 'free-run',
                   'missed_answers': self._sync.missed,
                   'plan_in_force_until_s': self._plan_end_ns * 1e-9,
-                  'clock_held_for_plan': str(self._sync.plan_expected).lower(),
+                  'clock_held_for_plan': str(self._sync.expected('plan')).lower(),
+                  'clock_held_for_reset': str(self._sync.expected('reset')).lower(),
                   'rejected_inputs': self._rejected, 'last_rejection': self._last_rejection,
                   'recorder': recorder, 'recorder_waits': self._recording.waits}
         if self._wall_clock:
