@@ -23,8 +23,10 @@ demo: $(STAMP)
 	rm -rf out/mission_bag
 	$(BIN)/subdive mission --depth 100 --bag out/mission_bag --plot out/mission.png
 
+# Two tests at a time (pytest-xdist): the multi-process tests wait on DDS and on the wall
+# clock for half their time, and each test has a DDS domain of its own (test/domain_slices.py).
 test: $(STAMP)
-	$(BIN)/python -m pytest -q --durations=25 test
+	$(BIN)/python -m pytest -q -n 2 --durations=25 test
 
 bench: $(STAMP)
 	for script in bench/bench_*.py; do $(BIN)/python $$script || exit 1; done

@@ -2,8 +2,8 @@
 Helpers of the multi-process tests: a DDS domain of the test's own, kept on loopback.
 
 Every test process and every node it starts gets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``
-(nothing leaves loopback) and a ``ROS_DOMAIN_ID`` derived from the test name and the pid,
-so that runs side by side don't hear each other.
+(nothing leaves loopback) and a ``ROS_DOMAIN_ID`` derived from the test name and the pid
+(``domain_slices.domain_of``): runs side by side rarely meet, and the workers of one run never.
 
 ``Pipeline`` runs node processes for one test (``subdive_ros.mission.start_nodes``),
 kills, signals and restarts them by pid, and stops every one it started (asserting them
@@ -15,6 +15,7 @@ import os
 import threading
 import zlib
 
+from domain_slices import domain_of
 from subdive_ros.mission import SpunNode
 
 FIRST_DOMAIN_ID = 110
@@ -24,7 +25,8 @@ DOMAIN_COUNT = 100
 
 def domain_id_for(name):
     """Return a domain id of the test ``name`` in this process (stable within a run)."""
-    return FIRST_DOMAIN_ID + zlib.crc32(f'{name}:{os.getpid()}'.encode()) % DOMAIN_COUNT
+    key = zlib.crc32(f'{name}:{os.getpid()}'.encode())
+    return domain_of(FIRST_DOMAIN_ID, DOMAIN_COUNT, key)
 
 
 def ros_environment(domain_id, base=None):
@@ -311,6 +313,22 @@ class Pipeline:
         if 'recorder' in self.nodes:
             self.wait('recorder ready', lambda: self.probe.status(
                 'recorder', lambda v: v.get('ready') == 'true') is not None)
+
+    def plan_publisher(self):
+        """
+        Return a ``plan`` publisher of the probe: the test is the planner.
+
+        Returned once the nodes take ``initial_depth``, the plant and the controller are
+        matched to it and the lockstep is on.
+        """
+        from sensor_msgs.msg import JointState
+        from subdive_ros.nodes import interfaces as ifc
+        plans = self.probe.publisher(JointState, ifc.PLAN_TOPIC, ifc.LATCHED_QOS)
+        self.wait_ready()
+        self.wait('plan subscribers', lambda: self.probe.matched(ifc.PLAN_TOPIC) >= 2)
+        self.wait('the lockstep', lambda: self.probe.status(
+            'plant', lambda v: v['lockstep'] == 'on') is not None)
+        return plans
 
     def fly(self, depth_m):
         """Publish ``initial_depth`` and return the plan ``(fields, start_ns)`` it brings."""

@@ -2,18 +2,21 @@
 Helpers for in-process node tests: DDS on loopback, a domain per process, no sleeping.
 
 Importing this module sets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a
-``ROS_DOMAIN_ID`` picked from the process id (so test runs side by side don't hear each
-other); import it before anything initialises rclpy.
+``ROS_DOMAIN_ID`` in 1 .. 100 picked from the process id (``domain_slices.domain_of``: test runs
+side by side rarely meet, and the workers of one run never); import it before anything
+initialises rclpy.
 """
 
 import contextlib
 import os
 import threading
 
-os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-os.environ['ROS_DOMAIN_ID'] = str(1 + os.getpid() % 100)
+from domain_slices import domain_of
 
-from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402 -- after the environment above
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+os.environ['ROS_DOMAIN_ID'] = str(domain_of(1, 100, os.getpid()))
+
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402, I100 -- after the environment
 import numpy as np  # noqa: E402
 import rclpy  # noqa: E402
 from rclpy.event_handler import PublisherEventCallbacks  # noqa: E402

@@ -14,7 +14,6 @@ from mission_helpers import Pipeline
 import numpy as np
 import pytest
 from rclpy.time import Time
-from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from subdive_ros.control.tracking_controller import planning_limit
 from subdive_ros.core.model import DepthModel
@@ -55,11 +54,7 @@ def _fly(tmp_path, name, plan, plan_first, real_time_factor):
     with Pipeline(tmp_path / name, name, overrides, nodes=('plant', 'controller'),
                   topics=('state', '/diagnostics')) as run:
         probe = run.probe
-        plans = probe.publisher(JointState, ifc.PLAN_TOPIC, ifc.LATCHED_QOS)
-        run.wait_ready()
-        run.wait('plan subscribers', lambda: probe.matched(ifc.PLAN_TOPIC) >= 2)
-        run.wait('the lockstep', lambda: probe.status(
-            'plant', lambda v: v['lockstep'] == 'on') is not None)
+        plans = run.plan_publisher()
         mark = probe.mark()
         if plan_first:
             start_ns = probe.sim_now_ns() + PLAN_FIRST_LEAD_NS

@@ -145,11 +145,7 @@ def _closed_loop_over_dds(tmp_path, name, real_time_factor, plan):
     with Pipeline(tmp_path / name, name, overrides, nodes=('plant', 'controller'),
                   topics=('state', '/diagnostics')) as run:
         probe = run.probe
-        plans = probe.publisher(JointState, ifc.PLAN_TOPIC, ifc.LATCHED_QOS)
-        run.wait_ready()
-        run.wait('plan subscribers', lambda: probe.matched(ifc.PLAN_TOPIC) >= 2)
-        run.wait('the lockstep', lambda: probe.status(
-            'plant', lambda v: v['lockstep'] == 'on') is not None)
+        plans = run.plan_publisher()
         run.wait('the controller hearing the depth', lambda: probe.status(
             'controller', lambda v: v['depth_status'] == 'fresh') is not None)
         mark = probe.mark()
