@@ -91,6 +91,29 @@ def test_a_plan_delivered_before_its_initial_depth_still_resets_the_plant():
             'last_rejection'] and v['rejected_inputs'] == '1')
 
 
+def test_a_plan_from_rest_sent_during_a_maneuver_lets_no_reset_through():
+    """A stranger's plan, from rest and stamped ahead, answers no ``initial_depth``."""
+    with rh.ros_session() as session:
+        states, diagnostics, depth, plans = _plant_with_requests(session)
+        assert states.wait_for(lambda m: len(m) > 0)
+        now_ns = int(rh.unpack_states(states.snapshot())[0][-1])
+        plans.publish(ifc.plan_to_msg({'t_f': 1e5}, Time(nanoseconds=now_ns)))
+        assert rh.wait_status(diagnostics, 'plant',
+                              lambda v: float(v['plan_in_force_until_s']) > 1e4)
+        fields = {'t_f': 100.0, 'start_depth': 120.0, 'start_velocity': 0.0,
+                  'start_acceleration': 0.0, 'target_depth': 0.0}
+        plans.publish(ifc.plan_to_msg(fields, Time(nanoseconds=now_ns + 10**12)))
+        assert rh.wait_status(diagnostics, 'plant',
+                              lambda v: float(v['plan_in_force_until_s']) > 1e5)
+        depth.publish(Float64(data=120.0))
+        assert rh.wait_status(diagnostics, 'plant', lambda v: 'plan is in force' in v[
+            'last_rejection'] and v['rejected_inputs'] == '1' and v[
+                'clock_held_for_reset'] == 'false')
+        seen = len(states.snapshot())
+        assert states.wait_for(lambda m: len(m) > seen + 5)
+        assert not any(ifc.msg_to_state(x)[0][0] == 120.0 for x in states.snapshot())
+
+
 def _timed_out_plant(session):
     """Fly a plant on ``U``, stop the commands, wait for its timeout report; return the rig."""
     _, _, responder, states, diagnostics = rh.plant_rig(

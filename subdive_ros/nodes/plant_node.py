@@ -137,7 +137,7 @@ class PlantNode(LeanNode):
         self._reset_lock = threading.Lock()
         self._held_lock = threading.Lock()  # the command held and its status, read together
         self._requested_depth, self._plan_end_ns, self._timed_out = None, 0, False
-        self._latest_plan = None  # (fields, start_ns) of the last plan received
+        self._latest_plan = None  # (fields, start_ns) of the last plan while none was in force
         self._reset_awaiting_plan = None  # the depth of a reset whose plan has not come
         self._lockstep_reported = False
         self._rejected, self._last_rejection = 0, ''
@@ -451,29 +451,29 @@ class PlantNode(LeanNode):
         except (ValueError, KeyError, OverflowError):
             return
         with self._reset_lock:
-            if not self._wall_clock and self._awaits_its_reset(fields, start_ns):
-                self._sync.expect('reset', self._p['plan_wait_s'])
+            if self._t_ns >= self._plan_end_ns:  # the planner's answers come only then
+                if not self._wall_clock and self._awaits_its_reset(fields, start_ns):
+                    self._sync.expect('reset', self._p['plan_wait_s'])
+                self._latest_plan = (fields, start_ns)
             self._plan_end_ns = max(self._plan_end_ns, end_ns)
-            self._latest_plan = (fields, start_ns)
             self._reset_awaiting_plan = None
         self._sync.arrived('plan')
         self._publish_diagnostics()
 
     def _awaits_its_reset(self, fields, start_ns):
         """
-        Tell whether a plan just received answers an ``initial_depth`` not received yet.
+        Tell whether a plan, come while none is in force, answers an unheard ``initial_depth``.
 
         The planner and the plant hear the same ``initial_depth``, and nothing orders the
         planner's plan after it here. Such a plan goes from rest at a depth to the surface,
-        comes while no plan is in force, starts ahead of the clock, and this plant is not
-        at rest at its start already, nor about to be (an ``initial_depth`` of that depth
-        taken, or reset to and awaiting its plan). Without a hold, the clock ran past the
+        starts ahead of the clock, and this plant is not at rest at its start already, nor
+        about to be (an ``initial_depth`` of that depth taken, or reset to and awaiting its
+        plan). Without a hold, the clock ran past the
         start before the late ``initial_depth`` came, and the vehicle flew its plan from
         where it was (seen once under load: 31 m off).
         """
         depth_m = fields.get('start_depth')
-        return (self._t_ns >= self._plan_end_ns and start_ns > self._t_ns
-                and fields.get('target_depth') == 0.0
+        return (start_ns > self._t_ns and fields.get('target_depth') == 0.0
                 and fields.get('start_velocity') == 0.0
                 and fields.get('start_acceleration') == 0.0
                 and depth_m not in (self._requested_depth, self._reset_awaiting_plan)
@@ -505,10 +505,14 @@ class PlantNode(LeanNode):
 
     def _answered_already(self, depth_m):
         """
-        Tell whether the last plan starts at rest at ``depth_m`` after this tick.
+        Tell whether the last plan that came while none was in force starts at rest at
+        ``depth_m`` after this tick.
 
         Such a plan is the planner's answer to this very ``initial_depth``, delivered first
         (``_awaits_its_reset``): the reset is applied at this tick, before the plan starts.
+        A plan that came during another one answers no ``initial_depth`` (the planner
+        refuses them then): a stranger's plan from rest, stamped ahead, lets no reset
+        through mid-maneuver.
         """
         if self._latest_plan is None:
             return False
