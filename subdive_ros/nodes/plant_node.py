@@ -468,9 +468,9 @@ class PlantNode(LeanNode):
         planner's plan after it here. Such a plan goes from rest at a depth to the surface,
         starts ahead of the clock, and this plant is not at rest at its start already, nor
         about to be (an ``initial_depth`` of that depth taken, or reset to and awaiting its
-        plan). Without a hold, the clock ran past the
-        start before the late ``initial_depth`` came, and the vehicle flew its plan from
-        where it was (seen once under load: 31 m off).
+        plan). Without a hold, the clock ran past the start before the late
+        ``initial_depth`` came, and the vehicle flew its plan from where it was (seen once
+        under load: 31 m off).
         """
         depth_m = fields.get('start_depth')
         return (start_ns > self._t_ns and fields.get('target_depth') == 0.0
@@ -505,10 +505,10 @@ class PlantNode(LeanNode):
 
     def _answered_already(self, depth_m):
         """
-        Tell whether the last plan that came while none was in force starts at rest at
-        ``depth_m`` after this tick.
+        Tell whether the plan that came last while none was in force answers ``depth_m``.
 
-        Such a plan is the planner's answer to this very ``initial_depth``, delivered first
+        That is, it starts at rest at ``depth_m``, after this tick. Such a plan is the
+        planner's answer to this very ``initial_depth``, delivered first
         (``_awaits_its_reset``): the reset is applied at this tick, before the plan starts.
         A plan that came during another one answers no ``initial_depth`` (the planner
         refuses them then): a stranger's plan from rest, stamped ahead, lets no reset
