@@ -226,6 +226,28 @@ def test_lockstep_takes_answers_from_the_thread_that_receives_them():
     assert all(0.0 < t <= 0.05 for t in calls[1:])  # each wait bounded by the time left
 
 
+def test_a_hold_is_reported_only_by_the_tick_that_holds():
+    """
+    ``clock_held_for_*`` is stamped with the held tick: only the waiting tick says so.
+
+    A plan that came first sets its expectation from the executor thread, at any point
+    of a tick that has passed its hold; reported from there, the hold was stamped a tick
+    early (seen: the reset one tick after the reported hold).
+    """
+    sync = Lockstep()
+    sync.expect('reset', rh.WAIT_S)
+    assert sync.expected('reset') and not sync.holding('reset')
+    seen = []
+
+    def announce():
+        seen.append(sync.holding('reset'))
+        sync.arrived('reset')
+
+    sync.await_arrival('reset', announce)
+    assert seen == [True]
+    assert not sync.holding('reset') and not sync.expected('reset')
+
+
 def test_the_timeout_report_says_the_safe_command_is_applied():
     with rh.ros_session() as session:
         _, _, diagnostics = _timed_out_plant(session)

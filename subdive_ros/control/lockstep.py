@@ -33,7 +33,9 @@ class Lockstep:
         self._effort = None
         self._references = False
         self._deadlines = {}
-        """What the clock is held for (``'plan'``, ``'reset'``) -> until when [s, monotonic]."""
+        """What the clock is to hold for (``'plan'``, ``'reset'``) -> until when [s, monotonic]."""
+        self._holding = None
+        """What the tick thread holds the clock for now (``await_arrival``), if anything."""
 
     def begin_tick(self, tick_ns):
         """Start tick ``t_k``: what arrives from now on answers it."""
@@ -89,9 +91,20 @@ class Lockstep:
             self._deadlines[what] = time.monotonic() + wait_s
 
     def expected(self, what):
-        """Return whether the clock is held (or about to be) for ``what``."""
+        """Return whether the clock is to hold for ``what`` (``expect``, not yet arrived)."""
         with self._cond:
             return what in self._deadlines
+
+    def holding(self, what):
+        """
+        Return whether the tick thread holds the clock for ``what`` now.
+
+        True from just before ``announce`` to the end of the wait: a report that says so
+        is stamped with the held tick. ``expected`` may turn true at any time in another
+        thread, while a tick that will not hold is being published.
+        """
+        with self._cond:
+            return self._holding == what
 
     def arrived(self, what):
         """Release a clock held for ``what`` by ``expect``."""
@@ -108,14 +121,19 @@ class Lockstep:
         with self._cond:
             if what not in self._deadlines:
                 return
-        if announce is not None:
-            announce()
-        with self._cond:
-            deadline = self._deadlines.get(what)
-            if deadline is not None:
-                self._cond.wait_for(lambda: what not in self._deadlines or self._stopped,
-                                    max(0.0, deadline - time.monotonic()))
-                self._deadlines.pop(what, None)
+            self._holding = what
+        try:
+            if announce is not None:
+                announce()
+            with self._cond:
+                deadline = self._deadlines.get(what)
+                if deadline is not None:
+                    self._cond.wait_for(lambda: what not in self._deadlines or self._stopped,
+                                        max(0.0, deadline - time.monotonic()))
+                    self._deadlines.pop(what, None)
+        finally:
+            with self._cond:
+                self._holding = None
 
     def stop(self):
         """Wake every wait for good (shutdown)."""

@@ -558,8 +558,8 @@ class PlantNode(LeanNode):
                   'lockstep': 'on' if self._sync.answering else 'free-run',
                   'missed_answers': self._sync.missed,
                   'plan_in_force_until_s': self._plan_end_ns * 1e-9,
-                  'clock_held_for_plan': str(self._sync.expected('plan')).lower(),
-                  'clock_held_for_reset': str(self._sync.expected('reset')).lower(),
+                  'clock_held_for_plan': str(self._sync.holding('plan')).lower(),
+                  'clock_held_for_reset': str(self._sync.holding('reset')).lower(),
                   'rejected_inputs': self._rejected, 'last_rejection': self._last_rejection,
                   'recorder': recorder, 'recorder_waits': self._recording.waits}
         if self._wall_clock:
