@@ -4,10 +4,10 @@ Benchmark one executor walk over a vehicle's nodes: rclpy's, the lean one, and w
 A ``vehicle`` (planner and controller in one executor) walks its 46 entities at each
 wake-up: 3.4 a tick with rclpy's handler, 2.3 with the lean one. Prints the CPU time
 of the spinning thread per walk (``spin_once`` with no wait, nothing ready, so no
-callback is timed) for rclpy's ``SingleThreadedExecutor``,
-the package's ``LeanExecutor`` and ``ServiceDeskExecutor`` (the lean walk, the idle
-services at the desk: what every node process runs), alternating in blocks, and each
-one's ratio to rclpy's. One process, DDS on loopback.
+callback is timed) for rclpy's ``SingleThreadedExecutor``, the package's
+``LeanExecutor`` and ``ServiceDeskExecutor`` (the lean walk, the idle services at the
+desk: what every node process runs), alternating in blocks, and each one's ratio to
+rclpy's. One process, DDS on loopback.
 Run: ``.venv/bin/python bench/bench_executor_walk.py``.
 """
 
