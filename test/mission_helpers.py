@@ -214,6 +214,7 @@ class Pipeline:
         self.live = {}
         self.started = []
         self.probe = None
+        self.clients = {}
 
     def __enter__(self):
         """Start the probe and the nodes."""
@@ -267,17 +268,23 @@ class Pipeline:
                 self.probe.condition.wait(min(remaining, 0.25))
 
     def call(self, srv_type, service, request=None, timeout=WAIT_S):
-        """Call ``service`` from the probe's own client; return the response (fail if none)."""
+        """
+        Call ``service`` from the probe's own client; return the response (fail if none).
+
+        The client is made at the first call of ``service`` and kept, so that a later call
+        does not wait for a new client's discovery. Unpaced, that wait was a maneuver's
+        worth of simulated time: on a loaded machine a ``~/hold`` asked 60 s into a 378 s
+        maneuver reached the planner after its end.
+        """
         done = threading.Event()
-        client = self.probe.node.create_client(srv_type, service)
-        try:
-            assert client.wait_for_service(timeout_sec=timeout), f'no {service}'
-            future = client.call_async(srv_type.Request() if request is None else request)
-            future.add_done_callback(lambda _: done.set())
-            assert done.wait(timeout), f'{service} did not answer in {timeout:g} s'
-            return future.result()
-        finally:
-            self.probe.node.destroy_client(client)
+        client = self.clients.get(service)
+        if client is None:
+            client = self.clients[service] = self.probe.node.create_client(srv_type, service)
+        assert client.wait_for_service(timeout_sec=timeout), f'no {service}'
+        future = client.call_async(srv_type.Request() if request is None else request)
+        future.add_done_callback(lambda _: done.set())
+        assert done.wait(timeout), f'{service} did not answer in {timeout:g} s'
+        return future.result()
 
     def kill(self, name, signum=None):
         """Send ``signum`` (default SIGKILL) to node ``name`` by its pid; reap it; return it."""

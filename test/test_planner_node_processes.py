@@ -7,8 +7,10 @@ lockstep with the controller, waiting up to ``command_wait_s`` = 10 s wall for e
 answer, so that a controller descheduled on a loaded machine does not make the plant
 free-run and coast: seen with the default 0.5 s, 12 m off). The test is an outsider:
 its own node publishes ``initial_depth`` and, mid-maneuver, ``target_depth``, and checks
-what comes over DDS. No fixed sleeps, no retries; DDS on loopback, in a
-domain of the test's own.
+what comes over DDS. Its publisher and its services' clients are matched before the
+maneuver, as a user's tool would be: unpaced, a wall second is a minute of simulated time,
+and a request that waited for discovery mid-maneuver came after the maneuver's end. No
+fixed sleeps, no retries; DDS on loopback, in a domain of the test's own.
 """
 
 from mission_helpers import Pipeline
@@ -36,14 +38,14 @@ def test_a_mid_maneuver_target_depth_gives_a_continuous_min_time_replan_flown_to
                  'planner': {'method': 'min-time', 'start_delay_s': START_DELAY_S}}
     with Pipeline(tmp_path, 'planner_process_min_time_replan', overrides) as run:
         run.wait_ready()
+        target = run.probe.publisher(Float64, ifc.TARGET_DEPTH_TOPIC, ifc.COMMAND_QOS)
+        run.wait('the planner subscribed to target_depth',
+                 lambda: run.probe.matched(ifc.TARGET_DEPTH_TOPIC) >= 1)
         first_fields, first_start_ns = run.fly(START_M)
         first = plan_from_fields(first_fields, DepthModel())
         assert first.method == 'min-time'
         run.wait_sim('the maneuver under way',
                      first_start_ns + round(INTO_MANEUVER_S * 1e9))
-        target = run.probe.publisher(Float64, ifc.TARGET_DEPTH_TOPIC, ifc.COMMAND_QOS)
-        run.wait('the planner subscribed to target_depth',
-                 lambda: run.probe.matched(ifc.TARGET_DEPTH_TOPIC) >= 1)
         target.publish(Float64(data=NEW_TARGET_M))
         run.wait('the replan', lambda: len(run.probe.plans) >= 2)
         _, fields, start_ns = run.probe.plans[-1]
@@ -88,7 +90,7 @@ def test_hold_mid_maneuver_comes_to_rest_and_surface_then_surfaces(tmp_path):
                  'planner': {'start_delay_s': START_DELAY_S}}
     with Pipeline(tmp_path, 'planner_process_hold_surface', overrides) as run:
         run.wait_ready()
-        refused = _trigger(run, '/planner/hold')
+        refused = _trigger(run, '/planner/hold')  # also matches the client for the next
         assert not refused.success and 'no plan known' in refused.message
         first_fields, first_start_ns = run.fly(START_M)
         first = plan_from_fields(first_fields, DepthModel()).trajectory
