@@ -26,7 +26,7 @@ demo: $(STAMP)
 # Two tests at a time (pytest-xdist): the multi-process tests wait on DDS and on the wall
 # clock for half their time, and each test has a DDS domain of its own (test/domain_slices.py).
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n 2 --durations=25 test
+	$(BIN)/python -m pytest -q -n 2 --dist worksteal --durations=25 test
 
 bench: $(STAMP)
 	for script in bench/bench_*.py; do $(BIN)/python $$script || exit 1; done

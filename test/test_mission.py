@@ -169,6 +169,7 @@ def test_a_feedback_mission_through_a_sensor_source_surfaces(source, noise_m):
     assert_gone(summary.node_pids)
 
 
+@pytest.mark.wall_clock
 def test_a_wall_clock_mission_flies_in_real_time_and_surfaces():
     # As a user runs it on a vehicle's clock: use_sim_time false everywhere, the plant on
     # its own timer. 1 cm here: this machine is loaded by the other tests (the 1 mm of

@@ -110,6 +110,7 @@ def test_a_replan_during_a_maneuver_is_flown_from_its_switch_at_any_speed(
     np.testing.assert_allclose(efforts[stamps != switch_tick], exact, rtol=1e-9, atol=1e-15)
 
 
+@pytest.mark.wall_clock
 def test_a_replan_during_a_maneuver_on_the_wall_clock_ends_at_rest_on_the_new_depth(tmp_path):
     # As on a vehicle: use_sim_time false everywhere, the plant on its own timer. The
     # ticks come when the machine lets them; the late-tick correction keeps the commands
