@@ -25,6 +25,7 @@ demo: $(STAMP)
 
 # Two tests at a time (pytest-xdist): the multi-process tests wait on DDS and on the wall
 # clock for half their time, and each test has a DDS domain of its own (test/domain_slices.py).
+# worksteal: a worker that runs out takes queued tests from the other (test/conftest.py).
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -n 2 --dist worksteal --durations=25 test
 

@@ -80,17 +80,6 @@ def set_parameter(run, node_name, name, value):
     assert result.successful, f'{node_name}: {name} refused: {result.reason}'
 
 
-def has_parameter(run, node_name, name):
-    """Return whether node ``node_name`` declares parameter ``name`` (asked over ROS)."""
-    client = AsyncParameterClient(run.probe.node, node_name)
-    assert client.wait_for_services(timeout_sec=WAIT_S), f'no parameter services of {node_name}'
-    done = threading.Event()
-    future = client.list_parameters([name], 1)
-    future.add_done_callback(lambda _: done.set())
-    assert done.wait(WAIT_S), f'{node_name}: listing parameters timed out'
-    return name in future.result().result.names
-
-
 @pytest.fixture(scope='module')
 def planner_restart(tmp_path_factory):
     """
@@ -315,8 +304,6 @@ def test_signal_mid_maneuver_exits_cleanly_and_the_bag_is_readable(tmp_path, sig
 def wait_for_a_fresh_depth(run):
     """Wait until the pipeline runs and the controller reports its depth stream fresh."""
     run.wait_ready()
-    if not has_parameter(run, 'controller', 'depth_timeout_s'):
-        pytest.skip('the controller has no depth watchdog (no depth_timeout_s parameter)')
     run.wait('a fresh depth stream', lambda: run.probe.status(
         'controller', lambda v: v.get('depth_status') == 'fresh') is not None)
 

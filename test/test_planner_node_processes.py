@@ -9,7 +9,7 @@ free-run and coast: seen with the default 0.5 s, 12 m off). The test is an outsi
 its own node publishes ``initial_depth`` and, mid-maneuver, ``target_depth``, and checks
 what comes over DDS. Its publisher and its services' clients are matched before the
 maneuver, as a user's tool would be: unpaced, a wall second is a minute of simulated time,
-and a request that waited for discovery mid-maneuver came after the maneuver's end. No
+and a request whose client was made mid-maneuver came after the maneuver's end. No
 fixed sleeps, no retries; DDS on loopback, in a domain of the test's own.
 """
 
