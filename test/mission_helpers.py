@@ -287,6 +287,19 @@ class Pipeline:
         assert done.wait(timeout), f'{service} did not answer in {timeout:g} s'
         return future.result()
 
+    def set_parameter(self, node_name, name, value):
+        """Set one parameter of node ``node_name`` at run time, as ``ros2 param set`` does."""
+        from rclpy.parameter import Parameter
+        from rclpy.parameter_client import AsyncParameterClient
+        client = AsyncParameterClient(self.probe.node, node_name)
+        assert client.wait_for_services(timeout_sec=WAIT_S), f'no parameters of {node_name}'
+        done = threading.Event()
+        future = client.set_parameters([Parameter(name, value=value)])
+        future.add_done_callback(lambda _: done.set())
+        assert done.wait(WAIT_S), f'{node_name}: setting {name} timed out'
+        result = future.result().results[0]
+        assert result.successful, f'{node_name}: {name} refused: {result.reason}'
+
     def kill(self, name, signum=None):
         """Send ``signum`` (default SIGKILL) to node ``name`` by its pid; reap it; return it."""
         import signal

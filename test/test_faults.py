@@ -10,13 +10,10 @@ DDS stays on loopback, in a domain of each test's own.
 """
 
 import signal
-import threading
 
 from mission_helpers import Pipeline, WAIT_S
 import numpy as np
 import pytest
-from rclpy.parameter import Parameter
-from rclpy.parameter_client import AsyncParameterClient
 from subdive_ros.core.model import DepthModel
 from subdive_ros.core.plan import held_command, plan_from_fields
 from subdive_ros.mission import read_bag
@@ -66,18 +63,6 @@ def expected_command(trajectory, stamp_ns, start_ns):
     if since_s + STEP_S <= 0.0 or since_s >= trajectory.duration_s:
         return 0.0
     return held_command(trajectory, since_s, STEP_S)
-
-
-def set_parameter(run, node_name, name, value):
-    """Set one parameter of a node process at run time (its set_parameters service)."""
-    client = AsyncParameterClient(run.probe.node, node_name)
-    assert client.wait_for_services(timeout_sec=WAIT_S), f'no parameter services of {node_name}'
-    done = threading.Event()
-    future = client.set_parameters([Parameter(name, value=value)])
-    future.add_done_callback(lambda _: done.set())
-    assert done.wait(WAIT_S), f'{node_name}: setting {name} timed out'
-    result = future.result().results[0]
-    assert result.successful, f'{node_name}: {name} refused: {result.reason}'
 
 
 @pytest.fixture(scope='module')
@@ -312,7 +297,7 @@ def test_controller_reports_a_stale_depth_when_the_depth_stream_stops(tmp_path):
     with pipeline(tmp_path, 'faults_depth_stream', PACED) as run:
         wait_for_a_fresh_depth(run)
         stopped_at = run.probe.mark()
-        set_parameter(run, 'plant', 'publish_period_s', 3600.0)  # the clock goes on
+        run.set_parameter('plant', 'publish_period_s', 3600.0)  # the clock goes on
         run.wait('the controller to report a stale depth', lambda: run.probe.status(
             'controller', lambda v: v.get('depth_status') == 'stale',
             after=stopped_at) is not None)
@@ -325,7 +310,7 @@ def test_controller_reports_a_stale_depth_when_the_depth_stream_stops(tmp_path):
         assert timeout_s < float(values['depth_age_s']) <= timeout_s + STEP_S + 1e-9
         assert (stamp - last_depth_ns) * 1e-9 <= timeout_s + 2 * STEP_S + 1e-9
         back_at = run.probe.mark()
-        set_parameter(run, 'plant', 'publish_period_s', STEP_S)
+        run.set_parameter('plant', 'publish_period_s', STEP_S)
         run.wait('the controller to report the depth back', lambda: run.probe.status(
             'controller', lambda v: v.get('depth_status') == 'fresh',
             after=back_at) is not None)

@@ -1,15 +1,16 @@
 """
-The planner node as a process in the pipeline, with ``method: min-time``: replans in flight.
+The planner node as a process in the pipeline: replans, holds and surfacing in flight.
 
 The plant, controller and planner run as separate processes
-(``subdive_ros.mission.start_nodes``), unpaced (real-time factor 0: the plant steps in
-lockstep with the controller, waiting up to ``command_wait_s`` = 10 s wall for each
-answer, so that a controller descheduled on a loaded machine does not make the plant
-free-run and coast: seen with the default 0.5 s, 12 m off). The test is an outsider:
-its own node publishes ``initial_depth`` and, mid-maneuver, ``target_depth``, and checks
-what comes over DDS. Its publisher and its services' clients are matched before the
-maneuver, as a user's tool would be: unpaced, a wall second is a minute of simulated time,
-and a request whose client was made mid-maneuver came after the maneuver's end. No
+(``subdive_ros.mission.start_nodes``); the plant waits up to ``command_wait_s`` = 10 s
+wall for each answer, so that a controller descheduled on a loaded machine does not make
+the plant free-run and coast (seen with the default 0.5 s, 12 m off). The min-time
+replan flies unpaced (real-time factor 0: the plant steps in lockstep with the
+controller); the hold is asked at the default 20x, and the rest of its flight is
+unpaced (``real_time_factor`` set at run time, as ``ros2 param set`` would). The test is
+an outsider: its own node publishes ``initial_depth`` and, mid-maneuver, ``target_depth``
+or calls ``~/hold`` and ``~/surface``, and checks what comes over DDS. Its publisher and
+its services' clients are matched before the maneuver, as a user's tool would be. No
 fixed sleeps, no retries; DDS on loopback, in a domain of the test's own.
 """
 
@@ -29,6 +30,15 @@ INTO_MANEUVER_S = 60.0
 START_DELAY_S = 30.0
 """Simulated time from the request to the switch: unpaced, planning takes several seconds
 of it, and a replan that arrives after its own start is flown late (centimetres off)."""
+HOLD_AFTER_S = 10.0
+"""When the hold is asked, into the 378 s maneuver from 30 m [s, simulated].
+
+A stop from up to some 145 s into it is planned at once (under 0.1 s); from later, the
+exponential family has no stop until up to 80 s further on, and the search for one takes
+2-3 s. The switch is the request's arrival plus ``START_DELAY_S``, 40 s in: at the default
+20x the request may take 5 s of wall time to arrive and still be planned at once. Unpaced
+(some 55x on a loaded machine), a hold asked 60 s in came late enough to need the search,
+and the clock ran past the maneuver's end during it: refused (a CI run)."""
 
 
 def test_a_mid_maneuver_target_depth_gives_a_continuous_min_time_replan_flown_to_rest(
@@ -85,8 +95,7 @@ def _flown_to_rest(run, fields, start_ns):
 
 
 def test_hold_mid_maneuver_comes_to_rest_and_surface_then_surfaces(tmp_path):
-    overrides = {'plant': {'initial_depth_m': START_M, 'real_time_factor': 0.0,
-                           'command_wait_s': 10.0},
+    overrides = {'plant': {'initial_depth_m': START_M, 'command_wait_s': 10.0},
                  'planner': {'start_delay_s': START_DELAY_S}}
     with Pipeline(tmp_path, 'planner_process_hold_surface', overrides) as run:
         run.wait_ready()
@@ -94,13 +103,14 @@ def test_hold_mid_maneuver_comes_to_rest_and_surface_then_surfaces(tmp_path):
         assert not refused.success and 'no plan known' in refused.message
         first_fields, first_start_ns = run.fly(START_M)
         first = plan_from_fields(first_fields, DepthModel()).trajectory
-        run.wait_sim('the maneuver under way', first_start_ns + round(INTO_MANEUVER_S * 1e9))
+        run.wait_sim('the maneuver under way', first_start_ns + round(HOLD_AFTER_S * 1e9))
         answer = _trigger(run, '/planner/hold')
         run.wait('the hold plan', lambda: len(run.probe.plans) >= 2)
+        run.set_parameter('plant', 'real_time_factor', 0.0)  # the rest unpaced
         _, hold, hold_start_ns = run.probe.plans[-1]
         assert answer.success and f't_f={hold["t_f"]:.3f} s' in answer.message
         switch_s = (hold_start_ns - first_start_ns) * 1e-9
-        assert INTO_MANEUVER_S + START_DELAY_S <= switch_s < first.duration_s
+        assert HOLD_AFTER_S + START_DELAY_S <= switch_s < first.duration_s
         np.testing.assert_allclose(plan_from_fields(hold, DepthModel()).trajectory.states(0.0),
                                    first.states(switch_s), rtol=1e-9, atol=1e-9)
         depths = _flown_to_rest(run, hold, hold_start_ns)
