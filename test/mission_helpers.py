@@ -272,10 +272,8 @@ class Pipeline:
         Call ``service`` from the probe's own client; return the response (fail if none).
 
         The client is made at the first call of ``service`` and kept, so that a later call
-        does not wait for a new client's discovery (``wait_for_service`` looks every 0.25 s).
-        Unpaced, a wall second is a minute of simulated time: in a CI run on a loaded
-        machine, a ``~/hold`` asked 60 s into a 378 s maneuver through a client made for
-        it reached the planner after the maneuver's end.
+        does not wait for a new client's discovery: 50-100 ms of a 0.5 s call under load,
+        which is 3-5 s of simulated time unpaced.
         """
         done = threading.Event()
         client = self.clients.get(service)
