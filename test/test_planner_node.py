@@ -1,6 +1,7 @@
 """In-process tests of the planner node: plans, replans, refused inputs, parameters."""
 
 import math
+import threading
 
 from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray
@@ -327,3 +328,25 @@ def test_with_a_trusted_operator_requests_from_anyone_else_are_refused_as_errors
         fields, _, _ = rig.plan()
         assert fields['start_depth'] == 100.0
         assert rig.wait(lambda v: v['untrusted_inputs'] == '1' and v['requests_planned'] == '1')
+
+
+def test_a_hold_or_surface_that_could_only_switch_after_the_end_is_refused_as_moot():
+    from std_srvs.srv import Trigger
+    with rh.ros_session() as session:
+        rig = Rig(session, use_sim_time=True, start_delay_s=5.0)
+        rig.set_clock(100.0)
+        rig.request(ifc.INITIAL_DEPTH_TOPIC, 100.0)
+        _, start_ns, plan = rig.plan()
+        end_s = start_ns * 1e-9 + plan.trajectory.duration_s
+        rig.set_clock(math.floor(end_s) - 2.0)  # the maneuver on, its end within 5 s
+        for service in ('hold', 'surface'):
+            client = rig.probe.create_client(Trigger, f'/planner/{service}')
+            assert client.wait_for_service(timeout_sec=rh.WAIT_S)
+            future, answered = client.call_async(Trigger.Request()), threading.Event()
+            future.add_done_callback(lambda _, answered=answered: answered.set())
+            assert answered.wait(rh.WAIT_S)
+            assert future.result().message == (
+                f'{service} refused: the maneuver ends at t={end_s:.3f} s, before a switch '
+                'can be planned ahead of the clock: the vehicle will be at rest at 0 m then')
+            assert not future.result().success
+        assert len(rig.plans.snapshot()) == 1

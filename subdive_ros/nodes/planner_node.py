@@ -74,7 +74,7 @@ from ..core.fitted_laws import load_laws
 from ..core.model import DEFAULT_DAMPING_PER_S, DEFAULT_U_MAX, DepthModel
 from ..core.plan import METHODS, plan_from_fields
 from ..core.planner import plan_maneuver, plan_to_rest, plan_to_surface, replan
-from ..core.search import ManeuverRequest
+from ..core.search import ManeuverRequest, NoAdmissibleProfile
 
 LOG_THROTTLE_S = 1.0
 """At most one refusal line per this many seconds in the log (all are counted)."""
@@ -297,7 +297,11 @@ class PlannerNode(ManagedNode):
         where ``surface`` plans (``replan`` starts from rest there). The plan is published as
         a ``target_depth`` replan is. Refused, with the reason and nothing published, before
         the plan in force is known, on an ambiguous clock, with no plan known, for a hold
-        when the vehicle is already at rest, or when no admissible maneuver exists.
+        when the vehicle is already at rest, or when no admissible maneuver exists. A hold,
+        or a surfacing whose plan in force ends at the surface, whose switch could only come
+        after that plan's end is refused too: the vehicle is at rest there then. Unpaced,
+        this is where a late request lands when the search for a stop takes seconds of wall
+        time (a minute or more of simulated time).
         """
         now_ns = self.get_clock().now().nanoseconds
         active = self._active
@@ -311,14 +315,25 @@ class PlannerNode(ManagedNode):
                 raise ValueError(f'no plan known to {what} from (send initial_depth or '
                                  'target_depth)')
             target_m = active['fields']['target_depth']
-            if now_ns >= active['end_ns'] and (what == 'hold' or target_m == 0.0):
+            moot = what == 'hold' or target_m == 0.0  # once the plan has ended
+            if now_ns >= active['end_ns'] and moot:
                 raise ValueError(f'the maneuver has ended: the vehicle is at rest at '
                                  f'{target_m:g} m already')
             limit = (1.0 - self._p['margin']) * self._model.u_max
-            start_ns, plan, jump = self._replan_ahead(
-                active, lambda trajectory, since_s: plan_switch(trajectory, since_s, limit,
-                                                                self._method),
-                now_ns, round(self._p['start_delay_s'] * 1e9))
+            delay_ns = round(self._p['start_delay_s'] * 1e9)
+            try:
+                start_ns, plan, jump = self._replan_ahead(
+                    active, lambda trajectory, since_s: plan_switch(trajectory, since_s,
+                                                                    limit, self._method),
+                    now_ns, delay_ns)
+            except NoAdmissibleProfile:  # from rest at the end, a stop has none
+                if not (moot and self._sim_now_ns() + delay_ns >= active['end_ns']):
+                    raise
+                start_ns = active['end_ns']
+            if moot and start_ns >= active['end_ns']:
+                raise ValueError(f'the maneuver ends at t={active["end_ns"] * 1e-9:.3f} s, '
+                                 'before a switch can be planned ahead of the clock: the '
+                                 f'vehicle will be at rest at {target_m:g} m then')
         except ValueError as error:  # incl. NoAdmissibleProfile
             response.success, response.message = False, f'{what} refused: {error}'
             self.get_logger().error(response.message)
