@@ -297,11 +297,11 @@ class PlannerNode(ManagedNode):
         where ``surface`` plans (``replan`` starts from rest there). The plan is published as
         a ``target_depth`` replan is. Refused, with the reason and nothing published, before
         the plan in force is known, on an ambiguous clock, with no plan known, for a hold
-        when the vehicle is already at rest, or when no admissible maneuver exists. A hold,
-        or a surfacing whose plan in force ends at the surface, whose switch could only come
-        after that plan's end is refused too: the vehicle is at rest there then. Unpaced,
-        this is where a late request lands when the search for a stop takes seconds of wall
-        time (a minute or more of simulated time).
+        when the vehicle is already at rest, or when no admissible maneuver exists. A hold
+        (or a surfacing, when the plan in force ends at the surface) that could only switch
+        after that plan's end is refused too: the vehicle will be at rest there by then.
+        Unpaced, a late request lands there when the search for a stop takes seconds of
+        wall time, a minute or more of simulated time.
         """
         now_ns = self.get_clock().now().nanoseconds
         active = self._active
