@@ -327,9 +327,9 @@ class PlannerNode(ManagedNode):
                                                                     limit, self._method),
                     now_ns, delay_ns)
             except NoAdmissibleProfile:  # from rest at the end, a stop has none
-                if not (moot and self._sim_now_ns() + delay_ns >= active['end_ns']):
+                start_ns = self._sim_now_ns() + delay_ns  # the earliest switch left
+                if not moot or start_ns < active['end_ns']:
                     raise
-                start_ns = active['end_ns']
             if moot and start_ns >= active['end_ns']:
                 raise ValueError(f'the maneuver ends at t={active["end_ns"] * 1e-9:.3f} s, '
                                  'before a switch can be planned ahead of the clock: the '
