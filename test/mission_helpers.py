@@ -190,6 +190,14 @@ class Probe(SpunNode):
             return [item for item in self.statuses if item[2] == name][-1][5]
 
 
+def answer(future, failure, timeout=WAIT_S):
+    """Wait (bounded) for a service call's ``future``; return its result, or fail: ``failure``."""
+    done = threading.Event()
+    future.add_done_callback(lambda _: done.set())
+    assert done.wait(timeout), failure
+    return future.result()
+
+
 class Pipeline:
     """
     Node processes of one test, the probe that listens to them, and the faults it injects.
@@ -275,15 +283,12 @@ class Pipeline:
         does not wait for a new client's discovery: 50-100 ms of a 0.5 s call under load,
         which is 3-5 s of simulated time unpaced.
         """
-        done = threading.Event()
         client = self.clients.get(service)
         if client is None:
             client = self.clients[service] = self.probe.node.create_client(srv_type, service)
         assert client.wait_for_service(timeout_sec=timeout), f'no {service}'
-        future = client.call_async(srv_type.Request() if request is None else request)
-        future.add_done_callback(lambda _: done.set())
-        assert done.wait(timeout), f'{service} did not answer in {timeout:g} s'
-        return future.result()
+        return answer(client.call_async(srv_type.Request() if request is None else request),
+                      f'{service} did not answer in {timeout:g} s', timeout)
 
     def set_parameter(self, node_name, name, value):
         """Set one parameter of node ``node_name`` at run time, as ``ros2 param set`` does."""
@@ -291,11 +296,8 @@ class Pipeline:
         from rclpy.parameter_client import AsyncParameterClient
         client = AsyncParameterClient(self.probe.node, node_name)
         assert client.wait_for_services(timeout_sec=WAIT_S), f'no parameters of {node_name}'
-        done = threading.Event()
-        future = client.set_parameters([Parameter(name, value=value)])
-        future.add_done_callback(lambda _: done.set())
-        assert done.wait(WAIT_S), f'{node_name}: setting {name} timed out'
-        result = future.result().results[0]
+        result = answer(client.set_parameters([Parameter(name, value=value)]),
+                        f'{node_name}: setting {name} timed out').results[0]
         assert result.successful, f'{node_name}: {name} refused: {result.reason}'
 
     def kill(self, name, signum=None):

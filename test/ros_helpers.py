@@ -187,6 +187,15 @@ class MatchedPublisher:
         self.publisher.publish(msg)
 
 
+def answered(futures, timeout_s=WAIT_S):
+    """Wait (bounded) until every future (a service call's) is done; return their results."""
+    for future in futures:
+        done = threading.Event()
+        future.add_done_callback(lambda _, done=done: done.set())
+        assert done.wait(timeout_s), 'a request was not answered'
+    return [future.result() for future in futures]
+
+
 def subscribe(node, msg_type, topic, qos):
     """Subscribe ``node`` to ``topic`` and return the ``Collector`` of its messages."""
     collector = Collector()

@@ -1,7 +1,6 @@
 """In-process tests of the planner node: plans, replans, refused inputs, parameters."""
 
 import math
-import threading
 
 from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray
@@ -342,11 +341,9 @@ def test_a_hold_or_surface_that_could_only_switch_after_the_end_is_refused_as_mo
         for service in ('hold', 'surface'):
             client = rig.probe.create_client(Trigger, f'/planner/{service}')
             assert client.wait_for_service(timeout_sec=rh.WAIT_S)
-            future, answered = client.call_async(Trigger.Request()), threading.Event()
-            future.add_done_callback(lambda _, answered=answered: answered.set())
-            assert answered.wait(rh.WAIT_S)
-            assert future.result().message == (
+            (answer,) = rh.answered([client.call_async(Trigger.Request())])
+            assert answer.message == (
                 f'{service} refused: the maneuver ends at t={end_s:.3f} s, before a switch '
                 'can be planned ahead of the clock: the vehicle will be at rest at 0 m then')
-            assert not future.result().success
+            assert not answer.success
         assert len(rig.plans.snapshot()) == 1

@@ -31,15 +31,6 @@ once lost one or two of them with rclpy's own executor too.
 """
 
 
-def answered(futures, timeout_s=rh.WAIT_S):
-    """Wait (bounded) until every future is done; return their results."""
-    for future in futures:
-        done = threading.Event()
-        future.add_done_callback(lambda _, done=done: done.set())
-        assert done.wait(timeout_s), 'a request was not answered'
-    return [future.result() for future in futures]
-
-
 def walked(executor, services):
     """Return the services that the executor's next walk would put in its wait set."""
     return [service for service in services if executor.can_execute(service)]
@@ -67,7 +58,7 @@ def test_idle_services_are_not_walked_and_requests_are_answered():
         client = probe.create_client(GetParameters, '/desk/get_parameters')
         assert client.wait_for_service(timeout_sec=rh.WAIT_S)
         assert walked(executor, services) == []
-        (reply,) = answered([get_parameters(client, 'depth_m')])
+        (reply,) = rh.answered([get_parameters(client, 'depth_m')])
         assert reply.values[0].double_value == 12.5
         on_executor(session, lambda: None)  # the desk closed as the callback ended
         assert walked(executor, services) == []
@@ -100,7 +91,7 @@ def test_an_entity_made_after_the_node_was_added_stays_in_the_walk():
         assert walked(session.executor, [later]) == [later]
         client = session.probe().create_client(GetState, '/later')
         assert client.wait_for_service(timeout_sec=rh.WAIT_S)
-        answered([client.call_async(GetState.Request())])
+        rh.answered([client.call_async(GetState.Request())])
 
 
 def test_a_burst_of_requests_to_two_services_is_answered_in_full():
@@ -118,7 +109,7 @@ def test_a_burst_of_requests_to_two_services_is_answered_in_full():
                 name='count', value=ParameterValue(type=ParameterType.PARAMETER_INTEGER,
                                                    integer_value=value))])))
             futures.append(get_parameters(getter, 'count'))
-        replies = answered(futures)
+        replies = rh.answered(futures)
         assert all(reply.results[0].successful for reply in replies[0::2])
         assert len(replies) == BURST
         assert node.get_parameter('count').value == BURST // 2 - 1
@@ -139,7 +130,7 @@ def test_a_lifecycle_node_answers_its_lifecycle_services_through_the_desk():
         probe = session.probe()
         client = probe.create_client(GetState, '/controller/get_state')
         assert client.wait_for_service(timeout_sec=rh.WAIT_S)
-        (reply,) = answered([client.call_async(GetState.Request())])
+        (reply,) = rh.answered([client.call_async(GetState.Request())])
         assert reply.current_state.label == 'unconfigured'
 
 
@@ -161,7 +152,7 @@ def test_a_vehicle_process_answers_a_burst_from_an_outside_client(tmp_path):
             for _ in range(BURST // 2):
                 futures.append(get_parameters(getter, 'rate_hz', 'mode'))
                 futures.append(state.call_async(GetState.Request()))
-            replies = answered(futures, timeout_s=60.0)
+            replies = rh.answered(futures, timeout_s=60.0)
             assert {(r.values[0].double_value, r.values[1].string_value)
                     for r in replies[0::2]} == {(10.0, 'feedforward')}
             assert {r.current_state.label for r in replies[1::2]} == {'active'}

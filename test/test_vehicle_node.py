@@ -8,9 +8,8 @@ ignores it); SIGINT ends it cleanly.
 """
 
 import signal
-import threading
 
-from mission_helpers import domain_id_for, Probe, WAIT_S
+from mission_helpers import answer, domain_id_for, Probe, WAIT_S
 import pytest
 from rclpy.parameter_client import AsyncParameterClient
 from subdive_ros.mission.processes import log_tail, start_node, stop_node, write_params_file
@@ -25,11 +24,8 @@ def _values(probe, node_name, names):
     """Return the values of ``names`` as node ``node_name`` reports them (its service)."""
     client = AsyncParameterClient(probe.node, node_name)
     assert client.wait_for_services(timeout_sec=WAIT_S), f'no parameter services of {node_name}'
-    done = threading.Event()
-    future = client.get_parameters(names)
-    future.add_done_callback(lambda _: done.set())
-    assert done.wait(WAIT_S), f'{node_name} did not answer get_parameters'
-    return list(future.result().values)
+    return list(answer(client.get_parameters(names),
+                       f'{node_name} did not answer get_parameters').values)
 
 
 def test_one_process_runs_both_nodes_with_their_own_parameters(tmp_path):
