@@ -4,10 +4,11 @@ from hypothesis import assume, given, settings, strategies
 import numpy as np
 import pytest
 from scipy.integrate import quad
-from subdive_ros.core.min_time import (BangBangBound, FAMILY_CODE, plan_min_time, plan_stop,
-                                       RateLimitedProfile, time_optimal_bound, transitions)
+from subdive_ros.core.min_time import (BangBangBound, FAMILY_CODE, plan_min_time,
+                                       RateLimitedProfile, time_optimal_bound)
 from subdive_ros.core.model import DepthModel, ramp_transition
 from subdive_ros.core.plan import family_code, Plan, plan_from_fields
+from subdive_ros.core.ramps import transitions
 from subdive_ros.core.search import ManeuverRequest, NoAdmissibleProfile, search_exponential
 
 MODEL = DepthModel()
@@ -231,24 +232,6 @@ def test_the_floor_certificate_agrees_with_the_exact_minimum(kwargs):
     lowest = profile.min_depth_m
     for floor in (lowest - 1.0, lowest - 1e-6, lowest + 1e-6, lowest + 1.0):
         assert profile.never_above(floor, 0.0) == (lowest >= floor)
-
-
-@pytest.mark.parametrize('start', [(233.9, -0.5598, -2.1e-3, 0.0), (100.0, 0.3, 0.0, 2.5e-5),
-                                   (150.0, 0.0, 0.0, -2.5e-5)])
-def test_the_fastest_stop_ends_at_rest_and_beats_plans_to_nearby_depths(start):
-    request = ManeuverRequest(start[0], 0.0, start[1], start[2], start[3])
-    stop = plan_stop(request)
-    assert stop.u(0.0) == start[3]
-    times = np.linspace(0.0, stop.duration_s, 20001)
-    u = stop.u(times)
-    assert np.max(np.abs(u)) <= MODEL.u_max
-    assert np.max(np.abs(np.diff(u) / np.diff(times))) <= RATE * (1 + 1e-6)
-    end = integrate_pieces(MODEL, stop.u, start[:3], stop.knot_times_s)
-    assert_at_rest(end, stop.target_depth_m, 1e-6)
-    for offset in (-0.5, 0.5):
-        nearby = plan_min_time(ManeuverRequest(start[0], stop.target_depth_m + offset, start[1],
-                                               start[2], start[3]))
-        assert nearby.duration_s > stop.duration_s
 
 
 def test_u_integral_matches_quadrature():

@@ -149,11 +149,11 @@ def test_where_the_8_term_family_has_no_continuous_replan_min_time_has_one():
 def test_hold_and_surface_plans_start_from_the_reference_with_the_command_in_force(method):
     active = MIN_TIME_ACTIVE if method == 'min-time' else ACTIVE
     since = 0.2 * active.duration_s  # still speeding up (later, the plan is the fastest stop)
-    hold = plan_to_rest(active, since, method=method)
-    surface = plan_to_surface(active, since, method=method)
+    hold = plan_to_rest(active, since)
+    surface = plan_to_surface(active, since)
     for result in (hold, surface):
         new = result.plan.trajectory
-        assert result.plan.method == method and result.command_jump < 1e-15
+        assert result.plan.method == 'min-time' and result.command_jump < 1e-15
         assert_allclose(new.states(0.0), active.states(result.switch_after_start_s),
                         rtol=1e-9, atol=1e-10)
         assert_allclose(new.states(new.duration_s)[1:], [0.0, 0.0], atol=1e-8)

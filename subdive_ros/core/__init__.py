@@ -11,10 +11,11 @@ __all__, __getattr__, __dir__ = lazy_exports(__name__, {
     'disturbances': ('WaterConditions', 'WaterPlant'),
     'exponential_profile': ('ExponentialProfile',),
     'fitted_laws': ('fit_laws', 'FittedLaws', 'load_laws', 'plan_with_laws', 'save_laws'),
-    'min_time': ('BangBangBound', 'plan_min_time', 'plan_stop', 'RateLimitedProfile',
+    'min_time': ('BangBangBound', 'plan_min_time', 'RateLimitedProfile',
                  'time_optimal_bound'),
     'model': ('DEEPEST_OCEAN_M', 'DepthModel'),
     'plan': ('held_command', 'METHODS', 'Plan', 'plan_from_fields'),
     'planner': ('plan_maneuver', 'plan_to_rest', 'plan_to_surface', 'Replan', 'replan'),
     'search': ('ManeuverRequest', 'NoAdmissibleProfile', 'search_exponential'),
+    'stops': ('plan_stop', 'stop_bound'),
 })

@@ -13,9 +13,10 @@ import time
 import numpy as np
 
 from .fitted_laws import plan_with_laws
-from .min_time import DEFAULT_RATE_LIMIT_PER_S, plan_min_time, plan_stop
+from .min_time import DEFAULT_RATE_LIMIT_PER_S, plan_min_time
 from .plan import METHODS, Plan
 from .search import ManeuverRequest, NoAdmissibleProfile, search_exponential
+from .stops import plan_stop
 
 REPLAN_MAX_DELAY_S = 120.0
 """How long a replan may follow the old plan looking for a continuous switch [s]."""
@@ -92,30 +93,6 @@ def _plan_from(request, method, rate_limit_per_s):
     return search_exponential(request).profile
 
 
-STOP_STRETCHES = (1.0, 1.25, 1.5, 2.0, 3.0)
-"""How much farther than the fastest smooth stop an exponential stop may end, tried in turn."""
-
-
-def _stop(request, family, rate_limit_per_s):
-    """
-    Return the fastest stop from ``request``'s start that ``family`` can fly (free end depth).
-
-    min-time: ``plan_stop``. The exponential family is slower than that stop and cannot end
-    where it does; it is sent to depths farther along the same way until one is admissible.
-    """
-    stop = plan_stop(request, rate_limit_per_s)
-    if family == 'min-time':
-        return stop
-    reach = stop.target_depth_m - request.start_depth_m
-    for stretch in STOP_STRETCHES:
-        target = request.start_depth_m + stretch * reach
-        try:
-            return search_exponential(replace(request, target_depth_m=target)).profile
-        except NoAdmissibleProfile:
-            continue
-    raise NoAdmissibleProfile('no exponential profile stops near the fastest stop')
-
-
 def replan(active, since_start_s, target_depth_m, u_limit=None, method='search',
            max_delay_s=REPLAN_MAX_DELAY_S, delay_step_s=REPLAN_DELAY_STEP_S,
            rate_limit_per_s=DEFAULT_RATE_LIMIT_PER_S):
@@ -130,16 +107,15 @@ def replan(active, since_start_s, target_depth_m, u_limit=None, method='search',
     ``delay_step_s`` up to ``max_delay_s``. If none works, the same switches are tried
     without the continuity condition: the command then steps, but stays within the limit,
     and ``command_jump`` says by how much. A switch after the old plan's end starts from
-    rest at its target. ``target_depth_m`` ``None`` asks for the fastest stop instead (the
-    end depth is free: ``min_time.plan_stop``'s, or the nearest the exponential family
-    reaches beyond it, see ``_stop``).
+    rest at its target. ``target_depth_m`` ``None`` asks for the fastest stop instead
+    (``stops.plan_stop``, whatever ``method``: it exists from every state within the limit).
     Raises ``NoAdmissibleProfile`` when no switch works at all (the old plan should go on).
     """
     if method not in METHODS:
         raise ValueError(f'unknown method {method!r}; choose one of {", ".join(METHODS)}')
     model = active.model
     limit = model.u_max if u_limit is None else u_limit
-    family = 'min-time' if method == 'min-time' else 'search'
+    family = 'min-time' if method == 'min-time' or target_depth_m is None else 'search'
     started = time.perf_counter()
     switches = [s for s in since_start_s + np.arange(0.0, max_delay_s + delay_step_s / 2,
                                                      delay_step_s)
@@ -153,7 +129,7 @@ def replan(active, since_start_s, target_depth_m, u_limit=None, method='search',
                                       start_u, model, limit)
             try:
                 if target_depth_m is None:
-                    trajectory = _stop(request, family, rate_limit_per_s)
+                    trajectory = plan_stop(request)
                 else:
                     trajectory = _plan_from(replace(request, target_depth_m=target_depth_m),
                                             family, rate_limit_per_s)
@@ -175,27 +151,27 @@ def replan(active, since_start_s, target_depth_m, u_limit=None, method='search',
                               'continues')
 
 
-def plan_to_rest(active, since_start_s, u_limit=None, method='search',
-                 rate_limit_per_s=DEFAULT_RATE_LIMIT_PER_S):
+def plan_to_rest(active, since_start_s, u_limit=None):
     """
     Bring the vehicle to rest as fast as the limit allows, from the reference of ``active``.
 
-    For a hold: ``replan`` with a free end depth, the command continuous. Returns a
-    ``Replan``; raises ``NoAdmissibleProfile`` when no admissible stop exists.
+    For a hold: the fastest stop (``stops.plan_stop``), the command continuous, whatever
+    method plans the maneuvers. Returns a ``Replan``; raises ``NoAdmissibleProfile`` only
+    when the reference is at rest with the command 0 already.
     """
-    return replan(active, since_start_s, None, u_limit, method,
-                  rate_limit_per_s=rate_limit_per_s)
+    return replan(active, since_start_s, None, u_limit, 'min-time')
 
 
-def plan_to_surface(active, since_start_s, u_limit=None, method='search',
+def plan_to_surface(active, since_start_s, u_limit=None,
                     rate_limit_per_s=DEFAULT_RATE_LIMIT_PER_S):
     """
     Plan the fastest admissible maneuver to the surface from the reference of ``active``.
 
-    ``replan`` to 0 m with ``method``. Returns a ``Replan``; raises ``NoAdmissibleProfile``
-    when none exists.
+    ``replan`` to 0 m with the min-time planner, whatever method plans the maneuvers: it
+    is near the physical minimum and planned in milliseconds. Returns a ``Replan``; raises
+    ``NoAdmissibleProfile`` when none exists.
     """
-    return replan(active, since_start_s, 0.0, u_limit, method,
+    return replan(active, since_start_s, 0.0, u_limit, 'min-time',
                   rate_limit_per_s=rate_limit_per_s)
 
 

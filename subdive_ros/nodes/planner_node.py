@@ -323,8 +323,7 @@ class PlannerNode(ManagedNode):
             delay_ns = round(self._p['start_delay_s'] * 1e9)
             try:
                 start_ns, plan, jump = self._replan_ahead(
-                    active, lambda trajectory, since_s: plan_switch(trajectory, since_s,
-                                                                    limit, self._method),
+                    active, lambda trajectory, since_s: plan_switch(trajectory, since_s, limit),
                     now_ns, delay_ns)
             except NoAdmissibleProfile:  # from rest at the end, a stop has none
                 start_ns = self._sim_now_ns() + delay_ns  # the earliest switch left

@@ -24,9 +24,9 @@ import time
 
 import numpy as np
 
-from ..core.min_time import (DEFAULT_RATE_LIMIT_PER_S, plan_min_time, time_optimal_bound,
-                             transitions)
+from ..core.min_time import DEFAULT_RATE_LIMIT_PER_S, plan_min_time, time_optimal_bound
 from ..core.model import DepthModel
+from ..core.ramps import transitions
 from ..core.search import ManeuverRequest, NoAdmissibleProfile, search_exponential
 
 SWITCH_FRACTIONS = tuple(np.round(np.arange(0.1, 0.95, 0.1), 2))
