@@ -27,7 +27,6 @@ INTO_MANEUVER_NS = 20_000_000_000
 """Faults are injected once simulated time is this far into the maneuver."""
 PACED = 20.0
 """Real-time factor of the tests whose fault must land mid-maneuver despite a restart."""
-SAFE = 'command timeout: holding the safe u = 0'
 EXACT = 1e-12
 
 
@@ -49,12 +48,6 @@ def pipeline(tmp_path, name, real_time_factor, nodes=('plant', 'controller', 'pl
 def end_ns(fields, start_ns):
     """Return the simulated time [ns] at which a plan ends."""
     return start_ns + round(fields['t_f'] * 1e9)
-
-
-def assert_within_limit(run, u_max):
-    """Assert that every ``u_ref`` received is finite and within ``+-u_max``."""
-    u = np.array([value for _, value in run.probe.u_refs])
-    assert u.size and np.all(np.isfinite(u)) and np.max(np.abs(u)) <= u_max
 
 
 def expected_command(trajectory, stamp_ns, start_ns):
@@ -87,7 +80,7 @@ def planner_restart(tmp_path_factory):
             3 * WAIT_S)
         restarted = run.probe.status('planner', lambda v: 'plan_start_s' in v, after=killed_at)
         restarted_ns = run.probe.sim_now_ns()
-        run.wait_sim('the end of the maneuver', finish_ns + 1_000_000_000)
+        run.wait_sim('the end of the maneuver', finish_ns + 1_000_000_000, 3 * WAIT_S)
         with run.probe.condition:
             received = {'plans': list(run.probe.plans), 'u_refs': list(run.probe.u_refs),
                         'references': list(run.probe.references),
@@ -128,36 +121,35 @@ def test_restarted_planner_knows_the_plan_in_force(planner_restart):
         planner_restart['start_ns'] * 1e-9)
 
 
+def failsafe_on(values):
+    """Tell whether a plant's report says its failsafe commands the vehicle."""
+    return values.get('failsafe') in ('stopping', 'holding')
+
+
 def kill_the_controller_mid_maneuver(run, start_ns):
-    """Kill the controller into the maneuver; return the mark and the plant's safe report."""
+    """Kill the controller into the maneuver; return the mark and the plant's failsafe report."""
     run.wait_sim('the maneuver under way', start_ns + INTO_MANEUVER_NS)
     run.kill('controller')
     killed_at = run.probe.mark()
-    run.wait('the plant to report its safe command', lambda: run.probe.status(
-        'plant', lambda v: v.get('command') == SAFE, after=killed_at) is not None)
-    return killed_at, run.probe.status('plant', lambda v: v.get('command') == SAFE,
-                                       after=killed_at)
+    run.wait('the plant to report its failsafe', lambda: run.probe.status(
+        'plant', failsafe_on, after=killed_at) is not None)
+    return killed_at, run.probe.status('plant', failsafe_on, after=killed_at)
 
 
 @pytest.fixture(scope='module')
 def controller_restart(tmp_path_factory):
     """
-    Kill the controller (SIGKILL) mid-maneuver, wait for the plant's safe command, restart it.
+    Kill the controller (SIGKILL) mid-maneuver, wait for the plant's failsafe, restart it.
 
-    Returns the plan, the plant's report during the outage and what the restarted
-    controller published (``u_refs`` and ``references`` after its start).
+    Returns the plan, the plant's failsafe report, what the restarted controller
+    published (``u_refs`` and ``references`` after its start) and the plant's report
+    once it has ignored the restarted controller's commands.
     """
     with pipeline(tmp_path_factory.mktemp('controller_restart'), 'faults_controller',
                   PACED) as run:
         run.wait_ready()
         fields, start_ns = run.fly(DEPTH_M)
-        killed_at, first_safe_report = kill_the_controller_mid_maneuver(run, start_ns)
-        run.wait('the plant to report u = 0 applied', lambda: run.probe.status(
-            'plant', lambda v: v.get('command') == SAFE and float(v['u_applied']) == 0.0,
-            after=killed_at) is not None)
-        safe_report = run.probe.status(
-            'plant', lambda v: v.get('command') == SAFE and float(v['u_applied']) == 0.0,
-            after=killed_at)
+        killed_at, failsafe_report = kill_the_controller_mid_maneuver(run, start_ns)
         restarted_at = run.probe.mark()
         run.restart('controller')
         run.wait('20 references of the restarted controller', lambda: sum(
@@ -165,16 +157,21 @@ def controller_restart(tmp_path_factory):
         with run.probe.condition:
             u_refs = [item for item in run.probe.u_refs if item[0] > restarted_at]
             references = [item for item in run.probe.references if item[0] > restarted_at]
-    return {'fields': fields, 'start_ns': start_ns, 'safe_report': safe_report,
-            'first_safe_report': first_safe_report, 'u_refs': u_refs, 'references': references}
+        run.wait('the plant ignoring the restarted controller', lambda: run.probe.status(
+            'plant', lambda v: int(v['commands_ignored_by_failsafe']) > 0,
+            after=restarted_at) is not None)
+        ignoring = run.probe.status('plant', lambda v: int(v['commands_ignored_by_failsafe']) > 0,
+                                    after=restarted_at)
+    return {'fields': fields, 'start_ns': start_ns, 'failsafe_report': failsafe_report,
+            'ignoring': ignoring, 'u_refs': u_refs, 'references': references}
 
 
 def test_controller_killed_and_restarted_resumes_at_the_plan_time(controller_restart):
     run = controller_restart
     fields, start_ns = run['fields'], run['start_ns']
     trajectory = flown(fields)
-    _, _, _, level, message, values = run['safe_report']
-    assert message == SAFE and level == 1 and float(values['u_applied']) == 0.0
+    _, _, _, level, message, values = run['failsafe_report']
+    assert message.startswith('failsafe') and level == 1 and failsafe_on(values)
     _, stamp, effort, since_s = run['references'][0]
     assert start_ns < stamp < end_ns(fields, start_ns), 'the restart did not land mid-maneuver'
     assert stamp % STEP_NS == 0
@@ -188,14 +185,15 @@ def test_controller_killed_and_restarted_resumes_at_the_plan_time(controller_res
     assert np.all(np.isfinite(u)) and np.max(np.abs(u)) <= fields['u_limit']
 
 
-def test_plant_timeout_report_says_u_applied_0(controller_restart):
-    assert float(controller_restart['first_safe_report'][5]['u_applied']) == 0.0
+def test_the_failsafe_stays_engaged_and_ignores_a_restarted_controller(controller_restart):
+    _, _, _, level, message, values = controller_restart['ignoring']
+    assert failsafe_on(values) and message.startswith('failsafe') and level == 1
 
 
 def test_restarted_controller_commands_0_until_the_plan_then_the_plan_command(
         controller_restart):
     """
-    Until the latched plan is delivered it commands the idle 0 (the safe command too).
+    Until the latched plan is delivered it commands the idle 0.
 
     Read from the u_ref stream alone, in its own order: the first plan command is the
     first non-zero u_ref (the plan's command at the restart is not 0: see the test above).
@@ -228,41 +226,6 @@ def test_restarted_controller_commands_0_until_the_plan_then_the_plan_command(
         later = (tick + k * STEP_NS for k in range(1, 31))
         tick = next((t for t in later if is_plan_command(command, t)), None)
         assert tick is not None, f'u_ref {command} is no plan command after the one before'
-
-
-def test_plant_applies_the_safe_command_without_u_ref_and_follows_it_again(tmp_path):
-    with pipeline(tmp_path, 'faults_command_timeout', PACED) as run:
-        run.wait_ready()
-        fields, start_ns = run.fly(DEPTH_M)
-        killed_at, report = kill_the_controller_mid_maneuver(run, start_ns)
-        _, timeout_ns, _, level, message, _ = report
-        assert level == 1 and message == SAFE
-        with run.probe.condition:
-            last_reference_ns = max(r[1] for r in run.probe.references if r[0] <= killed_at)
-            efforts = [r[2] for r in run.probe.states if r[0] <= killed_at]
-        assert max(abs(e) for e in efforts[-20:]) > 0.0, 'no command was applied before'
-        assert 1.0 < (timeout_ns - last_reference_ns) * 1e-9 <= 1.0 + 2 * STEP_S + 1e-9
-        run.wait_sim('two more simulated seconds', timeout_ns + 2_000_000_000)
-        with run.probe.condition:
-            safe = [r[2] for r in run.probe.states if r[1] > timeout_ns]
-        assert safe and all(effort == 0.0 for effort in safe), 'state effort is not 0'
-        restarted_at = run.probe.mark()
-        run.restart('controller')
-        run.wait('the plant to follow u_ref again', lambda: run.probe.status(
-            'plant', lambda v: v.get('command') == 'following u_ref',
-            after=restarted_at) is not None)
-        run.wait('ten references of the restarted controller', lambda: sum(
-            r[0] > restarted_at for r in run.probe.references) >= 10)
-        with run.probe.condition:
-            commands = [(r[1], r[2]) for r in run.probe.references if r[0] > restarted_at][3:8]
-        last_ns = commands[-1][0] + STEP_NS
-        run.wait_sim('the states after those commands', last_ns)
-        with run.probe.condition:
-            applied = {r[1]: r[2] for r in run.probe.states}
-        for stamp, effort in commands:
-            assert effort != 0.0
-            assert applied[stamp + STEP_NS] == effort, 'the plant does not apply u_ref again'
-        assert_within_limit(run, fields['u_limit'])
 
 
 @pytest.mark.parametrize('signum', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])

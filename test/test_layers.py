@@ -110,11 +110,16 @@ def test_a_layer_exports_every_name_of_its_api_on_first_use(layer):
         package.not_a_name
 
 
-@pytest.mark.parametrize('node', ('controller', 'plant', 'world', 'recorder'))
-def test_a_node_that_never_searches_starts_without_the_solvers(node):
-    """Importing a node module in a fresh interpreter loads no scipy.optimize (0.3 s)."""
+@pytest.mark.parametrize('node, loads', [('controller', True), ('plant', True),
+                                         ('world', True), ('recorder', False)])
+def test_the_nodes_that_may_have_to_stop_the_vehicle_load_the_solver_at_start(node, loads):
+    """
+    A node that may have to stop the vehicle loads the stop's solver (scipy.optimize) at start.
+
+    Loaded when a stop is first needed, it would take 0.3 s (seconds under load) just then.
+    """
     loaded = subprocess.run(
         [sys.executable, '-c', f'import sys, subdive_ros.nodes.{node}_node; '
          "print('scipy.optimize' in sys.modules)"],
         capture_output=True, text=True, check=True, timeout=120).stdout.split()
-    assert loaded == ['False']
+    assert loaded == [str(loads)]

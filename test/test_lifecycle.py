@@ -22,7 +22,7 @@ START_M = 30.0
 INTO_MANEUVER_S = 40.0
 """Simulated seconds into the maneuver at which the controller is deactivated."""
 QUIET_S = 3.0
-"""Simulated seconds of plant ticks after the safe command in which nothing may come."""
+"""Simulated seconds of plant ticks under its failsafe in which nothing may come."""
 
 
 def change(run, node, transition_id):
@@ -82,8 +82,8 @@ def test_lifecycle_transitions_through_the_services_and_inactive_commands_nothin
         assert state_of(run, 'controller') == 'inactive'
         values = reported_state(run, 'controller', 'inactive', mark)
         assert 'plan dropped' in values['last_event'] and values['state'] == 'inactive'
-        run.wait('the plant holding its safe command', lambda: probe.status(
-            'plant', lambda v: v['command'].startswith('command timeout'), mark) is not None)
+        run.wait('the plant failsafe stopping the vehicle', lambda: probe.status(
+            'plant', lambda v: v['failsafe'] == 'stopping', mark) is not None)
         with probe.condition:
             counts = len(probe.u_refs), len(probe.references), len(probe.setpoints)
             quiet_from_ns = probe.sim_now_ns()
@@ -92,7 +92,7 @@ def test_lifecycle_transitions_through_the_services_and_inactive_commands_nothin
         with probe.condition:
             assert (len(probe.u_refs), len(probe.references), len(probe.setpoints)) == counts
             depths = [depth for _, stamp, _, depth in probe.states if stamp >= quiet_from_ns]
-        assert len(depths) >= 10 and 0.0 < depths[-1] < START_M  # coasting, not commanded
+        assert len(depths) >= 10 and 0.0 < depths[-1] < START_M  # stopped by the plant's failsafe
 
         target = probe.publisher(Float64, ifc.TARGET_DEPTH_TOPIC, ifc.COMMAND_QOS)
         assert change(run, 'planner', Transition.TRANSITION_DEACTIVATE)

@@ -115,25 +115,38 @@ def test_a_plan_from_rest_sent_during_a_maneuver_lets_no_reset_through():
 
 
 def _timed_out_plant(session):
-    """Fly a plant on ``U``, stop the commands, wait for its timeout report; return the rig."""
+    """Fly a plant on ``U``, stop the commands, wait for its failsafe report; return the rig."""
     _, _, responder, states, diagnostics = rh.plant_rig(
         session, command_timeout_s=0.5, command_wait_s=0.05)
     assert states.wait_for(lambda m: any(ifc.msg_to_state(x)[1] == U for x in m))
     responder.command = None
-    assert rh.wait_status(diagnostics, 'plant', lambda v: 'timeout' in v['command'])
+    assert rh.wait_status(diagnostics, 'plant', lambda v: v['failsafe'] == 'stopping')
     return responder, states, diagnostics
 
 
-def test_command_timeout_applies_the_safe_command_and_commands_resume():
+def test_command_timeout_engages_the_failsafe_which_stops_holds_and_stays_engaged():
     with rh.ros_session() as session:
         responder, states, diagnostics = _timed_out_plant(session)
-        seen = len(states.snapshot())
-        assert states.wait_for(lambda m: len(m) > seen and ifc.msg_to_state(m[-1])[1] == 0.0)
+        assert rh.wait_status(diagnostics, 'plant', lambda v: v['failsafe'] == 'holding',
+                              timeout=120.0)
+        stamps, x, efforts = rh.unpack_states(states.snapshot())
+        assert np.max(np.abs(efforts)) <= 2.5e-5 and np.any(efforts < 0.0)  # it brakes
+        assert abs(x[-1, 1]) < 1e-4
         responder.command = U
-        assert rh.wait_status(diagnostics, 'plant', lambda v: v['command'] == 'following u_ref'
-                              and float(v['sim_time_s']) > 1.0)
+        assert rh.wait_status(diagnostics, 'plant', lambda v: v['failsafe'] == 'holding'
+                              and int(v['commands_ignored_by_failsafe']) > 5)
         seen = len(states.snapshot())
-        assert states.wait_for(lambda m: len(m) > seen and ifc.msg_to_state(m[-1])[1] == U)
+        assert states.wait_for(lambda m: len(m) > seen + 5)
+        assert all(ifc.msg_to_state(m)[1] != U for m in states.snapshot()[seen:])
+
+
+def test_a_command_beyond_the_plants_u_max_is_clamped_and_reported():
+    with rh.ros_session() as session:
+        _, _, responder, states, diagnostics = rh.plant_rig(session, u_max=2e-5)
+        responder.command = 1.0
+        assert rh.wait_status(diagnostics, 'plant', lambda v: int(v['commands_clamped']) > 3)
+        efforts = rh.unpack_states(states.snapshot())[2]
+        assert np.max(efforts) == 2e-5
 
 
 def test_plant_refuses_bad_parameter_changes():
@@ -246,14 +259,6 @@ def test_a_hold_is_reported_only_by_the_tick_that_holds():
     sync.await_arrival('reset', announce)
     assert seen == [True]
     assert not sync.holding('reset') and not sync.expected('reset')
-
-
-def test_the_timeout_report_says_the_safe_command_is_applied():
-    with rh.ros_session() as session:
-        _, _, diagnostics = _timed_out_plant(session)
-        first = next(s for s in rh.statuses(diagnostics, 'plant')
-                     if 'timeout' in ifc.diagnostic_values(s)['command'])
-        assert float(ifc.diagnostic_values(first)['u_applied']) == 0.0
 
 
 def test_a_second_commander_on_u_ref_is_reported_as_an_error():

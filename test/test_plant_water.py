@@ -15,7 +15,6 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from subdive_ros.core.fitted_laws import load_laws
 from subdive_ros.core.model import DepthModel
-from subdive_ros.core.plan import held_command, plan_from_fields
 from subdive_ros.core.planner import plan_maneuver
 from subdive_ros.core.search import ManeuverRequest
 from subdive_ros.nodes import interfaces as ifc
@@ -111,9 +110,8 @@ def _state_after(rig, t_ns):
     return x[np.flatnonzero(stamps >= t_ns)[0]]
 
 
-def test_controller_killed_mid_maneuver_safe_command_then_a_new_controller_resumes():
+def test_controller_killed_mid_maneuver_the_failsafe_stops_and_ignores_a_new_controller():
     plan = plan_maneuver(ManeuverRequest(100.0), 'fitted', load_laws())
-    flown = plan_from_fields(plan.to_fields(), DepthModel()).trajectory
     with rh.ros_session() as session:
         rig = _mission_rig(session, {'command_timeout_s': 1.0, 'command_wait_s': 0.3,
                                      'real_time_factor': 200.0}, {})
@@ -121,29 +119,17 @@ def test_controller_killed_mid_maneuver_safe_command_then_a_new_controller_resum
         _state_after(rig, start_ns + 20 * 10**9)
         session.destroy(rig['controller'])
         assert rh.wait_status(rig['diagnostics'], 'plant',
-                              lambda v: 'timeout' in v['command'] and v['u_applied'] == '0.0')
-        assert rig['states'].wait_for(  # the safe u = 0 is applied, tick after tick
-            lambda m: len(m) > 5 and all(ifc.msg_to_state(x)[1] == 0.0 for x in m[-5:]))
+                              lambda v: v['failsafe'] == 'stopping')
         seen = len(rig['diagnostics'].snapshot())
         session.add(ControllerNode, parameter_overrides=rh.overrides(
             use_sim_time=True, trusted_planner='probe'))
         assert rig['diagnostics'].wait_for(lambda messages: any(
-            status.name == 'plant' and ifc.diagnostic_values(status)['command']
-            == 'following u_ref' for array in messages[seen:] for status in array.status))
-        seen = len(rig['states'].snapshot())
-
-        def following_the_plan(messages):
-            """Count states whose applied u is the plan's held command at their tick."""
-            if len(messages) <= seen:
-                return 0
-            stamps, _, efforts = rh.unpack_states(messages[seen:])
-            held = [held_command(flown, (t_ns - STEP_NS - start_ns) * 1e-9, 0.1)
-                    for t_ns in stamps]
-            return int(np.sum(np.isclose(efforts, held, rtol=1e-9, atol=0.0)))
-
-        # The new controller gets the latched plan once discovery completes (slow under
-        # load): until then it commands 0, after that the plant applies the plan's commands.
-        assert rig['states'].wait_for(lambda m: following_the_plan(m) >= 15)
+            status.name == 'plant' and ifc.diagnostic_values(status)['failsafe'] == 'holding'
+            and int(ifc.diagnostic_values(status)['commands_ignored_by_failsafe']) > 0
+            for array in messages[seen:] for status in array.status), timeout=120.0)
+        stamps, x, efforts = rh.unpack_states(rig['states'].snapshot())
+        assert np.max(np.abs(efforts)) <= U_MAX and np.min(x[:, 0]) > 0.0
+        assert np.max(np.abs(x[-10:, 1])) < 1e-4
 
 
 def _fly_rough(mode, plan, hold_s):

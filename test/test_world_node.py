@@ -105,9 +105,8 @@ def test_a_dead_controller_gets_the_safe_command_and_the_other_vehicle_flies_on(
             probe.wait('100 s into the maneuver', lambda: float(
                 probe.value('/sub1/plant', 'sim_time_s') or 0.0) > start_ns * 1e-9 + 100.0)
             processes.pop('/sub1/controller').kill()
-            probe.wait('the safe command on sub1', lambda: probe.value(
-                '/sub1/plant', 'command') == 'command timeout: holding the safe u = 0')
-            assert probe.value('/sub1/plant', 'u_applied') == '0.0'
+            probe.wait('the failsafe on sub1', lambda: probe.value(
+                '/sub1/plant', 'failsafe') in ('stopping', 'holding'))
             end_s = probe.plans['sub2'][1] * 1e-9 + fields['t_f'] + 1.0
             probe.wait('sub2 at the end of its maneuver', lambda: float(
                 probe.value('/sub2/plant', 'sim_time_s')) > end_s, timeout_s=300.0)

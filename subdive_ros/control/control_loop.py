@@ -4,18 +4,12 @@ The controller's per-tick logic, free of rclpy: plans in force and pending, feed
 Times are integer nanoseconds of the node's clock (simulated time with ``use_sim_time``);
 commands m/s^3, depths m (positive down).
 
-- **Plans.** ``offer_plan`` rebuilds and checks a plan (``plan.plan_from_fields``; a bad one
-  raises ``ValueError`` and changes nothing). With no plan in force, or one stamped no
-  later than the plan in force, it takes force at once; otherwise it is *pending* until its
-  own start time (the switch time), and a newer pending plan replaces an older one. The
-  plan in force is flown until the switch; the tick whose period contains the switch holds
-  the exact mean of the spliced ``u_ref`` (old plan up to the switch, new plan after it),
-  so a continuous replan gives no step in the command. A switch whose start has passed
-  when it arrives (the command of the tick containing it is already out) is refused
-  (``late_plans``): a late plan is never flown from its middle.
-- **Clock.** ``halt(reason)`` (the node calls it when its clock jumped back or ``/clock``
-  has more than one publisher, ``clock_watch``) drops the plans in force and pending and
-  commands 0; plans are refused until ``resume``.
+- **Plans** (``plan_schedule``): the plan in force and a pending replan; a tick whose
+  period contains the switch holds the exact mean of the spliced ``u_ref``, so a
+  continuous replan gives no step in the command. ``halt(reason)`` (the clock jumped
+  back, or ``/clock`` has more than one publisher, ``clock_watch``) drops the plans; the
+  tick's phase is then 'halted' and the node commands nothing, handing the vehicle over to
+  its failsafe, until ``resume``.
 - **Feedforward** (the paper's mode): ``u = clip(u_ff)``, ``u_ff`` the exact mean of
   ``u_ref`` over the coming period (``plan.held_command``): 0 before a plan's start and
   after its end.
@@ -55,10 +49,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .plan_schedule import PlanSchedule
 from .state_estimator import DepthKalmanFilter, FilterNoise
 from .tracking_controller import feedback_law, gain_schedule, lqr_gain
-from ..core.model import DepthModel
-from ..core.plan import held_command, plan_from_fields
+from ..core.plan import held_command
 
 MODES = ('feedforward', 'feedback')
 MIN_DEPTH_M = -100.0
@@ -67,25 +61,9 @@ MAX_DEPTH_M = 11000.0
 """Deepest depth reading accepted [m] (the deepest ocean)."""
 MAX_PREDICT_PERIODS = 100
 """A gap between ticks longer than this many periods restarts the filter (clock jump)."""
-NO_MARGIN_SHARE = 0.95
-"""A plan above this share of ``u_max`` leaves the feedback no margin (warned)."""
 TIMING_TOLERATED_ERRORS = (1e-3, 1e-4, 1e-5)
 """Bryson weights of the late-tick correction (``_realize``): depth [m], velocity [m/s],
 acceleration [m/s^2] deviations of the commands' realization, which has no noise."""
-
-
-@dataclass(frozen=True)
-class ScheduledPlan:
-    """A checked plan (``plan.Plan``), its message fields and start time [ns]."""
-
-    plan: object
-    fields: dict
-    start_ns: int
-
-    @property
-    def trajectory(self):
-        """Return the plan's trajectory."""
-        return self.plan.trajectory
 
 
 @dataclass(frozen=True)
@@ -95,7 +73,7 @@ class TickResult:
 
     ``u`` the command to hold [m/s^3]; ``u_ff`` its feedforward part; ``phase`` one of
     'idle' (no plan), 'pending', 'active', 'done' for the plan in force, 'halted' (the
-    clock is distrusted: no plan, 0 commanded); ``since_start_s``
+    clock is distrusted: no plan, nothing to command); ``since_start_s``
     and ``reference`` ``(3,)`` the time into and the reference state of the plan in force
     (``None`` without a plan); ``feedback`` whether the feedback law made ``u``;
     ``events`` ``(level, text)`` pairs to log and report, level 'info', 'warn' or 'error'.
@@ -110,7 +88,7 @@ class TickResult:
     events: tuple
 
 
-class ControlLoop:
+class ControlLoop(PlanSchedule):
     """The controller of one vehicle: call ``tick(now_ns)`` once per period."""
 
     def __init__(self, model, period_ns, mode='feedforward', depth_timeout_s=1.0,
@@ -175,91 +153,12 @@ class ControlLoop:
         self.halted = None
         """Why the clock is distrusted (``halt``): no plan flown, 0 commanded; ``None``: ok."""
         self.last = None
+        self._limit_plan_cache = None  # (limit, next tick, plans) -> stop (``limit_plan``)
 
     @property
     def feedback(self):
         """Return whether this loop adds feedback to the feedforward."""
         return self.mode == 'feedback'
-
-    def offer_plan(self, fields, start_ns):
-        """
-        Check a plan and schedule it; return 'in force', 'pending' or 'unchanged'.
-
-        Raises ``ValueError`` (the plan in force and any pending one kept) when the plan is
-        malformed, exceeds the limits or its start is not a time.
-        """
-        if not (isinstance(start_ns, int) and start_ns >= 0):
-            raise ValueError(f'plan start {start_ns!r} is not a time')
-        try:
-            with np.errstate(over='ignore', invalid='ignore', divide='ignore'):
-                plan = plan_from_fields(fields, DepthModel(self.model.damping_per_s,
-                                                           self.u_max))
-        except (KeyError, TypeError, ArithmeticError) as error:
-            raise ValueError(f'plan is malformed ({type(error).__name__}: {error})') from error
-        scheduled = ScheduledPlan(plan, dict(fields), start_ns)
-        for known in (self.active, self.pending):
-            if known is not None and known.start_ns == start_ns and known.fields == fields:
-                return 'unchanged'
-        self._check_in_time(start_ns)
-        if self.active is not None:
-            _check_continuity(self.active, scheduled)
-        if self.active is None or start_ns <= self.active.start_ns:
-            self.active, self.pending = scheduled, None
-            return 'in force'
-        self.pending = scheduled
-        return 'pending'
-
-    def _check_in_time(self, start_ns):
-        """
-        Refuse a plan on a distrusted clock, or a switch whose start has already passed.
-
-        A switch (a plan stamped later than the plan in force) is spliced into the tick
-        whose period contains its start; once that tick's command is out, the switch
-        point is behind the vehicle, and flying the plan from its middle would throw the
-        reference (and the command) off the plan in force. The planner stamps replans far
-        enough ahead; one that arrives too late anyway is refused here, and the plan in
-        force goes on. A plan with no plan in force (a restarted controller) is flown
-        from ``t - start``: nothing was flown before it.
-        """
-        if self.halted is not None:
-            raise ValueError(f'the clock is not trusted ({self.halted}): commanding 0')
-        commanded_ns = (None if self._last_tick_ns is None
-                        else self._last_tick_ns + self.period_ns)
-        if (self.active is not None and start_ns > self.active.start_ns
-                and commanded_ns is not None and start_ns < commanded_ns):
-            self.late_plans += 1
-            raise ValueError(f'late plan: it starts at t={start_ns * 1e-9:.3f} s, but the '
-                             f'commands up to t={commanded_ns * 1e-9:.3f} s are out (a late '
-                             'switch is never flown from its middle)')
-
-    def halt(self, reason):
-        """
-        Drop the plans and command 0 until ``resume``: the clock they are timed on is distrusted.
-
-        Returns the events (an ERROR naming ``reason`` when a plan was dropped).
-        """
-        self.halted = reason
-        if not self.drop_plans():
-            return []
-        return [('error', f'{reason}: plan dropped, commanding 0')]
-
-    def drop_plans(self):
-        """Drop the plans in force and pending (and the filter); return how many were dropped."""
-        dropped = sum(scheduled is not None for scheduled in (self.active, self.pending))
-        self.active = self.pending = self._filter = self._flown = None
-        self.dropped_plans += dropped
-        return dropped
-
-    def resume(self):
-        """Trust the clock again: plans are taken again (none is in force after a halt)."""
-        self.halted = None
-
-    def plan_warning(self, scheduled):
-        """Return a warning about a plan for this mode, or ``None``."""
-        if self.feedback and scheduled.plan.u_limit > NO_MARGIN_SHARE * self.u_max:
-            return (f'plan uses {scheduled.plan.u_limit / self.u_max:.0%} of u_max: no margin '
-                    'left for the feedback (plan with the planner margin, e.g. 0.55)')
-        return None
 
     def on_depth(self, depth_m, now_ns, wall_s=None, stamp_ns=None, noise_std_m=None,
                  sent_ns=None):
@@ -574,27 +473,3 @@ def clamp(u, u_max):
     if not np.isfinite(u):
         return 0.0
     return min(max(u, -u_max), u_max)
-
-
-CONTINUITY_TOLERANCE = np.array([1e-6, 1e-8, 1e-10])
-"""How far a new plan's start may be from the reference it takes over: m, m/s, m/s^2."""
-
-
-def _check_continuity(active, scheduled):
-    """
-    Refuse a plan that would make the reference jump while the plan in force runs.
-
-    A replan starts from the reference state of the plan in force at its start time; a plan
-    that does not (a planner that lost track of the maneuver, a hand-typed message) would
-    throw the vehicle onto another trajectory. Once the plan in force has ended, any start
-    is a new maneuver.
-    """
-    since_start_s = (scheduled.start_ns - active.start_ns) * 1e-9
-    if since_start_s >= active.trajectory.duration_s:
-        return
-    expected = active.trajectory.states(since_start_s)
-    start = scheduled.trajectory.states(0.0)
-    if np.any(np.abs(start - expected) > CONTINUITY_TOLERANCE):
-        raise ValueError(f'plan starts at depth {start[0]:.6g} m, velocity {start[1]:.3g} m/s, '
-                         f'but the plan in force is at {expected[0]:.6g} m, '
-                         f'{expected[1]:.3g} m/s then: it would make the reference jump')

@@ -2,11 +2,15 @@
 Which way a safety limit may move while the vehicle runs: only towards safety.
 
 A limit that guards the vehicle (the command bound ``u_max``, the deepest accepted depth,
-the planner's margin, the timeouts after which a stale input is reported or the safe
-command applies) may be tightened at run time by anyone who can call ``set_parameters``
-(an operator reacting to a fault), never loosened: loosening one takes a restart with a
-new parameter file, i.e. access to the vehicle's computer rather than to its DDS domain.
-Each limit says which way is safer; ``loosening`` returns the reason to refuse a change.
+the planner's margin, the timeouts after which a stale input is reported or a fallback
+applies) may be tightened at run time, never loosened: loosening one takes a restart
+with a new parameter file. ``loosening`` returns the reason to refuse a change.
+
+A tighter command bound is safer only if the vehicle can still finish or stop within
+it. So it never clamps the plan in force: it is taken as it is when the rest of the plan
+keeps within it; otherwise through a stop within it from the reference at the next tick,
+the command continuous; otherwise it is refused while the maneuver lasts, with the reason
+(``plan_schedule``: ``remaining_peak``, ``stop_within``, ``PlanSchedule.limit_plan``).
 """
 
 import math

@@ -5,8 +5,7 @@ A real actuator cannot jump between +U and -U, so the smooth planners (``min_tim
 ``stops``) plan commands that ramp at a bounded rate. ``RateLimitedProfile`` evaluates
 such a command segment by segment, with the model's ramp transition in closed form, and is
 exchanged in plans like the exponential profile (``plan.py``). Units: s, m (positive
-down), m/s, m/s^2, ``u`` m/s^3, rate of change of ``u`` m/s^3 per s. scipy.optimize is
-imported where it is used: a node that only flies plans does not load it.
+down), m/s, m/s^2, ``u`` m/s^3, rate of change of ``u`` m/s^3 per s.
 """
 
 from functools import cached_property

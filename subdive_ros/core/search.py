@@ -190,7 +190,9 @@ class _Shape:
         if first == 0:
             return _T_SCAN[0]
         lo, hi = _T_SCAN[first - 1], _T_SCAN[first]
-        if u_excess[first - 1] > 0.0:
+        # The scan and the pointwise check may disagree in the last bits at the bracket's
+        # ends: Brent's method needs the sign change, the bisection below does not.
+        if u_excess[first - 1] > 0.0 and self._u_excess_at(lo) > 0.0 >= self._u_excess_at(hi):
             from scipy.optimize import brentq
             t_u = brentq(self._u_excess_at, lo, hi, rtol=1e-10)
             if self.excess(t_u)[1][0] <= 0.0:

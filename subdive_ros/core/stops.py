@@ -15,6 +15,7 @@ from dataclasses import replace
 import math
 
 import numpy as np
+from scipy.optimize import brentq  # loaded with the module: a stop is needed at once
 
 from .bang_bang import BangBangBound, SCAN_SHAPE
 from .min_time import FALLBACK_LEVELS
@@ -85,7 +86,6 @@ def _stop_time(start, damping_per_s, sign, limit):
     if brackets.size == 0:
         return None
     lo, hi = samples[brackets[0]], samples[brackets[0] + 1]
-    from scipy.optimize import brentq
     return brentq(lambda t: _stop_miss(start, damping_per_s, sign, limit, np.array([t]))[0][0],
                   lo, hi, xtol=1e-12 * hi, rtol=4 * np.finfo(float).eps)
 

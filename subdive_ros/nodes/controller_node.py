@@ -34,7 +34,7 @@ nothing changes. ``~/zero_depth`` (``std_srvs/Trigger``) takes the last pressure
 as the surface.
 
 Until the latched plan is delivered (a restart: discovery takes a while) the controller
-publishes the idle command 0, which is also the plant's safe command. A plan that would
+publishes the idle command 0. A plan that would
 make the reference jump while the plan in force runs (one that does not start from its
 reference state at the new start, e.g. from a planner that lost track) is refused. The
 plan in force is re-latched on ``plan_in_force`` (same format as ``plan``) whenever it
@@ -44,14 +44,15 @@ Plans are taken only from ``trusted_planner`` (``trust.TrustedSubscription``: th
 of each message must be an endpoint of that node); a plan from any other node is refused,
 counted and reported as ERROR naming it. Another node publishing ``plan`` or ``u_ref`` is
 reported as a second commander (ERROR). ``u_max`` and the depth timeouts may only be
-lowered at run time.
+lowered at run time; a lower ``u_max`` never clamps the plan in force (``limits``).
 
 Time is checked, not trusted (``clock_guard``): a switch that arrives after its start is
 refused and reported (the plan in force goes on; a late plan is never flown from its
 middle). When the node's clock jumps back (a restarted plant, or two plants driving
-``/clock``) the plans are dropped at once and the command is 0; while ``/clock`` has more
-than one publisher, or for ``clock_watch.CLOCK_SETTLE_S`` after a backward jump, plans are
-refused and 0 commanded. Each is an ERROR on ``/diagnostics`` naming what was seen.
+``/clock``) the plans are dropped at once; while ``/clock`` has more than one publisher,
+or for ``clock_watch.CLOCK_SETTLE_S`` after a backward jump, plans are refused. Meanwhile
+nothing is commanded: the vehicle's failsafe stops it (``fallback`` on ``/diagnostics``),
+as after a deactivation. Each is an ERROR on ``/diagnostics`` naming what was seen.
 """
 
 import time
@@ -94,7 +95,8 @@ class ControllerNode(ManagedNode):
                           0.0, 1.0, read_only=True)
         u_max = declare(self, 'u_max', DEFAULT_U_MAX,
                         'Limit of |u| [m/s^3]: plans beyond it are refused, every command '
-                        'clamped to it; may be lowered at run time', 1e-9, 1e-3)
+                        'clamped to it; may be lowered at run time (limits.py: as it is, '
+                        'by a stop within it, or refused)', 1e-9, 1e-3)
         mode = declare(self, 'mode', 'feedforward', 'feedforward (open loop) or feedback',
                        read_only=True, constraints='one of ' + ', '.join(MODES))
         depth_timeout_s = declare(self, 'depth_timeout_s', 1.0,
@@ -119,9 +121,11 @@ class ControllerNode(ManagedNode):
         self._loop_settings = (damping, period_ns, mode, FilterNoise(gauge_noise_std_m=noise_m),
                                round(reading_period_s * 1e9))
         self._loop = self._new_loop(u_max, depth_timeout_s, wall_timeout_s)
-        ChangeChecks(self, {name: _refusal(lambda value, name=name: check_depth_timeout(
-            value, name)) for name in ('depth_timeout_s', 'depth_timeout_wall_s')},
-            self._apply_changes, tighten_only=dict.fromkeys(TIGHTEN_ONLY, LOWER))
+        checks = {name: _refusal(lambda value, name=name: check_depth_timeout(value, name))
+                  for name in ('depth_timeout_s', 'depth_timeout_wall_s')}
+        checks['u_max'] = _refusal(lambda value: self._loop.limit_plan(value))
+        ChangeChecks(self, checks, self._apply_changes,
+                     tighten_only=dict.fromkeys(TIGHTEN_ONLY, LOWER))
         self._u_pub = self.create_publisher(Float64, ifc.U_REF_TOPIC, ifc.STREAM_QOS)
         self._reference_pub = self.create_publisher(JointTrajectory, ifc.REFERENCE_TOPIC,
                                                     ifc.STREAM_QOS)
@@ -187,14 +191,14 @@ class ControllerNode(ManagedNode):
         return 'active: commanding (0 until a plan arrives)'
 
     def deactivate(self):
-        """Stop commanding: drop the plans; the plant's command timeout then applies its own."""
+        """Stop commanding: drop the plans, handing the vehicle over to its failsafe."""
         dropped = self._loop.drop_plans()
         self._state = 'inactive'
         if not dropped:
             return 'inactive: nothing commanded'
         self._last_event = ('warn', 'deactivated mid-maneuver: plan dropped, nothing '
-                            'commanded (the plant applies its safe command after its '
-                            'command timeout)')
+                            "commanded (handed over to the vehicle's failsafe, which stops "
+                            'it after its command timeout)')
         self.get_logger().warning(self._last_event[1])
         return 'inactive: plan dropped, nothing commanded'
 
@@ -348,6 +352,10 @@ class ControllerNode(ManagedNode):
         the tick waits until the vehicle has it.
         """
         result = self._loop.tick(now.nanoseconds, time.monotonic())
+        if result.phase == 'halted':  # handed over to the vehicle's failsafe
+            self._state = result.phase
+            self._report(result.events)
+            return
         self._loop.issued(self.get_clock().now().nanoseconds, time.time_ns())
         self._u_pub.publish(Float64(data=result.u))
         self._latch_plan_in_force()
@@ -427,12 +435,14 @@ class ControllerNode(ManagedNode):
             level = ifc.LEVEL_ERROR
         if loop.halted is not None:
             level = ifc.LEVEL_ERROR
-            message += f'; clock distrusted ({loop.halted}): no plan, commanding 0'
+            message += (f'; clock distrusted ({loop.halted}): no plan, nothing commanded '
+                        "(handed over to the vehicle's failsafe)")
         values = {'state': self._state, 'refused_plans': self._refused,
                   'last_refusal': self._last_refusal, 'last_u': self._last_u,
                   'u_max': loop.u_max, 'period_s': loop.period_s,
                   'last_event': self._last_event[1],
-                  'ticks_waited_for_reading': self._waited_ticks}
+                  'ticks_waited_for_reading': self._waited_ticks,
+                  'fallback': self._fallback()}
         values.update(loop.status())
         values.update(self._source.status())
         values.update(self._clock_guard.status())
@@ -450,17 +460,29 @@ class ControllerNode(ManagedNode):
                                                       level, message, values,
                                                       self.get_fully_qualified_name()))
 
+    def _fallback(self):
+        """Return which fallback is in effect: 'none', a handover or the feedforward."""
+        if not self.active:
+            return f'vehicle failsafe: the controller is {self.lifecycle_state}, nothing commanded'
+        if self._loop.halted is not None:
+            return 'vehicle failsafe: the clock is distrusted, nothing commanded'
+        if self._loop.feedback and self._loop.depth_stale:
+            return 'feedforward: depth stale, the plan flown open loop (it ends at rest)'
+        return 'none'
+
     def _apply_changes(self, values):
-        """Take a new ``u_max``, ``depth_timeout_s`` or ``depth_timeout_wall_s`` into use."""
+        """
+        Take a new ``u_max``, ``depth_timeout_s`` or ``depth_timeout_wall_s`` into use.
+
+        A lower ``u_max`` is taken by ``ControlLoop.lower_u_max`` (checked already): as it
+        is, or through a stop within it that starts at the next tick.
+        """
         for name in ('depth_timeout_s', 'depth_timeout_wall_s'):
             if name in values:
                 setattr(self._loop, name, values[name])
         if 'u_max' in values:
-            self._loop.u_max = values['u_max']
-            active = self._loop.active
-            if active is not None and active.trajectory.max_abs_u > self._loop.u_max:
-                self.get_logger().warning('the plan in force exceeds the new u_max: '
-                                          'its commands are clamped')
+            self._report(self._loop.lower_u_max(values['u_max']))
+            self._latch_plan_in_force()
 
     def destroy_node(self):
         """Destroy the plan subscription, then the node."""

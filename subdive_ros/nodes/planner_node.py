@@ -68,6 +68,7 @@ from .node_runtime import ChangeChecks, declare, LatestMessage, run_node
 from .trust import TrustedSubscription
 from ..control.depth_sources import ReadingRefused
 from ..control.limits import HIGHER, LOWER
+from ..control.plan_schedule import remaining_peak
 from ..control.request_queue import DepthRequest
 from ..control.request_queue import INITIAL_DEPTH, RequestQueue, StartupGrace, TARGET_DEPTH
 from ..core.fitted_laws import load_laws
@@ -78,6 +79,8 @@ from ..core.search import ManeuverRequest, NoAdmissibleProfile
 
 LOG_THROTTLE_S = 1.0
 """At most one refusal line per this many seconds in the log (all are counted)."""
+HELD_PERIOD_S = 0.1
+"""The controller's default period [s]: the plan in force is judged by its held commands."""
 TIGHTEN_ONLY = {'max_operating_depth_m': LOWER, 'margin': HIGHER, 'max_state_age_s': LOWER}
 """Safety limits and their safer direction: the other way is refused at run time."""
 SENSOR_AHEAD_S = 1.0
@@ -123,7 +126,8 @@ class PlannerNode(ManagedNode):
         self._laws = load_laws(self._laws_file) if self._laws_file else _default_laws()
         if self._check_method(self._method) is not None:
             raise ValueError(f'method: {self._check_method(self._method)}')
-        ChangeChecks(self, {'method': self._check_method, 'laws_file': self._check_laws},
+        ChangeChecks(self, {'method': self._check_method, 'laws_file': self._check_laws,
+                            'margin': self._check_margin},
                      self._apply_changes, tighten_only=TIGHTEN_ONLY)
         self._queue = RequestQueue()
         self._active = None  # the plan in force: dict of plan, fields, start_ns, end_ns, note
@@ -286,6 +290,22 @@ class PlannerNode(ManagedNode):
             f'starts at t={start_ns * 1e-9:.3f} s')
         self._publish_diagnostics()
 
+    def _hold_is_the_plan(self, response, active, refusal):
+        """
+        Answer a hold with the plan in force: no stop from the switch keeps below the surface.
+
+        The plan in force then ends at rest at its target, which is never above the
+        surface: it is the stop. Nothing is published.
+        """
+        response.success = True
+        response.message = (f'hold: the plan in force is the stop, at rest at '
+                            f'{active["fields"]["target_depth"]:g} m at '
+                            f't={active["end_ns"] * 1e-9:.3f} s ({refusal})')
+        self.get_logger().warning(response.message)
+        self._last_service = response.message
+        self._publish_diagnostics()
+        return response
+
     def _serve(self, response, what, plan_switch):
         """
         Answer ``~/hold`` or ``~/surface``: plan with ``plan_switch`` from the plan in force.
@@ -299,9 +319,10 @@ class PlannerNode(ManagedNode):
         the plan in force is known, on an ambiguous clock, with no plan known, for a hold
         when the vehicle is already at rest, or when no admissible maneuver exists. A hold
         (or a surfacing, when the plan in force ends at the surface) that could only switch
-        after that plan's end is refused too: the vehicle will be at rest there by then.
-        Unpaced, a late request lands there when the search for a stop takes seconds of
-        wall time, a minute or more of simulated time.
+        after that plan's end is refused too: the vehicle will be at rest there by then. A
+        hold from where no stop keeps below the surface is answered by the plan in force
+        (``_hold_is_the_plan``). Both plan min-time (``stops.plan_stop`` and
+        ``min_time``), in milliseconds.
         """
         now_ns = self.get_clock().now().nanoseconds
         active = self._active
@@ -325,8 +346,10 @@ class PlannerNode(ManagedNode):
                 start_ns, plan, jump = self._replan_ahead(
                     active, lambda trajectory, since_s: plan_switch(trajectory, since_s, limit),
                     now_ns, delay_ns)
-            except NoAdmissibleProfile:  # from rest at the end, a stop has none
+            except NoAdmissibleProfile as refusal:  # from rest at the end, a stop has none
                 start_ns = self._sim_now_ns() + delay_ns  # the earliest switch left
+                if what == 'hold' and start_ns < active['end_ns']:
+                    return self._hold_is_the_plan(response, active, refusal)
                 if not moot or start_ns < active['end_ns']:
                     raise
             if moot and start_ns >= active['end_ns']:
@@ -522,6 +545,26 @@ class PlannerNode(ManagedNode):
         if method not in METHODS:
             return f'unknown method {method!r}; choose one of {", ".join(METHODS)}'
         return None
+
+    def _check_margin(self, margin):
+        """
+        Refuse a margin the rest of the plan in force exceeds (``limits``): never strand it.
+
+        A raised margin is for the plans to come; while the plan in force needs more of
+        ``u_max`` than it leaves, it is refused with the reason (``~/hold`` first, then
+        raise it).
+        """
+        now_ns = self.get_clock().now().nanoseconds
+        active = self._active
+        if active is None or now_ns >= active['end_ns']:
+            return None
+        limit = (1.0 - margin) * self._model.u_max
+        peak = remaining_peak(active['plan'].trajectory, (now_ns - active['start_ns']) * 1e-9,
+                              HELD_PERIOD_S)
+        if peak <= limit:
+            return None
+        return (f'the plan in force commands up to {peak:.6g} m/s^3 from here, beyond the '
+                f'{limit:.6g} this margin leaves: raise it once at rest (or after ~/hold)')
 
     def _check_laws(self, path):
         """Refuse a laws file that does not load; keep it for ``_apply_changes``."""

@@ -8,10 +8,13 @@ Each tick ``t_k``: publish ``depth`` and ``state`` at ``t_k`` (effort = the comm
 over the step that ended at ``t_k``), publish ``/clock = t_k``, wait (at most
 ``command_wait_s`` wall) for the controller's answer, integrate ``[t_k, t_k + step_s]``
 exactly (``Phi x + Gamma u``). No ``u_ref`` for ``command_timeout_s`` simulated seconds:
-the safe command ``u = 0`` applies (reported) until commands return. The result is the
-same at any real-time factor. A change of lockstep (``on``: the controller answers;
-``free-run``) is reported on ``/diagnostics`` at once. The plant is the time source: its
-own node clock stays on system time (``use_sim_time`` is forced false). Without
+the failsafe (``control/failsafe.py``) stops the vehicle within the plant's own ``u_max``
+and holds the depth it stopped at, reported on ``/diagnostics``; it stays engaged, the
+commands ignored and counted, until an ``initial_depth`` reset. A command beyond ``u_max``
+is clamped and reported. The result is the same at any real-time factor. A change of
+lockstep (``on``: the controller answers; ``free-run``) is reported on ``/diagnostics``
+at once. The plant is the time source: its own node clock stays on system time
+(``use_sim_time`` is forced false). Without
 ``drive_clock`` (on the wall clock, as a vehicle) there is no handshake: the plant
 integrates exactly over the real intervals between events on the node's clock, each
 command from when it was sent (``_follow_clock``, ``_apply_since_sent``), and publishes
@@ -80,12 +83,13 @@ from .depth_input import declare_gauge
 from .inbox import Inbox
 from .node_runtime import ChangeChecks, declare, LeanNode, run_node
 from .trust import PublisherWatch
+from ..control.failsafe import Failsafe
 from ..control.limits import LOWER
 from ..control.lockstep import Lockstep
 from ..control.pacing import WallPacer
 from ..control.recording_window import RecordingWindow
 from ..core.disturbances import WaterConditions, WaterPlant
-from ..core.model import DEFAULT_DAMPING_PER_S, DepthModel
+from ..core.model import DEFAULT_DAMPING_PER_S, DEFAULT_U_MAX, DepthModel
 
 ODOMETRY_FRAME = 'odom'
 """``odometry``'s world frame (REP-105), ENU."""
@@ -108,11 +112,14 @@ class PlantNode(LeanNode):
                          read_only=True)
         drive_clock = declare(self, 'drive_clock', True, 'Publish /clock (simulated time)',
                               read_only=True)
+        u_max = declare(self, 'u_max', DEFAULT_U_MAX, "The vehicle's own |u| bound [m/s^3]",
+                        1e-12, 1.0, read_only=True)
         self._p = {name: declare(self, name, default, text, low, high) for name, default, text,
                    low, high in (
             ('publish_period_s', 0.1, 'depth/state period, whole steps [s]', 1e-3, 3600.0),
             ('real_time_factor', 20.0, 'Simulated s per wall s (0: unpaced)', 0.0, 1e5),
-            ('command_timeout_s', 1.0, 'Simulated s without u_ref before u = 0', 1e-3, 3600.0),
+            ('command_timeout_s', 1.0, 'Simulated s without u_ref before the failsafe', 1e-3,
+             3600.0),
             ('command_wait_s', 0.5, 'Wall s to wait for the answer to a tick', 0.0, 10.0),
             ('plan_wait_s', 2.0, 'Wall s to wait for a plan after initial_depth', 0.0, 60.0))}
         self._recording = RecordingWindow(
@@ -136,7 +143,10 @@ class PlantNode(LeanNode):
         self._sync = Lockstep()
         self._reset_lock = threading.Lock()
         self._held_lock = threading.Lock()  # the command held and its status, read together
-        self._requested_depth, self._plan_end_ns, self._timed_out = None, 0, False
+        self._requested_depth, self._plan_end_ns = None, 0
+        self._failsafe = Failsafe(DepthModel(damping), u_max, step_s)
+        self._failsafe_phase = None  # the phase last reported
+        self._ignored, self._clamped = 0, 0  # commands ignored by the failsafe, clamped
         self._latest_plan = None  # (fields, start_ns) of the last plan while none was in force
         self._reset_awaiting_plan = None  # the depth of a reset whose plan has not come
         self._lockstep_reported = False
@@ -300,7 +310,8 @@ class PlantNode(LeanNode):
         """
         now_ns = self.get_clock().now().nanoseconds
         if self._following and now_ns > self._t_ns:
-            self._water.hold(self._command_held(self._sync.command), (now_ns - self._t_ns) * 1e-9)
+            interval_s = (now_ns - self._t_ns) * 1e-9
+            self._water.hold(self._command_held(self._sync.command, interval_s), interval_s)
         self._t_ns, self._following = now_ns, now_ns > 0
 
     def _take_reset(self):
@@ -333,7 +344,12 @@ class PlantNode(LeanNode):
         if reset_to is not None:
             with self._held_lock:
                 self._water, self._u_held = self._fresh_water(reset_to), 0.0
-            self.get_logger().info(f'at rest at {reset_to:g} m')
+                released = self._failsafe.engaged
+                self._failsafe.release()
+            self.get_logger().info(f'at rest at {reset_to:g} m' + (
+                ': failsafe released, following u_ref' if released else ''))
+            if released:
+                self._report_failsafe()
         self._sync.begin_tick(self._t_ns)
         if self._ticks % max(1, round(self._p['publish_period_s'] * 1e9 / self._step_ns)) == 0:
             depth_m = self._water.measure_depth_m()
@@ -374,37 +390,60 @@ class PlantNode(LeanNode):
 
     def _advance(self, u):
         """
-        Integrate one step exactly with ``u`` held (or the safe ``u = 0`` after a timeout).
+        Integrate one step exactly with ``u`` held (or the failsafe's command after a timeout).
 
         The command held is set before a change of status is reported, so that the report
-        states the command applied (0 at a timeout).
+        states the command applied.
         """
-        self._water.step(self._command_held(u))
+        self._water.step(self._command_held(u, self._step_ns * 1e-9))
         self._t_ns += self._step_ns
         self._ticks += 1
 
-    def _command_held(self, u):
-        """Return (and report a change of) the command to hold: ``u``, or 0 after a timeout."""
+    def _command_held(self, u, interval_s):
+        """
+        Return the command to hold over the next ``interval_s`` [s]: ``u``, or the failsafe's.
+
+        The failsafe engages when no ``u_ref`` came for ``command_timeout_s``, from the
+        true state and the command held; each change of its phase is reported at once.
+        """
         last_ns = self._sync.command_ns
         timed_out = last_ns is not None and (self._t_ns - last_ns
                                              > self._p['command_timeout_s'] * 1e9)
+        t_s = self._t_ns * 1e-9
         with self._held_lock:
-            changed = timed_out != self._timed_out
-            self._u_held, self._timed_out = (0.0 if timed_out else u), timed_out
-        if changed:
-            self.get_logger().warning('no u_ref for command_timeout_s: holding the safe u = 0'
-                                      if timed_out else 'u_ref is back: following it')
-            self._publish_diagnostics()
+            if timed_out and not self._failsafe.engaged:
+                self._failsafe.engage(t_s, self._x, self._u_held)
+            if self._failsafe.engaged:
+                u = self._failsafe.command(t_s, self._x, interval_s)
+            self._u_held = u
+        if self._failsafe.phase != self._failsafe_phase:
+            self._report_failsafe()
         return self._u_held
+
+    def _report_failsafe(self):
+        """Log and report the failsafe's phase and what it does."""
+        self._failsafe_phase = self._failsafe.phase
+        if self._failsafe_phase is not None:
+            self.get_logger().warning(f'no u_ref for command_timeout_s: failsafe '
+                                      f'{self._failsafe.note}')
+        self._publish_diagnostics()
 
     def _on_command(self, msg, info):
         """Take a finite command; refuse anything else."""
         if not math.isfinite(msg.data):
             return self._reject(f'u_ref {msg.data!r} is not finite: ignored')
-        if self._wall_clock:
+        u_max = self._failsafe.model.u_max
+        u = min(max(msg.data, -u_max), u_max)
+        if u != msg.data:
+            self._clamped += 1
+            self.get_logger().error(f'u_ref {msg.data!r} is beyond u_max {u_max:g}: clamped',
+                                    throttle_duration_sec=1.0)
+        if self._failsafe.engaged:
+            self._ignored += 1
+        elif self._wall_clock:
             self._follow_clock()
-            self._apply_since_sent(msg.data, info['source_timestamp'])
-        self._sync.on_command(msg.data)
+            self._apply_since_sent(u, info['source_timestamp'])
+        self._sync.on_command(u)
 
     def _apply_since_sent(self, u, sent_ns):
         """
@@ -544,16 +583,22 @@ class PlantNode(LeanNode):
     def _publish_diagnostics(self):
         """Report the simulated state, the command status and refused inputs."""
         with self._held_lock:
-            u_held, timed_out = self._u_held, self._timed_out
-        status = ('no command yet (u = 0)' if self._sync.command_ns is None else
-                  'command timeout: holding the safe u = 0' if timed_out else
+            u_held, phase, note = self._u_held, self._failsafe.phase, self._failsafe.note
+        status = (f'failsafe {phase}: {note}' if phase is not None else
+                  'no command yet (u = 0)' if self._sync.command_ns is None else
                   'following u_ref')
-        level = ifc.LEVEL_WARN if timed_out or self._last_rejection else ifc.LEVEL_OK
+        level = (ifc.LEVEL_WARN if phase is not None or self._last_rejection or self._clamped
+                 else ifc.LEVEL_OK)
         recorder = ('stalled: not waited for' if self._recording.stalled else
                     'following' if self._recording.following else 'none')
         values = {'sim_time_s': self._t_ns * 1e-9, 'depth_m': float(self._x[0]),
                   'velocity_mps': float(self._x[1]), 'acceleration_mps2': float(self._x[2]),
-                  'u_applied': u_held, 'command': status,
+                  'u_applied': u_held, 'command': status, 'u_max': self._failsafe.model.u_max,
+                  'failsafe': phase or 'off',
+                  'failsafe_hold_depth_m': ('' if self._failsafe.hold_depth_m is None
+                                            else self._failsafe.hold_depth_m),
+                  'commands_ignored_by_failsafe': self._ignored,
+                  'commands_clamped': self._clamped,
                   'disturbance_mps3': float(self._water.disturbance_mps3),
                   'lockstep': 'on' if self._sync.answering else 'free-run',
                   'missed_answers': self._sync.missed,
