@@ -16,19 +16,26 @@ rescheduled by the scheduler). ``write_runs_csv`` saves every run's draws and ou
 engine and keeps its histories, for a plot.
 """
 
+import concurrent.futures
+import contextlib
 import csv
 from dataclasses import dataclass, replace
+import multiprocessing
+import os
 import time
 
 import numpy as np
 
 from .batch_engine import fly_chunk, ModeRuns
+from .compiled_engine import fly_chunk_compiled
 from .loop_engine import fly_run
 from .robustness import (draw_run, feedback_gain, final_index, HISTORY_PERIOD_S, ModeOutcome,
                          plan_runs, RobustnessResult, water_seed)
 from ..core.exponential_profile import ExponentialProfile
 
-ENGINES = ('batch', 'loop')
+ENGINES = ('compiled', 'batch', 'loop')
+CHUNK_FLIGHTS = {'compiled': fly_chunk_compiled, 'batch': fly_chunk}
+"""How each array engine flies a chunk (``loop`` flies run by run)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -64,12 +71,12 @@ def simulate_chunk(config, first, count, engine=None):
     constant = np.array([d.conditions.constant_disturbance_mps3 for d in draws])
     stride = (max(int(round(HISTORY_PERIOD_S / config.control_period_s)), 1)
               if config.keep_histories else 0)
-    if engine == 'batch':
+    if engine in CHUNK_FLIGHTS:
         plans, searched = plan_runs(config, starts)
         durations = np.array([p.t_f_s for p in plans])
         ticks = final_index(config, durations)
         rngs = [np.random.default_rng(water_seed(config, first + i)) for i in range(count)]
-        opened, closed, gated = fly_chunk(
+        opened, closed, gated = CHUNK_FLIGHTS[engine](
             plans, starts, damping, constant, rngs, draws[0].conditions, config.model,
             config.control_period_s, ticks, feedback_gain(config), config.filter_noise, stride)
         modes = (opened, closed)
@@ -129,11 +136,25 @@ def _replaced(mode, i, single):
     return ModeRuns(final_states, *arrays, mode.histories)
 
 
-def chunk_bounds(config):
-    """Return ``[(first, count), ...]`` of the campaign's chunks."""
+def chunk_bounds(config, workers=1):
+    """
+    Return ``[(first, count), ...]`` of the campaign's chunks for ``workers`` processes.
+
+    At most ``batch_size`` runs a chunk, and at least ``CHUNKS_PER_WORKER`` chunks a worker
+    when there are runs enough (``MIN_CHUNK_RUNS``): with as many chunks as workers, or
+    one, a worker idles while the last chunk flies. A run's result does not depend on it.
+    """
     size = max(int(config.batch_size), 1)
+    if workers > 1:
+        share = -(-config.n_runs // (CHUNKS_PER_WORKER * workers))
+        size = min(size, max(share, MIN_CHUNK_RUNS))
     return [(first, min(size, config.n_runs - first))
             for first in range(0, config.n_runs, size)]
+
+
+CHUNKS_PER_WORKER = 8
+MIN_CHUNK_RUNS = 50
+"""A chunk's planning and set-up cost a few ms; below this many runs they would show."""
 
 
 def merge_chunks(config, chunks, wall_time_s):
@@ -174,40 +195,95 @@ def _merged_histories(parts):
             'u': np.vstack([pad(p[1]) for p in parts])}
 
 
-def run_robustness(config, progress=None):
+def run_robustness(config, progress=None, workers=1, sink=None):
     """
-    Fly the campaign of ``config`` here, chunk after chunk; return a ``RobustnessResult``.
+    Fly the campaign of ``config`` here; return a ``RobustnessResult``.
 
-    ``progress`` (optional) is called with the number of runs each finished chunk adds.
+    ``workers`` > 1 flies the chunks in that many processes of this machine
+    (``local_pool``), else one after another in this one. ``progress`` (optional) is called
+    with the number of runs each finished chunk adds, ``sink`` with each ``ChunkResult``
+    in campaign order as soon as it and those before it are in (``RunsCsv.add``).
     """
     started = time.perf_counter()
-    chunks = []
-    for first, count in chunk_bounds(config):
-        chunks.append(simulate_chunk(config, first, count))
+    bounds = chunk_bounds(config, workers)
+    ordered = _InOrder(sink)
+    if workers > 1 and len(bounds) > 1:
+        with local_pool(min(workers, len(bounds))) as pool:
+            futures = [pool.submit(simulate_chunk, config, first, count)
+                       for first, count in bounds]
+            for future in concurrent.futures.as_completed(futures):
+                ordered.add(future.result(), progress)
+    else:
+        for first, count in bounds:
+            ordered.add(simulate_chunk(config, first, count), progress)
+    return merge_chunks(config, ordered.chunks, time.perf_counter() - started)
+
+
+@contextlib.contextmanager
+def local_pool(workers):
+    """
+    Yield a ``ProcessPoolExecutor`` of ``workers`` processes forked from a server.
+
+    The server (``forkserver``) has imported this module, numpy, scipy and numba once:
+    a worker starts in a fraction of a second, and shares no thread or lock of this
+    process. On exit (or an exception) queued chunks are cancelled and the workers end.
+    """
+    context = multiprocessing.get_context('forkserver')
+    context.set_forkserver_preload([__name__])
+    pool = concurrent.futures.ProcessPoolExecutor(workers, mp_context=context)
+    try:
+        yield pool
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def available_cores():
+    """Return the cores this process may run on (its affinity), at least 1."""
+    try:
+        return max(len(os.sched_getaffinity(0)), 1)
+    except AttributeError:
+        return os.cpu_count() or 1
+
+
+class _InOrder:
+    """Chunks as they come, handed to a sink in campaign order, all kept for the merge."""
+
+    def __init__(self, sink):
+        self.sink = sink
+        self.chunks = []
+        self._waiting = {}
+        self._next = 0
+
+    def add(self, chunk, progress):
+        """Keep ``chunk``; pass it and any that waited on it to the sink; count its runs."""
+        self.chunks.append(chunk)
+        self._waiting[chunk.first] = chunk
+        while self._next in self._waiting:
+            ready = self._waiting.pop(self._next)
+            self._next += ready.start_states.shape[1]
+            if self.sink is not None:
+                self.sink(ready)
         if progress is not None:
-            progress(count)
-    return merge_chunks(config, chunks, time.perf_counter() - started)
+            progress(chunk.start_states.shape[1])
 
 
-def run_on_dask(config, client, progress=None):
+def run_on_dask(config, client, progress=None, sink=None):
     """
     Fly the campaign's chunks on a ``dask.distributed.Client``; return a ``RobustnessResult``.
 
-    One task a chunk (``pure=False``: a rescheduled chunk is recomputed, with the same
-    result, since its runs carry their own seeds).
+    One task a chunk, cut for the cluster's workers (``chunk_bounds``; ``pure=False``: a
+    rescheduled chunk is recomputed, with the same result, since its runs carry their own
+    seeds). ``progress`` and ``sink`` as in ``run_robustness``.
     """
     from dask.distributed import as_completed
     started = time.perf_counter()
-    bounds = chunk_bounds(config)
+    bounds = chunk_bounds(config, max(len(client.scheduler_info()['workers']), 1))
     futures = client.map(simulate_chunk, [config] * len(bounds), [b[0] for b in bounds],
                          [b[1] for b in bounds], pure=False)
-    chunks = []
+    ordered = _InOrder(sink)
     for future in as_completed(futures):
-        chunk = future.result()
-        chunks.append(chunk)
-        if progress is not None:
-            progress(chunk.start_states.shape[1])
-    return merge_chunks(config, chunks, time.perf_counter() - started)
+        ordered.add(future.result(), progress)
+    return merge_chunks(config, ordered.chunks, time.perf_counter() - started)
 
 
 RUN_COLUMNS = ('run', 'seed', 'start_depth_m', 'start_velocity_mps', 'plant_damping_per_s',
@@ -216,11 +292,11 @@ MODE_COLUMNS = ('t_f_s', 'depth_error_m', 'velocity_error_mps', 'acceleration_er
                 'min_depth_m', 'max_abs_u_mps3', 'saturated_share', 'surfaced', 'broached')
 
 
-def run_rows(result):
+def run_rows(result, first=0):
     """Yield one dict a run: ``RUN_COLUMNS`` then ``open_*`` and ``closed_*`` outcomes."""
     config = result.config
-    for i in range(config.n_runs):
-        row = {'run': i, 'seed': config.seed,
+    for i in range(result.start_states.shape[1]):
+        row = {'run': first + i, 'seed': config.seed,
                'start_depth_m': result.start_states[0, i],
                'start_velocity_mps': result.start_states[1, i],
                'plant_damping_per_s': result.plant_damping_per_s[i],
@@ -235,16 +311,51 @@ def run_rows(result):
         yield row
 
 
+class RunsCsv:
+    """
+    A CSV of every run's draws and outcomes (``run_rows``), written chunk by chunk.
+
+    A context manager; ``add`` is a ``run_robustness`` sink: the rows of a chunk are on
+    disk as soon as it is merged in order, not kept until the campaign ends.
+    """
+
+    def __init__(self, path, config):
+        self.path = path
+        self.config = config
+        self._stream = open(path, 'w', newline='', encoding='utf-8')
+        self._writer = csv.DictWriter(self._stream, fieldnames=[
+            *RUN_COLUMNS, *(f'{mode}_{column}' for mode in ('open', 'closed')
+                            for column in MODE_COLUMNS)])
+        self._writer.writeheader()
+
+    def add(self, chunk):
+        """Write the rows of ``chunk`` (a ``ChunkResult``) and flush them."""
+        count = chunk.start_states.shape[1]
+        part = merge_chunks(replace(self.config, n_runs=count, keep_histories=False),
+                            [chunk], 0.0)
+        self.write(part, chunk.first)
+
+    def write(self, result, first=0):
+        """Write the rows of ``result``'s runs, numbered from ``first``."""
+        for row in run_rows(result, first):
+            self._writer.writerow({k: repr(float(v)) if isinstance(v, (float, np.floating))
+                                   else v for k, v in row.items()})
+        self._stream.flush()
+
+    def __enter__(self):
+        """Return the writer."""
+        return self
+
+    def __exit__(self, *exc):
+        """Close the file."""
+        self._stream.close()
+        return False
+
+
 def write_runs_csv(result, path):
     """Write every run's draws and outcomes to the CSV ``path`` (``run_rows``); return it."""
-    with open(path, 'w', newline='', encoding='utf-8') as stream:
-        writer = None
-        for row in run_rows(result):
-            if writer is None:
-                writer = csv.DictWriter(stream, fieldnames=list(row))
-                writer.writeheader()
-            writer.writerow({k: repr(float(v)) if isinstance(v, (float, np.floating)) else v
-                             for k, v in row.items()})
+    with RunsCsv(path, result.config) as table:
+        table.write(result)
     return path
 
 

@@ -36,8 +36,8 @@ slow part's shock) comes from its own generator, ``default_rng(water_seed(config
 read in the order ``disturbances.WaterPlant`` reads it. Plans come from
 ``batch_planning.search_batch`` (the direct search, vectorized; within 1e-5 of
 ``search.search_exponential``). The runs are flown by ``campaign`` in chunks of
-``batch_size``, with the batch engine (``batch_engine``) or the per-run reference
-(``loop_engine``); the result does not depend on either.
+``batch_size``, with the compiled engine (``compiled_engine``), the numpy batch engine
+(``batch_engine``) or the per-run reference (``loop_engine``): the same to round-off.
 """
 
 from dataclasses import dataclass, field
@@ -82,9 +82,10 @@ class RobustnessConfig:
 
     ``filter_noise`` tunes the closed loop's Kalman filter; ``gain`` its LQR gain: a
     ``GainSchedule``, one gain ``(3,)``, or ``None`` (the controller's soft start,
-    ``tracking_controller.gain_schedule``). ``batch_size`` runs make a chunk;
-    ``engine`` is ``'batch'`` (``batch_engine``) or ``'loop'`` (``loop_engine``, the
-    per-run reference). Neither changes the result: each run has its own generators.
+    ``tracking_controller.gain_schedule``). ``batch_size`` runs make a chunk at most;
+    ``engine`` is ``'compiled'`` (``compiled_engine``), ``'batch'`` (``batch_engine``) or
+    ``'loop'`` (``loop_engine``, the per-run reference). None changes the result beyond
+    round-off: each run has its own generators.
     """
 
     n_runs: int = 200
@@ -99,7 +100,7 @@ class RobustnessConfig:
     gain: tuple = None
     keep_histories: bool = False
     batch_size: int = 2000
-    engine: str = 'batch'
+    engine: str = 'compiled'
 
 
 @dataclass(frozen=True)
