@@ -1,84 +1,57 @@
 """
-Where a robustness campaign runs: here, on a local Dask cluster, or on an existing one.
+Where a robustness campaign runs: on this machine's cores, or on an existing Dask cluster.
 
-``run_campaign`` picks ``campaign.run_robustness`` (no Dask), a ``LocalCluster`` of
-``workers`` processes on loopback (``--workers``), or a ``Client`` of the scheduler at
-``scheduler`` (``--scheduler``). A scheduler that cannot be reached within
+``run_campaign`` picks ``campaign.run_robustness`` on ``workers`` processes (default:
+one a core, ``campaign.available_cores``; 1: this process alone), or a ``Client`` of the
+scheduler at ``scheduler`` (``--scheduler``). A scheduler that cannot be reached within
 ``timeout_s`` is an ``OSError`` (one line, exit 2 in the CLI), never a hang. The progress
-bar (tqdm, on stderr) counts runs as chunks finish.
+bar (tqdm, on stderr) counts runs as chunks finish; ``out`` gets each chunk's rows as it
+comes in (``campaign.RunsCsv``). Workers started by hand for a cluster need
+``DASK_CONFIG=config/dask`` (``config/dask/worker.yaml``: the nanny's trim threshold off).
 """
 
 import sys
 
-WORKER_MALLOC_TRIM_KEY = 'distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_'
-"""
-Dask's default for its workers' ``MALLOC_TRIM_THRESHOLD_`` (64 KiB), unset for a local cluster.
 
-Any value of it fixes glibc's thresholds (``mallopt``): every array above 128 KiB is then
-mapped afresh and its pages faulted in, and the batch engine, which makes such temporaries
-all the time (the planner's ``(runs, 257)`` residuals), costs 2-3 times the CPU of a plain
-process (``bench/bench_campaign.py``). Workers started by hand under a nanny need the
-same: ``DASK_CONFIG=config/dask dask worker ...`` (``config/dask/worker.yaml``), or
-``dask worker --no-nanny``.
-"""
-
-
-def run_campaign(config, workers=None, scheduler=None, timeout_s=10.0, show_progress=False):
+def run_campaign(config, workers=None, scheduler=None, timeout_s=10.0, show_progress=False,
+                 out=None):
     """Fly ``config``'s campaign where the flags say; return a ``RobustnessResult``."""
-    from ..studies.campaign import run_on_dask, run_robustness
+    from ..studies.campaign import available_cores, run_on_dask, run_robustness, RunsCsv
     if workers is not None and scheduler is not None:
-        raise ValueError('give --workers (a local cluster) or --scheduler, not both')
+        raise ValueError('give --workers (processes here) or --scheduler, not both')
     bar = _progress_bar(config.n_runs) if show_progress else None
     advance = None if bar is None else bar.update
+    table = None if out is None else RunsCsv(out, config)
+    sink = None if table is None else table.add
     try:
-        if workers is None and scheduler is None:
-            return run_robustness(config, advance)
-        with campaign_client(workers, scheduler, timeout_s) as client:
-            return run_on_dask(config, client, advance)
+        if scheduler is None:
+            return run_robustness(config, advance, workers or available_cores(), sink)
+        with campaign_client(scheduler, timeout_s) as client:
+            return run_on_dask(config, client, advance, sink)
     finally:
         if bar is not None:
             bar.close()
+        if table is not None:
+            table.close()
 
 
-def campaign_client(workers, scheduler, timeout_s):
-    """
-    Return a ``dask.distributed.Client`` (a context manager that closes what it opened).
-
-    ``scheduler`` (an address) is used as it is; else a ``LocalCluster`` of ``workers``
-    single-threaded processes on loopback is started, without Dask's trim threshold
-    (``WORKER_MALLOC_TRIM_KEY``).
-    """
-    import dask
-    from dask.distributed import Client, LocalCluster
+def where(workers, scheduler):
+    """Return, for the report, where ``run_campaign`` flies for these flags."""
+    from ..studies.campaign import available_cores
     if scheduler is not None:
-        try:
-            return Client(scheduler, timeout=f'{timeout_s}s')
-        except (OSError, TimeoutError, ValueError) as error:
-            raise OSError(f'no Dask scheduler reachable at {scheduler} within {timeout_s:g} s '
-                          f'({type(error).__name__})') from None
-    with dask.config.set({WORKER_MALLOC_TRIM_KEY: None}):
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               host='127.0.0.1', dashboard_address=None)
-    return _OwnedClient(cluster)
+        return f'Dask cluster at {scheduler}'
+    count = workers or available_cores()
+    return f'{count} process{"es" if count > 1 else ""} here'
 
 
-class _OwnedClient:
-    """A client of a ``LocalCluster`` this process started: both closed on exit."""
-
-    def __init__(self, cluster):
-        from dask.distributed import Client
-        self.cluster = cluster
-        self.client = Client(cluster)
-
-    def __enter__(self):
-        """Return the client."""
-        return self.client
-
-    def __exit__(self, *exc):
-        """Close the client, then the cluster."""
-        self.client.close()
-        self.cluster.close()
-        return False
+def campaign_client(scheduler, timeout_s):
+    """Return a ``dask.distributed.Client`` of the scheduler at ``scheduler`` (closes on exit)."""
+    from dask.distributed import Client
+    try:
+        return Client(scheduler, timeout=f'{timeout_s}s')
+    except (OSError, TimeoutError, ValueError) as error:
+        raise OSError(f'no Dask scheduler reachable at {scheduler} within {timeout_s:g} s '
+                      f'({type(error).__name__})') from None
 
 
 def _progress_bar(total):

@@ -5,15 +5,14 @@ Every subcommand prints a human-readable report by default and one JSON object w
 ``--json``. Bad arguments give one line on stderr and exit code 2, never a traceback.
 """
 
-import json
 import math
 import signal
 import sys
 import time
 
-from .arguments import (depth_arg, finite_arg, fraction_arg, non_negative_arg, OneLineParser,
-                        positive_arg, rate_hz_arg, run_count_arg, run_index_arg,
-                        target_depth_arg, worker_count_arg)
+from .arguments import (depth_arg, finite_arg, fraction_arg, OneLineParser, positive_arg,
+                        rate_hz_arg, target_depth_arg)
+from .reports import print_report
 from .. import __version__
 from ..core.model import DepthModel
 from ..core.search import ManeuverRequest, NoAdmissibleProfile
@@ -47,7 +46,7 @@ def _request(args):
                            u_limit=model.u_max * (1.0 - args.margin))
 
 
-def _plan_report(plan):
+def _planprint_report(plan):
     trajectory = plan.trajectory
     report = {'method': plan.method, 'note': plan.note, 't_f': trajectory.duration_s,
               'k': getattr(trajectory, 'k_per_s', None), 'coefficients': None,
@@ -59,20 +58,6 @@ def _plan_report(plan):
     report['fields'] = {name: value if math.isfinite(value) else None
                         for name, value in plan.to_fields().items()}
     return report
-
-
-def _report(args, report, lines, draw=None):
-    """
-    Print the report (one JSON object with ``--json``, else its lines); return status 0.
-
-    With ``draw`` and ``--plot FILE``, first ``draw(FILE)``, and say in the report where.
-    """
-    if draw is not None and args.plot:
-        draw(args.plot)
-        report['plot'] = args.plot
-        lines.append(f'plot written to {args.plot}')
-    print(json.dumps(report) if args.json else '\n'.join(lines))
-    return 0
 
 
 def _plan_lines(report):
@@ -101,13 +86,13 @@ def cmd_plan(args):
     from ..core.planner import plan_maneuver
     laws = load_laws(args.laws) if args.method == 'fitted' else None
     plan = plan_maneuver(_request(args), args.method, laws)
-    report = _plan_report(plan)
+    report = _planprint_report(plan)
 
     def draw(path):
         from ..studies.plotting import plot_plan
         plot_plan(plan.trajectory, path, title=f'{plan.method} plan from '
                   f'{args.depth:g} m to {args.target_depth:g} m: t_f = {report["t_f"]:.1f} s')
-    return _report(args, report, _plan_lines(report), draw)
+    return print_report(args, report, _plan_lines(report), draw)
 
 
 def cmd_search(args):
@@ -129,7 +114,7 @@ def cmd_search(args):
                        'paper_grid_time_ms': grid_s * 1e3})
         lines.append(f'paper grid  t_f {grid_t_f:.1f} s, k {grid_k:.3e} 1/s in {grid_s:.1f} s '
                      f'({grid_s / elapsed_s:.0f}x slower)')
-    return _report(args, report, lines)
+    return print_report(args, report, lines)
 
 
 def cmd_fit(args):
@@ -154,14 +139,14 @@ def cmd_fit(args):
         save_laws(laws, path, result)
         report['written'] = str(path)
         lines.append(f'written to {path}')
-    return _report(args, report, lines)
+    return print_report(args, report, lines)
 
 
 def _rate_period_s(rate_hz):
     return None if rate_hz == 0.0 else 1.0 / rate_hz
 
 
-def _simulation_report(result):
+def _simulationprint_report(result):
     return {'final_depth_error': float(result.final_error[0]),
             'final_velocity_error': float(result.final_error[1]),
             'final_acceleration_error': float(result.final_error[2]),
@@ -193,7 +178,7 @@ def cmd_simulate(args):
     plan = plan_maneuver(request, args.method, load_laws() if args.method == 'fitted' else None)
     feedforward = simulate_feedforward(plan.trajectory, control_period_s=period_s,
                                        hold=args.hold, label=f'planned ({plan.method})')
-    report = {'plan': _plan_report(plan), 'feedforward': _simulation_report(feedforward)}
+    report = {'plan': _planprint_report(plan), 'feedforward': _simulationprint_report(feedforward)}
     lines = _plan_lines(report['plan'])[:4]
     lines += _simulation_lines(feedforward.label, report['feedforward'])
     baseline_result = None
@@ -205,116 +190,14 @@ def cmd_simulate(args):
             control_period_s=period_s,
             label=f'linear baseline (omega {omega:.4g} 1/s'
                   + (', unsaturated)' if args.unsaturated else ', saturated)'))
-        report['linear'] = {'omega': omega, **_simulation_report(baseline_result)}
+        report['linear'] = {'omega': omega, **_simulationprint_report(baseline_result)}
         lines += _simulation_lines(baseline_result.label, report['linear'])
 
     def draw(path):
         from ..studies.plotting import plot_maneuver
         plot_maneuver(feedforward, path, f'Maneuver from {args.depth:g} m',
                       comparison=baseline_result)
-    return _report(args, report, lines, draw)
-
-
-def cmd_montecarlo(args):
-    """Run the Monte Carlo of the paper's section 6 (Table 1, Fig. 6), or the robustness one."""
-    from ..studies.monte_carlo import PAPER_TABLE_1, run_monte_carlo
-    if args.min_depth >= args.max_depth:
-        raise ValueError(f'--min-depth {args.min_depth:g} must be below '
-                         f'--max-depth {args.max_depth:g}')
-    if args.robustness or args.replay is not None:
-        return _robustness(args)
-    for flag in ('workers', 'scheduler', 'out'):
-        if getattr(args, flag) is not None:
-            raise ValueError(f'--{flag} is for --robustness campaigns')
-    engine = 'loop' if args.plot or args.method != 'fitted' else args.engine
-    result = run_monte_carlo(args.runs, (args.min_depth, args.max_depth), args.seed,
-                             args.method, _rate_period_s(args.rate) or 0.1,
-                             keep_histories=bool(args.plot), engine=engine)
-    report = result.to_dict()
-    report['engine'] = engine
-    lines = [f'{report["runs"]} runs, h0 uniform in [{args.min_depth:g}, {args.max_depth:g}] m, '
-             f'seed {args.seed}, planned by {", ".join(report["methods"])}, '
-             f'{report["wall_time_s"]:.2f} s ({engine} engine)',
-             'final error             mean          min           max           '
-             '(paper mean)']
-    for name, unit in (('depth_error_m', 'm'), ('velocity_error_mps', 'm/s'),
-                       ('acceleration_error_mps2', 'm/s^2')):
-        stats = report[name]
-        lines.append(f'{name.split("_")[0]:>12} {unit:<6}  {stats["mean"]: .4e}  '
-                     f'{stats["min"]: .4e}  {stats["max"]: .4e}  '
-                     f'({PAPER_TABLE_1[name]["mean"]:.4g})')
-    lines += [f'maneuver length   {report["duration_s"]["min"]:.1f} .. '
-              f'{report["duration_s"]["max"]:.1f} s',
-              f'max |u|           {report["max_abs_u_mps3"]:.6g} m/s^3, runs over u_max: '
-              f'{report["runs_over_u_max"]}']
-
-    def draw(path):
-        from ..studies.plotting import plot_monte_carlo
-        plot_monte_carlo(result, path)
-    return _report(args, report, lines, draw)
-
-
-def _robustness(args):
-    """Fly open and closed loop side by side under dispersions (``robustness``, ``campaign``)."""
-    from ..studies.robustness import (Dispersions, format_robustness_table, plot_robustness,
-                                      robustness_to_dict, RobustnessConfig)
-    dispersions = Dispersions(
-        depth_range_m=(args.min_depth, args.max_depth),
-        start_velocity_mps=args.velocity_spread, damping_fraction=args.damping_spread,
-        gauge_noise_std_m=args.gauge_noise, constant_disturbance_fraction=args.disturbance)
-    config = RobustnessConfig(n_runs=args.runs, seed=args.seed,
-                              control_period_s=1.0 / args.rate,
-                              margin=RobustnessConfig.margin if args.margin is None
-                              else args.margin,
-                              dispersions=dispersions, keep_histories=bool(args.plot),
-                              batch_size=args.chunk_runs, engine=args.engine)
-    if args.replay is not None:
-        return _replay(args, config)
-    from .campaign_runner import run_campaign
-    result = run_campaign(config, args.workers, args.scheduler, args.scheduler_timeout,
-                          show_progress=not args.json and sys.stderr.isatty())
-    report = robustness_to_dict(result)
-    report.update({'engine': args.engine, 'searched_runs': result.searched_runs,
-                   'reflown_runs': result.reflown_runs})
-    lines = [format_robustness_table(result),
-             f'{args.engine} engine, {args.workers or 1} worker(s)'
-             f'{" at " + args.scheduler if args.scheduler else ""}, '
-             f'{result.wall_time_s:.1f} s']
-    if args.out:
-        from ..studies.campaign import write_runs_csv
-        write_runs_csv(result, args.out)
-        report['out'] = args.out
-        lines.append(f'runs written to {args.out}')
-    return _report(args, report, lines, lambda path: plot_robustness(result, path))
-
-
-def _replay(args, config):
-    """Fly one run of a robustness campaign again (``--replay RUN``) and plot it."""
-    from ..studies.campaign import read_run_row, replay_run
-    from ..studies.robustness import format_robustness_table, plot_robustness
-    result = replay_run(config, args.replay)
-    report = {'run': args.replay, 'seed': args.seed,
-              'start_depth_m': float(result.start_states[0, 0]),
-              'start_velocity_mps': float(result.start_states[1, 0]),
-              'plant_damping_per_s': float(result.plant_damping_per_s[0]),
-              'constant_disturbance_mps3': float(result.constant_disturbance_mps3[0]),
-              'closed_loop_final_depth_m': float(result.closed_loop.final_depths_m[0]),
-              'open_loop_final_depth_m': float(result.open_loop.final_depths_m[0])}
-    if args.replay_from:
-        row = read_run_row(args.replay_from, args.replay)
-        drawn = (report['start_depth_m'], report['start_velocity_mps'],
-                 report['plant_damping_per_s'], report['constant_disturbance_mps3'])
-        saved = tuple(float(row[name]) for name in ('start_depth_m', 'start_velocity_mps',
-                                                    'plant_damping_per_s',
-                                                    'constant_disturbance_mps3'))
-        if int(row['seed']) != args.seed or saved != drawn:
-            raise ValueError(f'run {args.replay} of {args.replay_from} was drawn with other '
-                             "settings (seed or dispersions): give the campaign's flags")
-        report['from'] = args.replay_from
-    lines = [f'run {args.replay} of seed {args.seed} flown again',
-             format_robustness_table(result)]
-    return _report(args, report, lines,
-                   lambda path: plot_robustness(result, path, f'Run {args.replay}'))
+    return print_report(args, report, lines, draw)
 
 
 def cmd_replan(args):
@@ -347,7 +230,7 @@ def cmd_replan(args):
             '       -  (   -  )' if r[f'{m}_s'] is None else
             f'{r[f"{m}_s"]:8.1f}  ({r[f"{m}_ratio"]:6.3f})' for m in ('search', 'min_time'))
             for r in sweep]
-    return _report(args, report, lines, lambda path: plot_replan(
+    return print_report(args, report, lines, lambda path: plot_replan(
         demo, path, title=f'{args.depth:g} m -> {args.new_target:g} m in flight: replan '
                           f'{args.method} (and {other})', sweep=sweep, compare=demos[other]))
 
@@ -362,7 +245,7 @@ def cmd_bound(args):
              'switches at        ' + ', '.join(f'{t:.3f} s' for t in bound.switch_times_s),
              'u levels           ' + ', '.join(f'{u:+.3g}' for u in bound.u_levels)
              + ' m/s^3']
-    return _report(args, report, lines)
+    return print_report(args, report, lines)
 
 
 def cmd_compare(args):
@@ -376,7 +259,7 @@ def cmd_compare(args):
              f'min-time gap to the bound at {args.depths[0]:g} m against the rate limit:']
     lines += [f'  |du/dt| <= {r["rate_per_s"]:.3g} m/s^4: {r["min_time_s"]:.2f} s, '
               f'gap {r["gap_s"]:.2f} s, ratio {r["ratio"]:.5f}' for r in sweep]
-    return _report(args, report, lines, lambda path: plot_u_profiles(
+    return print_report(args, report, lines, lambda path: plot_u_profiles(
         args.depths[0], path, rate_limit_per_s=args.rate_limit))
 
 
@@ -430,53 +313,9 @@ def build_parser():
                                                              'acceleration and u against time')
     simulate.set_defaults(handler=cmd_simulate)
 
-    montecarlo = commands.add_parser('montecarlo', help="the paper's Monte Carlo (Table 1)")
-    montecarlo.add_argument('--runs', type=run_count_arg, default=1000, help='number of runs')
-    montecarlo.add_argument('--seed', type=int, default=0, help='random seed')
-    montecarlo.add_argument('--min-depth', type=depth_arg, default=100.0, help='[m]')
-    montecarlo.add_argument('--max-depth', type=depth_arg, default=1000.0, help='[m]')
-    montecarlo.add_argument('--method', choices=('fitted', 'search', 'min-time'),
-                            default='fitted')
-    montecarlo.add_argument('--rate', type=positive_arg, default=10.0,
-                            help='controller rate [Hz] (default 10)')
-    montecarlo.add_argument('--plot', metavar='FILE.png', help='draw all runs overlaid')
-    montecarlo.add_argument('--engine', choices=('batch', 'loop'), default='batch',
-                            help='batch: all runs as arrays (default); loop: one run after '
-                                 'another, the reference (a --plot of Table 1 uses it)')
-    robust = montecarlo.add_argument_group(
-        'robustness', 'open and closed loop side by side under dispersions (defaults: the '
-                      'target scenario, 200 runs advised)')
-    robust.add_argument('--robustness', action='store_true',
-                        help='run the robustness study instead of the nominal one')
-    robust.add_argument('--velocity-spread', type=non_negative_arg, default=0.05,
-                        help='start velocity uniform in +-this [m/s]')
-    robust.add_argument('--damping-spread', type=fraction_arg, default=0.2,
-                        help="plant's a uniform in a (1 +- this)")
-    robust.add_argument('--gauge-noise', type=non_negative_arg, default=0.05,
-                        help='depth gauge noise std [m]')
-    robust.add_argument('--disturbance', type=fraction_arg, default=0.1,
-                        help='constant disturbance, share of u_max (random sign)')
-    robust.add_argument('--margin', type=fraction_arg, default=None,
-                        help='share of u_max the closed-loop plan leaves to feedback '
-                             "(default: the controller's, 0.55)")
-    robust.add_argument('--chunk-runs', type=run_count_arg, default=2000,
-                        help='runs flown together (memory: about 0.1 MB a run)')
-    robust.add_argument('--workers', type=worker_count_arg, default=None,
-                        help='fly the chunks on a local Dask cluster of this many processes')
-    robust.add_argument('--scheduler', metavar='ADDRESS', default=None,
-                        help='fly the chunks on an existing Dask cluster, e.g. '
-                             'tcp://10.0.0.5:8786')
-    robust.add_argument('--scheduler-timeout', type=positive_arg, default=10.0,
-                        help='give up connecting to --scheduler after this long [s]')
-    robust.add_argument('--out', metavar='RUNS.csv', default=None,
-                        help="save every run's draws and outcomes, one row a run")
-    robust.add_argument('--replay', type=run_index_arg, default=None, metavar='RUN',
-                        help='fly run RUN of the campaign (same --seed and dispersions) '
-                             'again and report it; --plot draws it')
-    robust.add_argument('--replay-from', metavar='RUNS.csv', default=None,
-                        help='with --replay: check the run against this --out file')
-    montecarlo.add_argument('--json', action='store_true', help='print one JSON object')
-    montecarlo.set_defaults(handler=cmd_montecarlo)
+    from .study_commands import add_montecarlo_arguments
+    add_montecarlo_arguments(commands.add_parser('montecarlo',
+                                                 help="the paper's Monte Carlo (Table 1)"))
 
     replan = commands.add_parser('replan', help='switch to a new target in flight, keeping '
                                                 'u_ref continuous')

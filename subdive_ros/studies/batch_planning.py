@@ -27,6 +27,7 @@ import copy
 
 import numpy as np
 
+from .jit import AVAILABLE, jit
 from ..core.exponential_profile import PAPER_TERMS
 from ..core.search import DEPTH_TOLERANCE_M, ManeuverRequest, search_exponential
 
@@ -276,11 +277,14 @@ class _Shapes:
     def __init__(self, lam, runs):
         lam = np.broadcast_to(np.asarray(lam, dtype=float), (runs,))
         unique = np.unique(lam)
+        if unique.size == runs:
+            unique = lam
         unit = unit_derivatives_batch(unique)
-        index = np.searchsorted(unique, lam)
         powers = W_GRID[np.newaxis, :] ** np.arange(PAPER_TERMS + 1)[:, np.newaxis]
         on_grid = np.swapaxes(unit[:, [0, 2, 3]][:, :, :, :2], -1, -2) @ powers
-        self.depth, self.d2, self.d3 = (on_grid[index, r] for r in range(3))  # (n, 2, grid)
+        if unique is not lam:
+            on_grid = on_grid[np.searchsorted(unique, lam)]
+        self.depth, self.d2, self.d3 = (on_grid[:, r] for r in range(3))  # (n, 2, grid)
 
 
 def _shortest_t_f(shapes, displacement, velocity, target, limit, floor, damping, guess_s=None):
@@ -293,17 +297,25 @@ def _shortest_t_f(shapes, displacement, velocity, target, limit, floor, damping,
     Not sure: no convergence, or the depth floor fails there.
     """
     d, v = displacement[:, np.newaxis], velocity[:, np.newaxis]
-    a_term = d * shapes.d3[:, 0]
-    b_term = v * shapes.d3[:, 1] + damping * d * shapes.d2[:, 0]
-    c_term = damping * v * shapes.d2[:, 1]
+    if AVAILABLE:
+        terms = (displacement, velocity, damping, shapes.d3, shapes.d2)
+
+        def peaks(t):
+            return _compiled_peaks(*terms, t)
+    else:
+        a_term = d * shapes.d3[:, 0]
+        b_term = v * shapes.d3[:, 1] + damping * d * shapes.d2[:, 0]
+        c_term = damping * v * shapes.d2[:, 1]
+
+        def peaks(t):
+            t = t[:, np.newaxis]
+            return np.max(np.abs(a_term + t * (b_term + t * c_term)), axis=1)
 
     def residual(log_t):
-        t = np.exp(log_t)[:, np.newaxis]
-        peak = np.max(np.abs(a_term + t * (b_term + t * c_term)), axis=1)
-        return np.log(peak / limit) - 3.0 * log_t
+        return np.log(peaks(np.exp(log_t)) / limit) - 3.0 * log_t
 
     if guess_s is None:
-        x0 = np.log(np.max(np.abs(a_term), axis=1) / limit) / 3.0
+        x0 = np.log(peaks(np.zeros(d.shape[0])) / limit) / 3.0
         x1 = x0 + 0.1
     else:
         x0 = np.log(guess_s)
@@ -325,6 +337,31 @@ def _shortest_t_f(shapes, displacement, velocity, target, limit, floor, damping,
              + target[:, np.newaxis])
     floor_ok = np.min(depth, axis=1) >= floor - DEPTH_TOLERANCE_M
     return t_f, converged & floor_ok & np.isfinite(t_f)
+
+
+@jit
+def _compiled_peaks(displacement, velocity, damping, d3, d2, t):
+    """
+    Return per run ``max |u t_f^3|`` on the grid at ``t_f = t`` (``_shortest_t_f``).
+
+    The numpy expression's operations in its order, run by run: the same values, without
+    its four ``(n, grid)`` temporaries a call.
+    """
+    runs, size = d3.shape[0], d3.shape[2]
+    out = np.empty(runs)
+    for i in range(runs):
+        d, v, time = displacement[i], velocity[i], t[i]
+        damped_d, damped_v = damping * d, damping * v
+        peak = -np.inf
+        for j in range(size):
+            a_term = d * d3[i, 0, j]
+            b_term = v * d3[i, 1, j] + damped_d * d2[i, 0, j]
+            c_term = damped_v * d2[i, 1, j]
+            value = abs(a_term + time * (b_term + time * c_term))
+            if value > peak or value != value:
+                peak = value
+        out[i] = peak
+    return out
 
 
 def search_batch(start_states, target_depth_m, model, u_limit, depth_floor_m):

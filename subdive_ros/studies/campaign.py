@@ -1,19 +1,18 @@
 """
-Robustness campaigns: runs in chunks, on this process or a Dask cluster, saved and replayed.
+Robustness campaigns: runs in chunks, on this machine's cores or a Dask cluster, saved.
 
-A campaign of ``n_runs`` is cut into chunks of ``batch_size`` consecutive run indexes.
-A chunk is planned (``robustness.plan_runs``) and flown by an engine (``batch_engine``,
-or ``loop_engine`` one run at a time), and its per-run outcomes come back as a
-``ChunkResult``. Every random number of a run comes from generators seeded by the
-campaign seed and that run's index (``robustness.draw_run``, ``robustness.water_seed``):
-a run's result is the same whatever the chunk size, the engine, the number of Dask
-workers, or which worker flew it (or flew it again after another died).
+A campaign of ``n_runs`` is cut into chunks of consecutive run indexes (``chunk_bounds``).
+A chunk is planned (``robustness.plan_runs``) and flown by an engine (``compiled_engine``,
+``batch_engine``, or ``loop_engine`` one run at a time) into a ``ChunkResult``. Every
+random number of a run comes from generators seeded by the campaign seed and that run's
+index: a run's result is the same whatever the chunk size, the number of processes or
+Dask workers, or which one flew it (or flew it again after another died).
 
-``run_robustness`` flies the chunks here, one after another; ``run_on_dask`` sends them
-to a ``dask.distributed`` cluster (``Client.map``; a chunk whose worker dies is
-rescheduled by the scheduler). ``write_runs_csv`` saves every run's draws and outcomes
-(one row per run, ``RUN_COLUMNS``); ``replay_run`` flies one run again by the reference
-engine and keeps its histories, for a plot.
+``run_robustness`` flies the chunks here, in this process or a pool of ``workers``
+(``local_pool``); ``run_on_dask`` sends them to a ``dask.distributed`` cluster. Both hand
+each chunk in campaign order to a sink as it comes in: ``RunsCsv`` writes its rows (one
+per run, ``RUN_COLUMNS``). ``replay_run`` flies one run again by the reference engine and
+keeps its histories, for a plot.
 """
 
 import concurrent.futures
@@ -348,8 +347,12 @@ class RunsCsv:
 
     def __exit__(self, *exc):
         """Close the file."""
-        self._stream.close()
+        self.close()
         return False
+
+    def close(self):
+        """Close the file."""
+        self._stream.close()
 
 
 def write_runs_csv(result, path):
