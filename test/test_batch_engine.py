@@ -1,4 +1,4 @@
-"""The batch engine against the per-run reference (WaterPlant + TrackingController): 1e-9."""
+"""The array engines (batch, compiled) against the per-run reference: the same runs, 1e-9."""
 
 from dataclasses import replace
 
@@ -8,7 +8,7 @@ import pytest
 from subdive_ros.control.state_estimator import FilterNoise
 from subdive_ros.core.model import DepthModel
 from subdive_ros.studies.batch_engine import batch_transitions
-from subdive_ros.studies.campaign import run_robustness
+from subdive_ros.studies.campaign import merge_chunks, run_robustness, simulate_chunk
 from subdive_ros.studies.monte_carlo import run_monte_carlo
 from subdive_ros.studies.robustness import Dispersions, RobustnessConfig
 
@@ -32,19 +32,53 @@ def loop_result():
     return run_robustness(replace(SHALLOW, engine='loop'))
 
 
-def test_batch_engine_flies_what_the_per_run_reference_flies(loop_result):
-    batch = run_robustness(SHALLOW)
-    assert_same_outcomes(batch, loop_result)
-    assert batch.reflown_runs == 0
+@pytest.mark.parametrize('engine', ['batch', 'compiled'])
+def test_array_engines_fly_what_the_per_run_reference_flies(loop_result, engine):
+    flown = run_robustness(replace(SHALLOW, engine=engine))
+    assert_same_outcomes(flown, loop_result)
+    assert flown.reflown_runs == 0
     assert np.all(loop_result.closed_loop.surfaced)
     assert np.all(loop_result.closed_loop.max_abs_u <= DepthModel().u_max)
 
 
-def test_a_run_whose_filter_refuses_a_reading_is_flown_again_by_the_reference():
-    tight = replace(SHALLOW, n_runs=2, filter_noise=FilterNoise(gate_sigmas=3.0))
-    batch = run_robustness(tight)
-    assert batch.reflown_runs > 0
-    assert_same_outcomes(batch, run_robustness(replace(tight, engine='loop')))
+@pytest.mark.parametrize('engine', ['batch', 'compiled'])
+def test_a_run_whose_filter_refuses_a_reading_is_flown_again_by_the_reference(engine):
+    tight = replace(SHALLOW, n_runs=2, filter_noise=FilterNoise(gate_sigmas=3.0),
+                    engine=engine)
+    flown = run_robustness(tight)
+    assert flown.reflown_runs > 0
+    assert_same_outcomes(flown, run_robustness(replace(tight, engine='loop')))
+
+
+def summary_numbers(summary):
+    """Return every number of a ``robustness_to_dict`` summary but its wall time, in order."""
+    if isinstance(summary, dict):
+        return [v for k, s in sorted(summary.items()) if k != 'wall_time_s'
+                for v in summary_numbers(s)]
+    return [float(summary)] if isinstance(summary, (int, float)) else []
+
+
+def test_compiled_engine_gives_the_first_500_runs_of_the_default_campaign():
+    """
+    Run by run as the numpy batch engine, and so its statistics, to 1e-9; as the reference.
+
+    The reference costs seconds a run: it flies four of the 500, the first and the last
+    among them (the batch engine matches it on every run, the test above).
+    """
+    config = RobustnessConfig(n_runs=500)
+    compiled = run_robustness(config)
+    batch = run_robustness(replace(config, engine='batch'))
+    assert_same_outcomes(compiled, batch)
+    np.testing.assert_allclose(summary_numbers(compiled.to_dict()),
+                               summary_numbers(batch.to_dict()), rtol=1e-9, atol=1e-9)
+    for run in (0, 166, 333, 499):
+        loop = merge_chunks(replace(config, n_runs=1), [
+            simulate_chunk(replace(config, engine='loop'), run, 1)], 0.0)
+        for mode in ('open_loop', 'closed_loop'):
+            for name in FIELDS:
+                np.testing.assert_allclose(getattr(getattr(compiled, mode), name)[..., run],
+                                           getattr(getattr(loop, mode), name)[..., 0],
+                                           rtol=1e-9, atol=1e-9, err_msg=f'run {run} {mode}')
 
 
 def test_closed_form_zoh_is_the_matrix_exponential():

@@ -18,7 +18,6 @@ import time
 import numpy as np
 import pytest
 
-from subdive_ros.cli.campaign_runner import campaign_client
 from subdive_ros.studies.campaign import (read_run_row, replay_run, run_robustness,
                                           write_runs_csv)
 from subdive_ros.studies.robustness import Dispersions, RobustnessConfig
@@ -98,10 +97,11 @@ def free_port():
 def test_unreachable_scheduler_is_one_line_and_exit_2_in_bounded_time():
     started = time.monotonic()
     done = subdive('--robustness', '--runs', '2', '--scheduler',
-                   f'tcp://127.0.0.1:{free_port()}', '--scheduler-timeout', '2', timeout=60)
+                   f'tcp://127.0.0.1:{free_port()}', '--scheduler-timeout', '2')
+    elapsed = time.monotonic() - started
+    assert elapsed < 60.0, f'gave up after {elapsed:.0f} s, not about 2 s'
     assert done.returncode == 2, done.stderr
     assert len(done.stderr.splitlines()) == 1 and 'no Dask scheduler' in done.stderr
-    assert time.monotonic() - started < 60.0
 
 
 def test_progress_bar_only_on_a_terminal_and_never_with_json():
@@ -187,61 +187,107 @@ def trim_thresholds(client):
 
 
 def test_workers_keep_glibcs_own_allocation_thresholds(tmp_path):
-    """Dask's nanny would fix them (``campaign_runner.WORKER_MALLOC_TRIM_KEY``): 2-3x the CPU."""
-    with campaign_client(2, None, 60.0) as client:
-        client.wait_for_workers(2, timeout=WAIT_S)
-        assert trim_thresholds(client) == {None}
+    """Dask's nanny would fix them (``config/dask/worker.yaml``): 2-3x the CPU."""
     with dask_on_loopback(tmp_path, [([], {'DASK_CONFIG': DASK_CONFIG_DIR})]) as (_, client, _):
         assert trim_thresholds(client) == {None}
     with dask_on_loopback(tmp_path, [([], {})]) as (_, client, _):
         assert trim_thresholds(client) == {'65536'}, 'the nanny no longer sets it'
 
 
-def test_dask_workers_give_the_serial_result_even_when_one_dies(dask_cluster, tmp_path):
-    address, client, workers = dask_cluster
-    serial = tmp_path / 'serial.csv'
-    assert subdive(*SHALLOW_FLAGS, '--out', str(serial)).returncode == 0
-    on_dask = tmp_path / 'dask.csv'
+def without_timing(report):
+    return {k: v for k, v in report.items() if k not in ('wall_time_s', 'where', 'out')}
+
+
+def test_dask_workers_give_the_local_result_to_the_bit(dask_cluster, tmp_path):
+    address, _, _ = dask_cluster
+    local, on_dask = tmp_path / 'local.csv', tmp_path / 'dask.csv'
+    here = subdive(*SHALLOW_FLAGS, '--out', str(local), '--json')
     flown = subdive(*SHALLOW_FLAGS, '--scheduler', address, '--out', str(on_dask), '--json')
-    assert flown.returncode == 0, flown.stderr
-    np.testing.assert_allclose(read_csv(on_dask), read_csv(serial), rtol=1e-12, atol=1e-15)
+    assert here.returncode == 0 and flown.returncode == 0, here.stderr + flown.stderr
+    assert without_timing(json.loads(flown.stdout)) == without_timing(json.loads(here.stdout))
+    np.testing.assert_array_equal(read_csv(on_dask), read_csv(local))
 
-    survived = tmp_path / 'survived.csv'
-    campaign = subprocess.Popen(
-        [os.path.join(BIN, 'subdive'), 'montecarlo', *SHALLOW_FLAGS, '--scheduler', address,
-         '--out', str(survived), '--json'], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-        text=True)
+
+CHUNK_GATE = """
+import os
+import threading
+
+from subdive_ros.studies import campaign
+
+flown = getattr(campaign.simulate_chunk, 'held_from', campaign.simulate_chunk)
+
+
+def simulate_chunk(config, first, count, engine=None):
     try:
-        victim = None
-        deadline = time.monotonic() + WAIT_S
-        while victim is None and time.monotonic() < deadline:
-            busy = [w for w, tasks in client.processing().items() if tasks]
-            if busy:
-                victim = busy[0]
-            else:
-                client.sync(_pause)
-        assert victim is not None, 'no chunk was ever processing'
-        pid = client.run(os.getpid, workers=[victim])[victim]
-        next(w for w in workers if w.pid == pid).kill()
-        out, err = campaign.communicate(timeout=WAIT_S * 2)
+        claim = os.open(os.environ['CHUNK_GATE'] + '.claim', os.O_CREAT | os.O_EXCL)
+    except FileExistsError:
+        pass
+    else:
+        os.close(claim)
+        with open(os.environ['CHUNK_GATE'], 'w') as gate:
+            gate.write(f'{os.getpid()} {first}')
+        threading.Event().wait()
+    chunk = flown(config, first, count, engine)
+    with open(os.environ['CHUNK_GATE'] + '.log', 'a') as log:
+        log.write(f'{os.getpid()} {first}\\n')
+    return chunk
+
+
+simulate_chunk.held_from = flown
+campaign.simulate_chunk = simulate_chunk
+"""
+"""
+A worker preload: the first chunk any worker starts holds until that worker is killed.
+
+It names its worker's pid and its first run on the FIFO ``CHUNK_GATE``; every chunk
+flown to its end is logged (pid, first run) in ``CHUNK_GATE.log``. Dask loads a preload
+file twice: the second load wraps the campaign's own function, not the first wrapper.
+"""
+
+
+def test_a_chunk_whose_worker_dies_mid_flight_is_flown_again(tmp_path):
+    local = tmp_path / 'local.csv'
+    assert subdive(*SHALLOW_FLAGS, '--out', str(local)).returncode == 0
+    preload, gate = tmp_path / 'chunk_gate.py', tmp_path / 'gate'
+    preload.write_text(CHUNK_GATE)
+    os.mkfifo(gate)
+    reader = os.open(gate, os.O_RDONLY | os.O_NONBLOCK)
+    worker = (['--no-nanny', '--preload', str(preload)], {'CHUNK_GATE': str(gate)})
+    survived = tmp_path / 'survived.csv'
+    try:
+        with dask_on_loopback(tmp_path, [worker] * 2) as (address, client, workers):
+            campaign = subprocess.Popen(
+                [os.path.join(BIN, 'subdive'), 'montecarlo', *SHALLOW_FLAGS, '--scheduler',
+                 address, '--out', str(survived), '--json'], stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE, text=True)
+            try:
+                waiting = select.poll()
+                waiting.register(reader, select.POLLIN)
+                assert waiting.poll(WAIT_S * 1000), 'no chunk was ever started'
+                pid, first = (int(v) for v in os.read(reader, 100).split())
+                next(w for w in workers if w.pid == pid).kill()
+                out, err = campaign.communicate(timeout=WAIT_S * 2)
+            finally:
+                campaign.kill()
+                campaign.wait(timeout=WAIT_S)
+            assert campaign.returncode == 0, err
+            assert len(client.scheduler_info()['workers']) == 1
     finally:
-        campaign.kill()
-        campaign.wait(timeout=WAIT_S)
-    assert campaign.returncode == 0, err
-    assert len(client.scheduler_info()['workers']) == 1
-    np.testing.assert_allclose(read_csv(survived), read_csv(serial), rtol=1e-12, atol=1e-15)
+        os.close(reader)
+    flown = [tuple(int(v) for v in line.split())
+             for line in (tmp_path / 'gate.log').read_text().splitlines()]
+    assert pid not in {p for p, _ in flown}
+    assert [f for _, f in flown].count(first) == 1, 'the held chunk was not flown again'
+    assert sorted(f for _, f in flown) == list(range(6))
+    np.testing.assert_array_equal(read_csv(survived), read_csv(local))
 
 
-async def _pause():
-    """Yield to the client's event loop for a moment (a poll interval, not a wait for state)."""
-    import asyncio
-    await asyncio.sleep(0.05)
-
-
-def test_local_dask_cluster_of_two_workers_gives_the_serial_result(tmp_path):
-    serial, local = tmp_path / 'serial.csv', tmp_path / 'local.csv'
-    assert subdive(*SHALLOW_FLAGS, '--runs', '3', '--out', str(serial)).returncode == 0
-    done = subdive(*SHALLOW_FLAGS, '--runs', '3', '--workers', '2', '--out', str(local),
-                   '--json')
-    assert done.returncode == 0, done.stderr
-    np.testing.assert_allclose(read_csv(local), read_csv(serial), rtol=1e-12, atol=1e-15)
+def test_local_processes_give_the_result_of_one(tmp_path):
+    one, two = tmp_path / 'one.csv', tmp_path / 'two.csv'
+    alone = subdive(*SHALLOW_FLAGS, '--workers', '1', '--out', str(one), '--json')
+    pooled = subdive(*SHALLOW_FLAGS, '--workers', '2', '--out', str(two), '--json')
+    assert alone.returncode == 0 and pooled.returncode == 0, alone.stderr + pooled.stderr
+    assert pooled.stderr == ''
+    assert json.loads(pooled.stdout)['where'] == '2 processes here'
+    assert without_timing(json.loads(pooled.stdout)) == without_timing(json.loads(alone.stdout))
+    np.testing.assert_array_equal(read_csv(two), read_csv(one))
