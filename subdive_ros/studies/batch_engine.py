@@ -1,35 +1,17 @@
 """
-The batch engine: many robustness runs at once, as arrays of shape ``(..., n_runs)``.
+The numpy batch engine: many robustness runs at once, as arrays of shape ``(..., n_runs)``.
 
-It flies exactly what the per-run reference (``loop_engine``: ``WaterPlant`` and
-``TrackingController``, the node's own classes, one run after another) flies, from the
-same draws and plans, and gives the same outcomes to round-off (``test_batch_engine``):
-
-- the plant: each run's exact ZOH transition ``(3, 3, n)`` (its own ``a``), the command
-  and the disturbance held over each period;
-- the water: each run's own generator (``robustness.water_rng``) read in the order
-  ``WaterPlant`` reads it (the slow disturbance's start, then per tick the gauge noise and
-  the slow part's shock), in blocks of ``BLOCK_STEPS`` ticks;
-- the closed loop: one Kalman filter per run, states ``(4, n)``; the covariance and so the
-  gain do not depend on the data and are shared. A run whose reading the gate refuses (an
-  8-sigma innovation: never seen) would need a covariance of its own: it is reported in
-  ``gated`` and the caller flies it again with the reference;
-- the command: ``tracking_controller.feedback_law``, the very function the controller and
-  the node call, with the gain of the filter's age (``GainSchedule``: every run's filter
-  starts at tick 0, so one gain a tick serves them all).
-
-Every operation across runs is element by element (no BLAS product, whose rounding
-depends on how many runs it sees), so a run's numbers are the same to the bit whatever
-the chunk. The references and feedforward commands of a block are evaluated for all its
-ticks at once; only the filter, the feedback and the plant step tick by tick. Memory is
-``O(BLOCK_STEPS x n_runs)``, whatever the maneuver's length.
-
-Where the time goes (``python -m cProfile``, 2000 runs): per tick, a few dozen array
-operations of a few thousand values each, so each operation counts. The runs are flown
-longest first, and a block flies only the runs that have not ended (a chunk's runs last
-from 0.44 to 1 times its longest, 0.77 on average); the plants and the filter step by
-their transitions' diagonals (``_triangular_step``), both plants as one array; the
-filter's gains, the same for every chunk, are computed once a process.
+It flies what the per-run reference (``loop_engine``) flies, from the same draws and
+plans, to round-off (``test_batch_engine``): each run's exact ZOH plant (``(3, 3, n)``), its
+water read from its own generator in ``WaterPlant``'s order (``_Water``, blocks of
+``BLOCK_STEPS`` ticks), one Kalman filter per run whose gain, independent of the data, is
+shared (``filter_gains``; a run whose gate refuses a reading is reported ``gated`` and
+flown again by the reference), and ``tracking_controller.feedback_law`` itself. Every
+operation across runs is element by element (no BLAS product, whose rounding depends on
+how many runs it sees): a run's numbers do not depend on its chunk. References and
+feedforward are evaluated a block at a time; the filter, feedback and plant step tick by
+tick, for the runs not yet ended (flown longest first). Memory is ``O(BLOCK_STEPS x
+n_runs)``. ``compiled_engine`` flies the same runs in machine code, one at a time.
 """
 
 from dataclasses import dataclass

@@ -1,26 +1,18 @@
 """
 The exponential profiles of many runs at once: construction, exact checks, search, laws.
 
-Array convention: one row per run. ``lam`` ``(n,)`` is ``k t_f``; a profile's derivatives
-are ``(n, 4, n_terms + 1)`` power coefficients in ``w`` of ``D^r P``, ``r = 0..3``, as in
-``exponential_profile`` (whose per-run code this mirrors, operation for operation, so
-that a profile built here is the one ``ExponentialProfile`` builds from the same numbers).
+One row per run: ``lam`` ``(n,)`` is ``k t_f``; a profile's derivatives are ``(n, 4,
+n_terms + 1)`` power coefficients in ``w`` of ``D^r P``, ``r = 0..3``, built operation for
+operation as ``exponential_profile`` builds one. Both planners end on the exact check
+(polynomial extremes) that every plan passes:
 
-Two planners, both vectorized across runs and both ending on the exact check (polynomial
-extremes, no sampling) that every plan of the package passes:
-
-- ``plan_with_laws_batch``: the fitted laws and ``search.stretch_until_admissible``,
-  step for step (the paper's Table 1 Monte Carlo plans this way).
-- ``search_batch``: the fastest admissible profile for starts ``(h0, v0, 0)``, the
-  robustness study's. ``search.search_exponential`` runs Brent's methods one request at
-  a time (12 ms a plan); here all runs advance together: a shared grid of shapes
-  ``lambda``, golden-section refinement per run, and for each shape the shortest ``t_f``
-  by a secant in ``log t_f`` on the same 257-point ``w`` grid; then ``t_f`` is
-  lengthened, by the measured power law of ``max |u|`` in ``t_f``, until the exact check
-  passes. A run it cannot settle (the best shape at the grid's edge, a secant that does
-  not converge, a depth floor that binds) is planned by ``search_exponential`` itself:
-  the answer is then the reference's. Each run's answer depends on that run alone, never
-  on the others in the batch.
+- ``plan_with_laws_batch``: the fitted laws and ``search.stretch_until_admissible``, step
+  for step (the paper's Table 1 Monte Carlo).
+- ``search_batch``: the fastest admissible profile from ``(h0, v0, 0)`` (the robustness
+  study's): all runs advance together over a grid of shapes, golden-section refinement,
+  and per shape the shortest ``t_f`` by a secant in ``log t_f`` on a 257-point ``w`` grid
+  (its peak compiled, ``_compiled_peaks``); a run it cannot settle is planned by
+  ``search.search_exponential`` itself. A run's answer depends on that run alone.
 """
 
 import copy

@@ -1,28 +1,15 @@
 """
 The paper's comparison (section 4, Fig. 4): linear state feedback ``u = -K (x - x_target)``.
 
-Gains. The paper does not print its gains. Here they come from pole placement with a
-triple real pole at ``-omega`` [1/s]: ``A - B K`` has the characteristic polynomial
-``s^3 + (a + k3) s^2 + k2 s + k1 = (s + omega)^3``, so
-``K = (omega^3, 3 omega^2, 3 omega - a)``. A triple real pole is critically damped: from
-rest, the depth error is ``e(t) = e0 (1 + tau + tau^2 / 2) exp(-tau)``, ``tau = omega t``,
-monotone with no overshoot, so a maneuver to the surface never broaches above it.
-
-Command. Unsaturated, from rest (``u = e''' + a e''``)::
-
-    u(t) = e0 omega^2 exp(-tau) (omega (-1 + 2 tau - tau^2 / 2) + a (tau^2 / 2 - tau))
-
-Its largest magnitude is at ``t = 0``, ``|u(0)| = omega^3 e0`` (``unsaturated_peak``
-finds it numerically): for the paper's ``a`` and the default ``omega`` from 100 m,
-``|u|`` falls monotonically to its first sign change (t = 143 s) and stays below
-``0.14 u_max`` after it. Default ``omega`` (``default_omega_per_s``): the fastest triple pole whose
-unsaturated maneuver from ``depth_error_m`` (100 m) keeps ``|u| <= u_max``,
-``omega = (u_max / e0)^(1/3)``. With ``saturate=True`` the command is clipped to
-``+-u_max``; a faster ``omega`` then saturates (and exceeds ``u_max`` unsaturated).
-
-"Reached" follows ``simulation.reach_time_s``: the first time after which
-``|depth - target|`` stays below ``tolerance_m`` (default 0.1 m) to the end of the
-simulated horizon.
+Gains (the paper prints none): pole placement with a triple real pole at ``-omega``
+[1/s], ``K = (omega^3, 3 omega^2, 3 omega - a)``. Critically damped: from rest the depth
+error is ``e0 (1 + tau + tau^2 / 2) exp(-tau)``, ``tau = omega t``, monotone, so a
+maneuver to the surface never broaches. Unsaturated, from rest, the command is
+``u(t) = e0 omega^2 exp(-tau) (omega (-1 + 2 tau - tau^2 / 2) + a (tau^2 / 2 - tau))``,
+largest at ``t = 0``: ``omega^3 e0`` (``unsaturated_peak`` finds it numerically). The
+default ``omega`` (``default_omega_per_s``), ``(u_max / e0)^(1/3)``, is the fastest whose
+unsaturated maneuver from ``e0`` = 100 m keeps ``|u| <= u_max``; ``saturate=True`` clips
+the command to ``+-u_max``. "Reached" is ``simulation.reach_time_s`` (0.1 m by default).
 """
 
 from dataclasses import dataclass

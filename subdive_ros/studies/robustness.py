@@ -1,43 +1,18 @@
 """
 Robustness Monte Carlo: open loop (the paper's feedforward) and closed loop on the same water.
 
-Each run draws, from its own seeded generator (``default_rng([seed, run])``, so a run does
-not depend on how runs are batched), the start depth (uniform), the start velocity
-(uniform in ``+-start_velocity_mps``; the start acceleration is 0), the plant's ``a``
-(uniform within ``+-damping_fraction`` of the planner's), the sign of a constant
-disturbance of ``constant_disturbance_fraction * u_max``, a Gauss-Markov disturbance of
-standard deviation ``slow_disturbance_fraction * u_max`` (``disturbances``), and the gauge
-noise. Both modes fly that same plant, disturbance and start:
+Each run draws from its own seeded generators (``draw_run``, ``water_seed``) its start
+(depth uniform, velocity uniform in ``+-start_velocity_mps``, acceleration 0), its plant's
+``a``, a constant disturbance of random sign, a Gauss-Markov one and the gauge noise
+(``disturbances``). Open loop flies a plan to the surface at the full ``u_max`` by the held
+feedforward alone (``u = 0`` after ``t_f``); closed loop a plan to the standoff
+``standoff_m`` with ``margin`` of ``u_max`` left to the feedback (``tracking_controller``).
 
-- open loop, the paper's mode: a plan to the surface at the full ``u_max``, flown by the
-  held feedforward alone (no measurement used); ``u = 0`` after ``t_f``.
-- closed loop: a plan to the standoff depth ``standoff_m`` with ``margin`` of ``u_max``
-  left to the feedback (``tracking_controller``), and never above the standoff
-  (``depth_floor_m = standoff_m``); after ``t_f`` the feedback holds the standoff.
-
-Definitions (the README quotes them):
-
-- **final** is ``t_final = t_f + hold_s`` of each run's own plan (``hold_s`` default 120 s of
-  holding the target: with feedback the state has settled by then; open loop it drifts).
-  Final errors are the true state at ``t_final`` minus the plan's target at rest.
-- **surfaced** means ``|true depth(t_final)| <= surface_band_m`` (0.1 m): within 0.1 m of
-  the surface.
-- **broach** means the true depth is below 0 (above the surface) at any control sample
-  (10 Hz) of ``[0, t_final]``.
-- **standoff**: with 0.05 m of gauge noise, aiming the vehicle at depth 0 would put it above
-  the surface about half the time. The closed loop aims at ``standoff_m`` (default
-  0.058 m, a little deeper than the middle of the 0.1 m band: a broach is judged on every
-  sample, the band only at the end), and its reference never goes shallower than that.
-  The final depth spreads by about 0.01 m (one standard deviation): 0.042 m is four of
-  them (``docs/studies.md``).
-
-Each run's water (the slow disturbance's start, then per tick the gauge noise and the
-slow part's shock) comes from its own generator, ``default_rng(water_seed(config, run))``,
-read in the order ``disturbances.WaterPlant`` reads it. Plans come from
-``batch_planning.search_batch`` (the direct search, vectorized; within 1e-5 of
-``search.search_exponential``). The runs are flown by ``campaign`` in chunks of
-``batch_size``, with the compiled engine (``compiled_engine``), the numpy batch engine
-(``batch_engine``) or the per-run reference (``loop_engine``): the same to round-off.
+Definitions (the README quotes them): **final** is ``t_final = t_f + hold_s`` of each run's
+plan, final errors the true state then minus the target at rest; **surfaced** means
+``|depth(t_final)| <= SURFACE_BAND_M``; **broach** a true depth below 0 at any control
+sample of ``[0, t_final]``. The standoff (0.058 m) keeps a vehicle whose gauge reads 0.05 m
+of noise below the surface on every sample (``docs/studies.md``).
 """
 
 from dataclasses import dataclass, field

@@ -1,23 +1,15 @@
 """
 Offline simulation of a planned maneuver (feedforward) and of the linear baseline.
 
-Array convention, everywhere in this module: times are ``(n,)`` [s]; signals are
-``(n_signals, n)``, e.g. states ``(3, n)`` = depth [m, positive down], velocity [m/s],
-acceleration [m/s^2]; the command ``u`` is ``(n,)`` [m/s^3].
-
-Two ways to fly a reference trajectory open loop:
-
-- continuous input (``control_period_s=None``): ``u_ref(t)`` is integrated by
-  ``DepthModel.integrate`` (adaptive DOP853), which knows nothing of how the plan was
-  built; the independent check of the planner's algebra.
-- a sampled controller at period ``T``: the command is held over each period and the
-  plant advanced by the exact zero-order-hold matrices, vectorized over all steps (no
-  Python loop). ``hold='mean'`` holds the exact mean of ``u_ref`` over the period
-  (``plan.held_command``); ``hold='sample'`` holds ``u_ref(t_k)``, the naive choice, which
-  delays the command by half a period on average.
-
-"Reached" (``reach_time_s``): the first time after which ``|depth - target|`` stays
-below a tolerance (default 0.1 m) until the end of the simulated horizon.
+Times are ``(n,)`` [s]; signals ``(n_signals, n)``, e.g. states ``(3, n)`` = depth [m,
+positive down], velocity [m/s], acceleration [m/s^2]; the command ``u`` is ``(n,)`` [m/s^3].
+A reference is flown open loop with a continuous input (``control_period_s=None``:
+``DepthModel.integrate``, adaptive DOP853, the independent check of the planner's algebra)
+or by a sampled controller at period ``T``: the command held over each period, the plant
+advanced by the exact zero-order-hold matrices, vectorized over all steps. ``hold='mean'``
+holds the exact mean of ``u_ref`` over the period (``plan.held_command``), ``'sample'``
+holds ``u_ref(t_k)`` (half a period late on average). "Reached" (``reach_time_s``): the
+first time after which ``|depth - target|`` stays below a tolerance (default 0.1 m).
 """
 
 from dataclasses import dataclass, replace
