@@ -1,6 +1,8 @@
 """The array engines (batch, compiled) against the per-run reference: the same runs, 1e-9."""
 
 from dataclasses import replace
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -99,3 +101,19 @@ def test_table_1_batch_engine_gives_the_per_run_numbers():
     np.testing.assert_allclose(batch.max_abs_u, loop.max_abs_u, rtol=1e-9)
     with pytest.raises(ValueError):
         run_monte_carlo(2, engine='batch', method='search')
+
+
+def test_without_numba_the_compiled_engine_warns_and_flies_the_batch_engine():
+    script = ('import sys; sys.modules["numba"] = None\n'
+              'from subdive_ros.studies.campaign import simulate_chunk\n'
+              'from subdive_ros.studies.robustness import Dispersions, RobustnessConfig\n'
+              'config = RobustnessConfig(n_runs=2, seed=5, dispersions=Dispersions('
+              'depth_range_m=(100.0, 140.0)))\n'
+              'print(repr(float(simulate_chunk(config, 0, 2).modes[1].final_states[0, 1])))\n')
+    done = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert 'WARN: numba does not import' in done.stderr
+    assert 'flies with the numpy batch engine instead' in done.stderr
+    batch = simulate_chunk(replace(SHALLOW, n_runs=2, engine='batch'), 0, 2)
+    assert float(done.stdout) == batch.modes[1].final_states[0, 1]
