@@ -32,6 +32,8 @@
   <exec_depend>python3-rosbags-pip</exec_depend>
   <exec_depend>python3-mcap-pip</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
+  <!-- The compiled engine of robustness campaigns; pip: numba (requirements.txt). -->
+  <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-dask</exec_depend>
   <exec_depend>python3-distributed</exec_depend>
 

@@ -8,7 +8,8 @@ import xml.etree.ElementTree as ElementTree
 REPO = Path(__file__).resolve().parents[1]
 PYTHON_KEYS = {'numpy': 'python3-numpy', 'scipy': 'python3-scipy', 'yaml': 'python3-yaml',
                'matplotlib': 'python3-matplotlib', 'rosbags': 'python3-rosbags-pip',
-               'mcap': 'python3-mcap-pip', 'dask': 'python3-dask', 'tqdm': 'python3-tqdm'}
+               'mcap': 'python3-mcap-pip', 'dask': 'python3-dask', 'tqdm': 'python3-tqdm',
+               'numba': 'python3-numba'}
 """rosdep keys of the Python packages imported under another name."""
 IMPORTED_THROUGH_ANOTHER = {'python3-distributed'}
 """Needed, but imported through another package's name (``dask.distributed``)."""
