@@ -21,9 +21,9 @@ import rclpy  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from subdive_ros.nodes.controller_node import ControllerNode  # noqa: E402
-from subdive_ros.nodes.lean_executor import LeanExecutor  # noqa: E402
 from subdive_ros.nodes.planner_node import PlannerNode  # noqa: E402
-from subdive_ros.nodes.service_desk import ServiceDeskExecutor  # noqa: E402
+from subdive_ros.runtime.lean_executor import LeanExecutor  # noqa: E402
+from subdive_ros.runtime.service_desk import ServiceDeskExecutor  # noqa: E402
 
 os.environ.setdefault('ROS_DOMAIN_ID', str(bench_domain_id()))  # read by rclpy.init
 EXECUTORS = {'rclpy SingleThreadedExecutor': SingleThreadedExecutor,

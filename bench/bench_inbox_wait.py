@@ -20,8 +20,8 @@ from domains import bench_domain_id  # noqa: E402 -- after the environment above
 import rclpy  # noqa: E402
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
-from subdive_ros.nodes.inbox import Inbox  # noqa: E402
-from subdive_ros.nodes.node_runtime import LeanNode  # noqa: E402
+from subdive_ros.runtime.inbox import Inbox  # noqa: E402
+from subdive_ros.runtime.node_runtime import LeanNode  # noqa: E402
 
 os.environ.setdefault('ROS_DOMAIN_ID', str(bench_domain_id()))  # read by rclpy.init
 SUBSCRIPTIONS = 25

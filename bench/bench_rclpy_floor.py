@@ -85,7 +85,7 @@ def _node(name, namespace=None, sim_time=False):
     """Return a bare node: no parameter services, no QoS-event handlers (``LeanNode``)."""
     from rclpy.parameter import Parameter
 
-    from subdive_ros.nodes.node_runtime import LeanNode
+    from subdive_ros.runtime.node_runtime import LeanNode
     return LeanNode(name, namespace=namespace, start_parameter_services=False,
                     parameter_overrides=[Parameter('use_sim_time', value=sim_time)])
 

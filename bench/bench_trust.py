@@ -21,8 +21,8 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 from subdive_ros.nodes import interfaces as ifc  # noqa: E402
-from subdive_ros.nodes.node_runtime import LeanNode  # noqa: E402
-from subdive_ros.nodes.trust import TrustedSubscription  # noqa: E402
+from subdive_ros.runtime.node_runtime import LeanNode  # noqa: E402
+from subdive_ros.runtime.trust import TrustedSubscription  # noqa: E402
 
 os.environ.setdefault('ROS_DOMAIN_ID', str(bench_domain_id()))  # read by rclpy.init
 MESSAGES = 3000

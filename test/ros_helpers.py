@@ -26,7 +26,7 @@ from rosgraph_msgs.msg import Clock  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 from subdive_ros.nodes import interfaces as ifc  # noqa: E402
 from subdive_ros.nodes.interfaces import diagnostic_values  # noqa: E402
-from subdive_ros.nodes.service_desk import ServiceDeskExecutor  # noqa: E402
+from subdive_ros.runtime.executors import make_executor  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 
 WAIT_S = 20.0
@@ -41,13 +41,14 @@ def overrides(**values):
 
 
 @contextlib.contextmanager
-def ros_session():
+def ros_session(executor_class=None):
     """
     Yield a ``Session``: a private context with an executor spinning in a thread.
 
+    ``executor_class``: the executor (default: the nodes' own, ``make_executor``'s).
     Everything is torn down at exit: nodes destroyed, executor stopped, context shut down.
     """
-    session = Session()
+    session = Session(executor_class)
     try:
         yield session
     finally:
@@ -58,13 +59,15 @@ class Session:
     """
     A private rclpy context, its executor thread, and the nodes added to it.
 
-    The executor is the nodes' own (``run_nodes``): a ``ServiceDeskExecutor``.
+    The executor is the nodes' own (``run_nodes``): ``make_executor``'s, so that
+    ``SUBDIVE_EXECUTOR=stock`` runs the tests under rclpy's ``SingleThreadedExecutor``.
     """
 
-    def __init__(self):
+    def __init__(self, executor_class=None):
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
-        self.executor = ServiceDeskExecutor(context=self.context)
+        self.executor = (make_executor(context=self.context) if executor_class is None
+                         else executor_class(context=self.context))
         self.nodes = []
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()

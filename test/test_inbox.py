@@ -11,8 +11,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64
 
 import ros_helpers as rh  # noqa: I100 -- sets the DDS environment before rclpy starts
-from subdive_ros.nodes.inbox import Inbox
-from subdive_ros.nodes.node_runtime import LeanNode
+from subdive_ros.runtime.inbox import Inbox
+from subdive_ros.runtime.node_runtime import LeanNode
 
 QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 

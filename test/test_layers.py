@@ -9,19 +9,24 @@ import sys
 import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / 'subdive_ros'
-LAYERS = ('core', 'control', 'bag', 'nodes', 'studies', 'mission', 'cli')
+LAYERS = ('core', 'control', 'bag', 'runtime', 'nodes', 'studies', 'mission', 'cli')
 MAY_IMPORT = {
     'core': set(),
     'control': {'core'},
     'bag': {'core'},
-    'nodes': {'core', 'control', 'bag'},
+    'runtime': set(),
+    'nodes': {'core', 'control', 'bag', 'runtime'},
     'studies': {'core', 'control'},
-    'mission': {'core', 'bag', 'nodes', 'studies'},
+    'mission': {'core', 'bag', 'runtime', 'nodes', 'studies'},
     'cli': {'core', 'control', 'bag', 'studies', 'mission'},
 }
-"""Which other layers each layer may import (its own always)."""
+"""Which other layers each layer may import (its own always). ``runtime`` is rclpy's
+alone: the one layer that may use rclpy below its public API."""
 NO_RCLPY = ('core', 'control', 'studies')
-NO_MATPLOTLIB = ('core', 'control', 'bag', 'nodes')
+NO_MATPLOTLIB = ('core', 'control', 'bag', 'runtime', 'nodes')
+PRIVATE_RCLPY = ('rclpy.impl', '_wait_for_ready_callbacks', '_make_handler', '_tasks',
+                 '_service_change_state', 'librcl')
+"""What reaches into rclpy below its public API: found only in ``runtime``."""
 ROS_MODULES = {'rclpy', 'std_msgs', 'sensor_msgs', 'diagnostic_msgs', 'trajectory_msgs',
                'nav_msgs', 'geometry_msgs', 'std_srvs'}
 
@@ -75,6 +80,13 @@ def test_no_rclpy_below_the_nodes(layer):
     for path in modules_of(layer):
         _, modules = imports_of(path)
         assert not modules & (ROS_MODULES | {'rosbags'}), path.name
+
+
+@pytest.mark.parametrize('layer', [layer for layer in LAYERS if layer != 'runtime'])
+def test_rclpy_internals_only_in_the_runtime(layer):
+    for path in modules_of(layer):
+        text = path.read_text(encoding='utf-8')
+        assert not [name for name in PRIVATE_RCLPY if name in text], path.name
 
 
 def test_bags_without_rclpy():

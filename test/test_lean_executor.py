@@ -21,8 +21,8 @@ from rclpy.task import Future
 from std_msgs.msg import Float64
 
 import ros_helpers as rh  # noqa: I100 -- sets the DDS environment before rclpy starts
-from subdive_ros.nodes.lean_executor import LeanExecutor
-from subdive_ros.nodes.node_runtime import LeanNode
+from subdive_ros.runtime.lean_executor import LeanExecutor
+from subdive_ros.runtime.node_runtime import LeanNode
 
 EXECUTORS = {'rclpy': SingleThreadedExecutor, 'lean': LeanExecutor}
 QOS = QoSProfile(depth=50)

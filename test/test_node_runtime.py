@@ -7,7 +7,7 @@ from std_msgs.msg import Float64
 
 import ros_helpers as rh  # noqa: I100 -- sets the DDS environment before rclpy starts
 from subdive_ros.nodes import interfaces as ifc
-from subdive_ros.nodes.node_runtime import LatestMessage, LeanNode
+from subdive_ros.runtime.node_runtime import LatestMessage, LeanNode
 
 
 def test_lean_endpoints_have_no_event_handlers_unless_given_callbacks():

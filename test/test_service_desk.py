@@ -1,8 +1,8 @@
 """
 The service desk: services and QoS events left out of the executor's walk until one waits.
 
-In process, with the executor the nodes run under (``ros_helpers.Session``); then the
-package's ``vehicle`` as its own process, asked by a probe of the test's own.
+In process, under a ``ServiceDeskExecutor`` whichever executor ``SUBDIVE_EXECUTOR``
+picks; then the package's ``vehicle`` as its own process, asked by a probe of the test's own.
 """
 
 import threading
@@ -19,7 +19,8 @@ from std_msgs.msg import Float64
 
 import ros_helpers as rh  # noqa: I100 -- sets the DDS environment before rclpy starts
 from subdive_ros.nodes.controller_node import ControllerNode
-from subdive_ros.nodes.node_runtime import LeanNode
+from subdive_ros.runtime.node_runtime import LeanNode
+from subdive_ros.runtime.service_desk import ServiceDeskExecutor
 
 BURST = 16
 """
@@ -49,7 +50,7 @@ def get_parameters(client, *names):
 
 
 def test_idle_services_are_not_walked_and_requests_are_answered():
-    with rh.ros_session() as session:
+    with rh.ros_session(ServiceDeskExecutor) as session:
         node = session.add(LeanNode, node_name='desk')
         node.declare_parameter('depth_m', 12.5)
         executor, services = session.executor, list(node.services)
@@ -65,7 +66,7 @@ def test_idle_services_are_not_walked_and_requests_are_answered():
 
 
 def test_an_incompatible_publisher_is_reported_through_the_desk():
-    with rh.ros_session() as session:
+    with rh.ros_session(ServiceDeskExecutor) as session:
         node = LeanNode('desk', context=session.context)
         reported = threading.Event()
         node.create_subscription(
@@ -85,7 +86,7 @@ def test_an_incompatible_publisher_is_reported_through_the_desk():
 
 
 def test_an_entity_made_after_the_node_was_added_stays_in_the_walk():
-    with rh.ros_session() as session:
+    with rh.ros_session(ServiceDeskExecutor) as session:
         node = session.add(LeanNode, node_name='desk')
         later = node.create_service(GetState, 'later', lambda request, response: response)
         assert walked(session.executor, [later]) == [later]
@@ -95,7 +96,7 @@ def test_an_entity_made_after_the_node_was_added_stays_in_the_walk():
 
 
 def test_a_burst_of_requests_to_two_services_is_answered_in_full():
-    with rh.ros_session() as session:
+    with rh.ros_session(ServiceDeskExecutor) as session:
         node = session.add(LeanNode, node_name='desk')
         node.declare_parameter('count', 0)
         probe = session.probe()
@@ -116,7 +117,7 @@ def test_a_burst_of_requests_to_two_services_is_answered_in_full():
 
 
 def test_a_removed_node_gets_its_services_back_in_their_own_groups():
-    with rh.ros_session() as session:
+    with rh.ros_session(ServiceDeskExecutor) as session:
         node = session.add(LeanNode, node_name='desk')
         on_executor(session, lambda: session.executor.remove_node(node))
         assert all(isinstance(service.callback_group, MutuallyExclusiveCallbackGroup)
@@ -125,7 +126,7 @@ def test_a_removed_node_gets_its_services_back_in_their_own_groups():
 
 
 def test_a_lifecycle_node_answers_its_lifecycle_services_through_the_desk():
-    with rh.ros_session() as session:
+    with rh.ros_session(ServiceDeskExecutor) as session:
         session.add(ControllerNode, parameter_overrides=rh.overrides(autostart=False))
         probe = session.probe()
         client = probe.create_client(GetState, '/controller/get_state')

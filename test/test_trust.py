@@ -8,9 +8,9 @@ from std_msgs.msg import Float64
 
 import ros_helpers as rh  # noqa: I100 -- sets the DDS environment before rclpy starts
 from subdive_ros.nodes import interfaces as ifc
-from subdive_ros.nodes.node_runtime import LeanNode
-from subdive_ros.nodes.trust import (fully_qualified, publisher_nodes, PublisherWatch,
-                                     resolve_node, TrustedSubscription, UNKNOWN_NODE)
+from subdive_ros.runtime.node_runtime import LeanNode
+from subdive_ros.runtime.trust import (fully_qualified, publisher_nodes, PublisherWatch,
+                                       resolve_node, TrustedSubscription, UNKNOWN_NODE)
 
 pytestmark = pytest.mark.ros
 

@@ -52,7 +52,7 @@ class SpunNode:
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.signals import SignalHandlerOptions
 
-        from ..nodes.node_runtime import LeanNode
+        from ..runtime.node_runtime import LeanNode
         updates = dds_environment()
         saved = {name: os.environ.get(name) for name in updates}
         os.environ.update(updates)
@@ -132,7 +132,7 @@ class MissionWitness(SpunNode):
         from std_msgs.msg import Float64
 
         from ..nodes import interfaces as ifc
-        from ..nodes.node_runtime import LeanNode
+        from ..runtime.node_runtime import LeanNode
         from ..nodes.recorder_node import message_class
         types = {'depth': 'std_msgs/msg/Float64', 'u_ref': 'std_msgs/msg/Float64',
                  'state': 'trajectory_msgs/msg/JointTrajectory',
@@ -225,7 +225,7 @@ class MissionWitness(SpunNode):
 
     def take_witnessed(self):
         """Move what the witness subscriptions have queued into ``raw`` (in arrival order)."""
-        from ..nodes.node_runtime import taken_messages
+        from ..runtime.node_runtime import taken_messages
         with self._condition:
             for topic, subscription in self._witnessed.items():
                 self.raw[topic].extend(bytes(data) for data, _ in taken_messages(subscription))

@@ -67,14 +67,15 @@ from trajectory_msgs.msg import JointTrajectory
 from . import interfaces as ifc
 from .clock_guard import ClockGuard
 from .depth_input import declare_depth_source, reading_of, SENSOR_TOPICS
-from .managed_node import ManagedNode
-from .node_runtime import ChangeChecks, declare, run_node
-from .trust import fully_qualified, PublisherWatch, TrustedSubscription
+from .parameters import ChangeChecks, declare
 from ..control.control_loop import check_depth_timeout, ControlLoop, MODES
 from ..control.depth_sources import ReadingRefused
 from ..control.limits import LOWER
 from ..control.state_estimator import FilterNoise
 from ..core.model import DEFAULT_DAMPING_PER_S, DEFAULT_U_MAX, DepthModel
+from ..runtime.managed_node import ManagedNode
+from ..runtime.node_runtime import run_node
+from ..runtime.trust import fully_qualified, PublisherWatch, TrustedSubscription
 
 THROTTLE_S = 5.0
 """Repeated warnings (a stale depth stream, refused readings) are logged this often [s]."""

@@ -11,7 +11,7 @@ from nav_msgs.msg import Odometry
 from sensor_msgs.msg import FluidPressure
 
 from . import interfaces as ifc
-from .node_runtime import declare
+from .parameters import declare
 from ..control.depth_sources import (DepthSource, FRAME_CONVENTIONS, PressureGauge,
                                      SEA_WATER_DENSITY_KG_M3, SOURCES, STANDARD_ATMOSPHERE_PA,
                                      STANDARD_GRAVITY_MPS2)

@@ -63,9 +63,7 @@ from trajectory_msgs.msg import JointTrajectory
 from . import interfaces as ifc
 from .clock_guard import ClockGuard
 from .depth_input import declare_depth_source, reading_of, SENSOR_TOPICS
-from .managed_node import ManagedNode
-from .node_runtime import ChangeChecks, declare, LatestMessage, run_node
-from .trust import TrustedSubscription
+from .parameters import ChangeChecks, declare
 from ..control.depth_sources import ReadingRefused
 from ..control.limits import HIGHER, LOWER
 from ..control.request_queue import DepthRequest
@@ -75,6 +73,9 @@ from ..core.model import DEFAULT_DAMPING_PER_S, DEFAULT_U_MAX, DepthModel
 from ..core.plan import METHODS, plan_from_fields
 from ..core.planner import plan_maneuver, plan_to_rest, plan_to_surface, replan
 from ..core.search import ManeuverRequest, NoAdmissibleProfile
+from ..runtime.managed_node import ManagedNode
+from ..runtime.node_runtime import LatestMessage, run_node
+from ..runtime.trust import TrustedSubscription
 
 LOG_THROTTLE_S = 1.0
 """At most one refusal line per this many seconds in the log (all are counted)."""

@@ -77,15 +77,16 @@ from trajectory_msgs.msg import JointTrajectory
 
 from . import interfaces as ifc
 from .depth_input import declare_gauge
-from .inbox import Inbox
-from .node_runtime import ChangeChecks, declare, LeanNode, run_node
-from .trust import PublisherWatch
+from .parameters import ChangeChecks, declare
 from ..control.limits import LOWER
 from ..control.lockstep import Lockstep
 from ..control.pacing import WallPacer
 from ..control.recording_window import RecordingWindow
 from ..core.disturbances import WaterConditions, WaterPlant
 from ..core.model import DEFAULT_DAMPING_PER_S, DepthModel
+from ..runtime.inbox import Inbox
+from ..runtime.node_runtime import LeanNode, run_node
+from ..runtime.trust import PublisherWatch
 
 ODOMETRY_FRAME = 'odom'
 """``odometry``'s world frame (REP-105), ENU."""

@@ -60,13 +60,14 @@ from rosbags.rosbag2 import WriterError
 from rosbags.typesys import get_typestore, Stores
 from sensor_msgs.msg import JointState
 
-from .inbox import Inbox
 from .interfaces import (DEPTH_TOPIC, DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, PLAN_IN_FORCE_TOPIC,
                          PLAN_TOPIC, PROGRESS_EVERY, PROGRESS_QOS, RECORDER_PROGRESS_TOPIC,
                          REFERENCE_TOPIC, STATE_TOPIC, U_REF_TOPIC)
-from .node_runtime import declare, LeanNode, run_node
+from .parameters import declare
 from ..bag import DEFAULT_CHUNK_SIZE_BYTES, open_bag, RecordingThread, STORAGES
 from ..control.stream_gaps import StreamGaps
+from ..runtime.inbox import Inbox
+from ..runtime.node_runtime import LeanNode, run_node
 
 DEFAULT_TOPICS = [DEPTH_TOPIC, STATE_TOPIC, U_REF_TOPIC, REFERENCE_TOPIC, PLAN_TOPIC,
                   PLAN_IN_FORCE_TOPIC, DIAGNOSTICS_TOPIC]

@@ -17,8 +17,8 @@ controller must outlive a topside planner, run them separately.
 """
 
 from .controller_node import ControllerNode
-from .node_runtime import run_nodes
 from .planner_node import PlannerNode
+from ..runtime.node_runtime import run_nodes
 
 
 def main(args=None):

@@ -36,9 +36,10 @@ from rclpy.validate_namespace import validate_namespace
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from . import interfaces as ifc
-from .node_runtime import ChangeChecks, declare, LeanNode, run_node
+from .parameters import ChangeChecks, declare
 from .plant_node import PlantNode
 from ..control.pacing import WallPacer
+from ..runtime.node_runtime import LeanNode, run_node
 
 MAX_VEHICLES = 16
 """Most vehicles one world simulates (one process: ticks are serial, see bench_fleet.py)."""

@@ -1,43 +1,17 @@
 """
-A single-threaded executor that walks less often, for less, than rclpy's (``LeanExecutor``).
+A ``SingleThreadedExecutor`` whose walk over the nodes costs less CPU (``LeanExecutor``).
 
-At each wake-up, rclpy's executor walks every entity of every node: it asks each one's
-callback group whether it may run (a lock and a weak reference per entity), holds each
-handle through an ``ExitStack`` and makes a wait set afresh. A ``vehicle`` waited 3.4
-times a tick, and those walks were half of its CPU even after the idle services left
-them (``service_desk``). This walk does the same, in the same order, for less, and 2.3
-times a tick:
-
-- a callback group is asked once a walk, not once per entity, when its answer does not
-  depend on the entity: rclpy's own two kinds (``MutuallyExclusiveCallbackGroup``,
-  ``ReentrantCallbackGroup``) and a group whose class says so (``answers_as_a_whole``);
-  any other group is asked per entity, as before;
-- the handles are held and let go directly, not through an ``ExitStack``;
-- the wait set is kept while the counts of its entities stay the same, and cleared and
-  filled again for each wait;
-- a ready entity is found by its handle in a set, not by a search of a list;
-- running a callback does not trigger the executor's guard condition. rclpy's handler
-  triggers it twice per callback, so that the walks of other threads see the entity
-  again; here the thread that ran it walks next, so each trigger only made the next
-  wait return at once, with nothing to do (``test_lean_executor``: at most 22 waits for
-  20 messages, 42 with the triggers). A wake-up from another thread (``wake``: a node
-  added, a future done, the desk opening) still ends a wait at once;
-- a signal ends the spin even when the wait woke before the context was shut down.
-  rclpy's signal thread first triggers every executor's signal guard condition, then
-  shuts the contexts down. rclpy's walk, woken in between, finds the context still up
-  and waits again, with nothing left to wake it: a recorder sent SIGINT after a write
-  error never closed its bag, once in 14 runs at a load of 2 on 2 cores (its threads
-  dumped by ``faulthandler``: the main thread in this wait). Here a wait that the
-  signal's guard condition ended raises ``ExternalShutdownException`` at once.
-
-What it yields, and when, is rclpy's: pending tasks first, then the ready waitables,
-then per node its timers, subscriptions, guard conditions, clients and services, each
-as the task of rclpy's handler (less the triggers), so tasks, coroutines, callback
-groups, shutdown, timeouts and wait conditions behave as in ``SingleThreadedExecutor``
-(signals, as above, end the spin where rclpy's may not).
-``bench/bench_executor_walk.py`` prints the CPU of a walk, side by side with rclpy's:
-over a vehicle's two nodes, 155 against 203 us, and 95 us with the idle services at the
-desk (``ServiceDeskExecutor``, a ``LeanExecutor``), of which the wait itself is about 20.
+It yields what rclpy's walk yields, in the same order (pending tasks, ready waitables,
+then per node timers, subscriptions, guard conditions, clients, services), through
+rclpy's own handlers, but: a callback group of rclpy's own kinds (or one whose class
+sets ``answers_as_a_whole``) is asked once a walk, not once per entity; handles are held
+without an ``ExitStack``; the wait set is kept while its entity counts stay the same;
+running a callback does not trigger the executor's guard condition (this thread walks
+next anyway); and a wait that rclpy's signal guard condition ended raises
+``ExternalShutdownException`` at once, before the context is seen shut down.
+It overrides rclpy's private ``_wait_for_ready_callbacks`` and ``_make_handler``: it
+runs only on the rclpy versions ``executors.MIRRORED_RCLPY`` names.
+``bench/bench_executor_walk.py`` prints the CPU of a walk beside rclpy's.
 """
 
 import time

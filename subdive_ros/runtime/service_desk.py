@@ -1,25 +1,15 @@
 """
 Services and QoS events, walked by the executor only while one waits (``ServiceDeskExecutor``).
 
-At every wake-up, rclpy's executor rebuilds its wait set from every entity of every node
-it spins. A node of this package has 13-14 services (six parameter services, five
-lifecycle services, the type-description service and its own), and the planner four
-QoS-event handlers (incompatible QoS on the operator's inputs). They are idle all
-mission long, yet they were 31 of the 46 entities that a ``vehicle`` walked at each of
-its ~4 wake-ups a tick, and the walks half of its CPU. Left out of the walk until a
-request or an event comes, they took a walk from 339 us to 185-240 us (CPU time of the
-thread, blocking excluded; README, Scaling).
-
-``ServiceDeskExecutor`` is a ``SingleThreadedExecutor`` that hands the services and
-QoS-event handlers of each node it is given to a ``ServiceDesk``. The desk's thread
-waits on them alone (a wait set of its own, which only reports that one is ready: it
-takes nothing). When one is, the desk opens: its callback group lets the executor see
-them, and it wakes the executor. The executor then takes the request (or the event) and
-runs its callback in its own thread, as before, so such a callback never runs beside
-the node's other callbacks. Once the executor has run one, the desk closes and its
-thread waits again; a second one that came meanwhile opens it again at once. The two
-never wait on an entity at the same time: the thread waits only while the desk is
-closed, and the executor sees its entities only while it is open.
+A node has some 13 services (parameters, lifecycle, type description, its own) that are
+idle all mission long, yet rclpy's executor puts them in its wait set at every wake-up.
+``ServiceDeskExecutor`` hands them, and the nodes' QoS-event handlers, to a
+``ServiceDesk``: a thread that waits on them alone and only reports that one is ready.
+Then the desk opens (its callback group lets the executor see them) and wakes the
+executor, which takes the request and runs its callback in its own thread, as before.
+Once it has run one, the desk closes and its thread waits again. The two never wait on
+an entity at the same time: the thread waits only while the desk is closed, and the
+executor sees its entities only while it is open.
 """
 
 from contextlib import ExitStack

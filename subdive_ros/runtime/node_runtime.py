@@ -1,17 +1,14 @@
 """
-What every node of the package shares: its base class, parameters, change checks, ``main()``.
+What every node of the package shares at run time: its base class and its ``main()``.
 
-Kept free of any one node so that the nodes stay thin: each is a ``LeanNode``, declares
-its parameters with ``declare`` (a descriptor with description, units, range and
-read-only flag), refuses bad run-time changes with ``ChangeChecks`` and runs under
-``run_node`` (or, several in one process, ``run_nodes``).
+Each node is a ``LeanNode`` and runs under ``run_node`` (or, several in one process,
+``run_nodes``), spun by the executor ``executors.make_executor`` picks. ``LatestMessage``
+reads a topic on demand, without an executor.
 """
 
 import signal
 import sys
 
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException
@@ -21,8 +18,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile
 from rclpy.signals import SignalHandlerOptions
 
-from .service_desk import ServiceDeskExecutor
-from ..control.limits import loosening, LOWER
+from .executors import make_executor
 
 
 class LeanNode(Node):
@@ -95,69 +91,6 @@ class LatestMessage:
         self._node.destroy_node()
 
 
-def declare(node, name, default, description, low=None, high=None, read_only=False,
-            constraints=''):
-    """
-    Declare parameter ``name`` with a descriptor and return its value.
-
-    ``description`` states the units; ``low``/``high`` give the inclusive range of a
-    float or integer parameter; ``constraints`` says in words what the range cannot.
-    """
-    descriptor = ParameterDescriptor(description=description, read_only=read_only,
-                                     additional_constraints=constraints)
-    if low is not None and isinstance(default, float):
-        descriptor.floating_point_range = [FloatingPointRange(from_value=float(low),
-                                                              to_value=float(high), step=0.0)]
-    elif low is not None and isinstance(default, int) and not isinstance(default, bool):
-        descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high),
-                                                 step=1)]
-    return node.declare_parameter(name, default, descriptor).value
-
-
-class ChangeChecks:
-    """
-    An on-set-parameters callback that runs a check per owned parameter.
-
-    Each check takes the new value and returns ``None`` (accept) or the reason to refuse.
-    Parameters without a check (``use_sim_time``, another owner's) are left alone; range,
-    type and read-only are already enforced by the descriptors before this runs.
-    ``tighten_only`` maps the safety limits to their safer direction (``limits.LOWER`` or
-    ``limits.HIGHER``): a change the other way is refused (``limits.loosening``), and the
-    descriptor says so (``additional_constraints``).
-    """
-
-    def __init__(self, node, checks, on_accepted=None, tighten_only=None):
-        self._node = node
-        self._checks = checks
-        self._on_accepted = on_accepted
-        self._tighten_only = dict(tighten_only or {})
-        for name, safer in self._tighten_only.items():
-            descriptor = node.describe_parameter(name)
-            verb = 'lowered' if safer == LOWER else 'raised'
-            descriptor.additional_constraints = ' '.join(filter(None, (
-                descriptor.additional_constraints,
-                f'safety limit: may only be {verb} (tightened) at run time')))
-            node.set_descriptor(name, descriptor)
-        node.add_on_set_parameters_callback(self)
-
-    def __call__(self, parameters):
-        """Refuse the whole change if any owned parameter loosens a limit or fails its check."""
-        for parameter in parameters:
-            check = self._checks.get(parameter.name)
-            reason = None
-            if parameter.name in self._tighten_only:
-                reason = loosening(parameter.name, self._node.get_parameter(parameter.name).value,
-                                   parameter.value, self._tighten_only[parameter.name])
-            if reason is None and check is not None:
-                reason = check(parameter.value)
-            if reason is not None:
-                return SetParametersResult(successful=False,
-                                           reason=f'{parameter.name}: {reason}')
-        if self._on_accepted is not None:
-            self._on_accepted({p.name: p.value for p in parameters})
-        return SetParametersResult(successful=True)
-
-
 def _leave_sigint_to_rclpy(signum, frame):
     """Do nothing: rclpy's own SIGINT handler, which runs first, shuts the context down."""
 
@@ -171,8 +104,9 @@ def run_nodes(node_classes, args=None, startup_errors=()):
     """
     Run nodes in one executor until Ctrl-C or SIGTERM, then shut down cleanly.
 
-    The executor is a ``ServiceDeskExecutor``: it walks the nodes' services only while
-    a request waits (``service_desk``).
+    The executor is ``make_executor``'s: a ``ServiceDeskExecutor``, which walks the nodes'
+    services only while a request waits, or rclpy's ``SingleThreadedExecutor``
+    (``SUBDIVE_EXECUTOR=stock``, or an rclpy version the lean one does not mirror).
 
     One node per process is the usual ``main()``; several (``node_classes``, made in that
     order, destroyed in the reverse) is what a component container does: one context, so
@@ -196,7 +130,7 @@ def run_nodes(node_classes, args=None, startup_errors=()):
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.ALL)
     nodes, node_class, executor = [], node_classes[0], None
     try:
-        executor = ServiceDeskExecutor()
+        executor = make_executor()
         for node_class in node_classes:
             nodes.append(node_class())
             executor.add_node(nodes[-1])

@@ -1,29 +1,21 @@
 """
 A managed (lifecycle) node for the nodes that command: the controller and the planner.
 
-Production ROS 2 nodes that command actuators are managed nodes (nav2, ros2_control): an
-operator or a lifecycle manager brings them up with ``configure`` and ``activate`` and
-silences them with ``deactivate``, through the standard ``lifecycle_msgs`` services
-(``~/change_state``, ``~/get_state``, ...; ``ros2 lifecycle set /controller activate`` on
-a full install). ``ManagedNode`` is rclpy's ``LifecycleNodeMixin`` over ``LeanNode``
-(``rclpy.lifecycle.LifecycleNode`` is the same mixin over a plain ``Node``), with:
-
-- ``autostart`` (read-only, default true): ``start_lifecycle()``, called at the end of a
-  node's constructor, configures and activates it, so that ``ros2 run`` and ``subdive
-  mission`` fly without any lifecycle call; ``false`` leaves it unconfigured for a manager;
-- hooks ``configure()``, ``activate()``, ``deactivate()``, ``cleanup()`` for the node,
-  each returning what to log (``deactivate`` and ``cleanup`` also run on ``shutdown``
-  from the states they leave). A hook that raises ``ValueError`` fails the transition,
-  with the reason logged: the node stays where it was;
-- ``active``: whether the node is active. Its topics and services exist in every state
-  (the SROS2 policy and the trust checks see one fixed graph); what the state decides is
-  whether the node commands: an inactive node publishes no command and takes no request.
+``ManagedNode`` is rclpy's ``LifecycleNodeMixin`` over ``LeanNode``, as nav2 and
+ros2_control nodes are managed: ``configure``, ``activate``, ``deactivate``, ``cleanup``
+through the standard ``lifecycle_msgs`` services. ``autostart`` (read-only, default
+true) configures and activates it at the end of its constructor, so ``ros2 run`` flies
+without lifecycle calls. Hooks return what to log; one that raises ``ValueError`` fails
+the transition. ``active`` says whether the node commands: its topics and services
+exist in every state. The ``~/change_state`` service's callback is wrapped so that a
+transition not available now is refused instead of raising inside the executor.
 """
 
 from lifecycle_msgs.msg import State
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.lifecycle import LifecycleNodeMixin, TransitionCallbackReturn
 
-from .node_runtime import declare, LeanNode
+from .node_runtime import LeanNode
 
 
 class ManagedNode(LifecycleNodeMixin, LeanNode):
@@ -34,9 +26,9 @@ class ManagedNode(LifecycleNodeMixin, LeanNode):
         LifecycleNodeMixin.__init__(self)
         self._serve_change_state = self._service_change_state.callback
         self._service_change_state.callback = self._on_change_state
-        self._autostart = declare(self, 'autostart', True, 'Configure and activate at start '
-                                  '(false: wait for lifecycle calls, e.g. from a manager)',
-                                  read_only=True)
+        self._autostart = self.declare_parameter('autostart', True, ParameterDescriptor(
+            description='Configure and activate at start (false: wait for lifecycle calls, '
+            'e.g. from a manager)', read_only=True, additional_constraints='')).value
 
     @property
     def lifecycle_state(self):

@@ -1,17 +1,12 @@
 """
 Subscriptions that a thread of the node reads itself, not the executor (``Inbox``).
 
-rclpy's executor walks every entity of every node it spins (parameter, lifecycle and
-type-description services, timers, subscriptions) at each of its wake-ups, and wakes up
-for each message that comes alone. Two threads wait for their messages anyway: a plant's
-tick thread, which publishes ``/clock`` and waits for the controller's answer (``u_ref``
-and ``reference``), and the recorder's intake, which only hands each message to the
-writer. A world of four vehicles woke its executor for each of 8 answers a tick, over
-some 70 entities; read here instead, the world's CPU fell by 36-41 % and the recorder's
-by 14-19 %, side by side (README, Scaling). Their subscriptions stay on their node (the ROS
-graph shows ``/sub1/plant`` subscribed to ``/sub1/u_ref``, remaps act on them as on any
-other), in a callback group that no executor runs; the thread waits on a wait set of its
-own over just those subscriptions and calls their callbacks itself.
+Two threads wait for their messages anyway: a plant's tick thread (the controller's
+answer to each ``/clock``) and the recorder's intake (each message to the writer).
+Their subscriptions stay on their node, so the ROS graph and remaps see them as any
+other, but in a callback group that no executor runs: the thread waits on a wait set
+of its own over just those subscriptions and calls their callbacks itself, and the
+executor neither wakes for their messages nor walks them.
 """
 
 from contextlib import ExitStack

@@ -2,29 +2,15 @@
 Who published a message, from the ROS graph: trusted sources and second commanders.
 
 ``TrustedSubscription`` hands its callback only messages whose publisher is an endpoint
-of one named node (``/planner`` for the controller's ``plan``), and reports every other
-one, with the node it came from, to a refusal callback. The publisher of a message is its
-``publisher_gid``; the graph (``get_publishers_info_by_topic``) gives each publisher's
-gid, node name and namespace.
-
-rclpy 7.1 (Jazzy) hands a subscription callback the source timestamp and sequence numbers
-but not ``publisher_gid`` (added after Jazzy: ros2/rclpy#1465). So the subscription takes
-each message itself, serialized, with rcl's ``rcl_take_serialized_message`` (through
-ctypes, in the ``librcl`` rclpy has loaded), whose ``rmw_message_info_t`` carries the gid
-(``RMW_GID_STORAGE_SIZE`` = 16 bytes on Jazzy), and deserializes it. It is a ``Waitable``
-on the node's executor, so the message is handled as soon as it arrives, like a callback.
-
-Discovery race: DDS delivers a sample once the writer is matched, but the node behind a
-writer is learnt from its participant's ``ros_discovery_info``, which may come later
-(seen as node ``_NODE_NAME_UNKNOWN_``). A message whose publisher the graph cannot name
-yet waits, with every later message of the topic behind it (order kept), until the graph
-names it (re-checked every ``IDENTIFY_POLL_S`` on the steady clock while one waits) or
-``identify_timeout_s`` passes: then it is refused as unidentified. Nothing is dropped
-silently and nothing is retried.
-
-Without DDS-Security a gid and a node name can be forged by any participant: this rule
-stops misconfigured and stray publishers (a second planner, a test tool, a replayed bag);
-SROS2 (``config/security/policy.xml``) stops attackers.
+of one named node (``/planner`` for the controller's ``plan``) and reports every other
+one, with its node, to a refusal callback. rclpy on Jazzy does not give a callback the
+``publisher_gid``, so the subscription takes each message serialized with rcl's
+``rcl_take_serialized_message`` (ctypes, in the ``librcl`` rclpy loaded), whose message
+info carries it, and matches it against the graph (``get_publishers_info_by_topic``).
+A message whose publisher the graph cannot name yet waits, with the later ones behind
+it, until the graph names it or ``identify_timeout_s`` passes: then it is refused.
+Nothing is dropped silently. Without DDS-Security a gid and a node name can be forged:
+this stops misconfigured and stray publishers; SROS2 stops attackers.
 """
 
 import collections
