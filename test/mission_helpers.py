@@ -16,7 +16,7 @@ import threading
 import zlib
 
 from domain_slices import domain_of
-from subdive_ros.mission import SpunNode
+from subdive_ros.mission import read_bag, SpunNode
 
 FIRST_DOMAIN_ID = 110
 DOMAIN_COUNT = 100
@@ -49,6 +49,19 @@ TOPIC_TYPES = {'plan': 'sensor_msgs/msg/JointState', 'u_ref': 'std_msgs/msg/Floa
                'setpoint_pose': 'geometry_msgs/msg/PoseStamped',
                '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray'}
 DEFAULT_TOPICS = ('plan', 'u_ref', 'reference', 'state', '/diagnostics')
+
+
+def relative_states(bag_path, start_s, namespace=''):
+    """Return ``[(ns since the plan start, depth, velocity, acceleration, u)]`` from there on."""
+    start_ns = round(start_s * 1e9)
+    states = []
+    for _, _, msg in read_bag(bag_path, decode=('/state',), namespace=namespace)['/state']:
+        stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        point = msg.points[0]
+        if stamp_ns >= start_ns:
+            states.append((stamp_ns - start_ns, point.positions[0], point.velocities[0],
+                           point.accelerations[0], point.effort[0]))
+    return states
 
 
 def assert_gone(pids):

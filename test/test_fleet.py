@@ -18,7 +18,7 @@ import subprocess
 import sys
 import time
 
-from mission_helpers import domain_id_for, ros_environment
+from mission_helpers import domain_id_for, relative_states, ros_environment
 import pytest
 from subdive_ros.mission import fleet as fleet_module
 from subdive_ros.mission import MAX_FLEET, MissionError, read_bag, run_fleet, run_mission
@@ -28,19 +28,6 @@ FLEET_WAITS = {'command_wait_s': fleet_module.FLEET_COMMAND_WAIT_S,
                'plan_wait_s': fleet_module.FLEET_PLAN_WAIT_S}
 """The solo reference waits as a fleet's plants do (the lone plant's 0.5 s and 2 s were
 exceeded at a load average of 30: a plan flown from its middle, 40 m off at the end)."""
-
-
-def relative_states(bag_path, start_s, namespace=''):
-    """Return ``[(ns since the plan start, depth, velocity, acceleration, u)]`` from there on."""
-    start_ns = round(start_s * 1e9)
-    states = []
-    for _, _, msg in read_bag(bag_path, decode=('/state',), namespace=namespace)['/state']:
-        stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        point = msg.points[0]
-        if stamp_ns >= start_ns:
-            states.append((stamp_ns - start_ns, point.positions[0], point.velocities[0],
-                           point.accelerations[0], point.effort[0]))
-    return states
 
 
 def run_cli(*arguments, domain_id):
