@@ -31,7 +31,11 @@ machine's load hits both alike. Prints per fleet and layout:
   vehicle's states equal, to the bit, those of the same vehicle flown alone
   (``run_mission``).
 
-The load average is printed before and after: the machine is shared. Exit status 1 if a
+``--executors lean stock`` flies each fleet and layout under both executors, one after
+the other (``SUBDIVE_EXECUTOR`` in the node processes' environment), and ends with the
+ratios stock / lean of wall time, wall time per simulated second and CPU per vehicle
+tick: what the lean executor buys. The load average is printed before and after: the
+machine is shared. Exit status 1 if a
 target is missed: 4 vehicles of 100 m under 60 s of wall time, every result bit-identical
 to the solo run, 0 messages lost. ``--depth``, ``--fleets`` and ``--layouts`` pick a
 smaller run (per tick the figures change little with the depth, start-up being spread
@@ -55,6 +59,7 @@ from subdive_ros.mission.fleet import FLEET_COMMAND_WAIT_S, FLEET_PLAN_WAIT_S  #
 from subdive_ros.mission.fleet import fleet_namespaces, fleet_params_file  # noqa: E402
 from subdive_ros.mission.fleet import VEHICLE_PROCESSES  # noqa: E402
 from subdive_ros.mission.processes import start_node, stop_together  # noqa: E402
+from subdive_ros.runtime.executors import CHOICES, SWITCH  # noqa: E402
 
 FLEETS = (1, 2, 4, 8)
 STEP_S = 0.1
@@ -187,8 +192,8 @@ class GraphSampler(SpunNode):
         return super().__exit__(*exc_info)
 
 
-def fly_fleet(count, layout, depth_m, bag, end_s, reference):
-    """Fly one fleet; return its row of figures and whether it met the targets."""
+def fly_fleet(count, layout, depth_m, bag, end_s, reference, executor):
+    """Fly one fleet; print its row; return whether it met the targets, and its figures."""
     gc.collect()
     children_before, self_before = cpu_s(resource.RUSAGE_CHILDREN), cpu_s(resource.RUSAGE_SELF)
     lo_before, _ = lo_bytes()
@@ -213,9 +218,11 @@ def fly_fleet(count, layout, depth_m, bag, end_s, reference):
             print(f'/{name}: {len(states)} states against {len(reference)} solo; the first '
                   f'that differs, #{differs}: {states[differs:differs + 1]} against '
                   f'{reference[differs:differs + 1]}')
-    print(f'{count:8d}  {layout:8s}  {fleet.wall_time_s:6.1f}  '
-          f'{max(v.maneuver_wall_s for v in vehicles) / end_s:12.4f}  '
-          f'{children * 1e3 / vehicle_ticks:25.2f}  {runner * 1e3 / vehicle_ticks:6.2f}  '
+    wall_per_sim = max(v.maneuver_wall_s for v in vehicles) / end_s
+    cpu_per_tick_ms = children * 1e3 / vehicle_ticks
+    print(f'{count:8d}  {layout:8s}  {executor:8s}  {fleet.wall_time_s:6.1f}  '
+          f'{wall_per_sim:12.4f}  '
+          f'{cpu_per_tick_ms:25.2f}  {runner * 1e3 / vehicle_ticks:6.2f}  '
           f'{sampler.participants - count - 1:12d}  {sampler.nodes:5d}  '
           f'{(lo_after - lo_before) / 1e6:5.2f}  {lost:4d}  {sum(fleet.missed_answers):6d}  '
           f'{identical:>11d}/{count}', flush=True)
@@ -229,7 +236,20 @@ def fly_fleet(count, layout, depth_m, bag, end_s, reference):
         print(f'MISSED: {count} vehicles ({layout}) took {fleet.wall_time_s:.1f} s '
               f'(target {WALL_TARGET_S:g} s)')
         ok = False
-    return ok
+    return ok, (fleet.wall_time_s, wall_per_sim, cpu_per_tick_ms)
+
+
+def print_ratios(figures, executors):
+    """Print, per fleet and layout, each executor's figures over the first executor's."""
+    first, others = executors[0], executors[1:]
+    if not others:
+        return
+    print(f'ratios to {first}: wall_s, wall_s/sim_s, cpu_ms/vehicle_tick:nodes')
+    for (count, layout, executor), row in figures.items():
+        if executor != first:
+            base = figures[count, layout, first]
+            print(f'{count:8d}  {layout:8s}  {executor}/{first}  ' + '  '.join(
+                f'{value / reference:6.3f}' for value, reference in zip(row, base)))
 
 
 def idle_discovery(count, layout, scratch):
@@ -275,7 +295,12 @@ def main(argv=None):
     parser.add_argument('--fleets', type=int, nargs='+', default=FLEETS)
     parser.add_argument('--layouts', nargs='+', choices=VEHICLE_PROCESSES,
                         default=list(VEHICLE_PROCESSES))
+    parser.add_argument('--executors', nargs='+', choices=CHOICES, default=['lean'],
+                        help=f"the node processes' executors ({SWITCH}), each flown in turn")
+    parser.add_argument('--no-discovery', action='store_true',
+                        help='skip the discovery measurement of idle fleets')
     args = parser.parse_args(argv)
+    os.environ[SWITCH] = args.executors[0]
     _, private = lo_bytes()
     print(f'load average before: {" ".join(f"{v:.2f}" for v in os.getloadavg())} '
           f'({os.cpu_count()} cores, shared); domain {DOMAIN_ID}; lo '
@@ -291,13 +316,22 @@ def main(argv=None):
                                     solo.plan_start_s + end_s)
         print(f'solo {args.depth:g} m (plant node): wall {solo.wall_time_s:.1f} s, '
               f'{len(reference)} states from the plan start')
-        print('vehicles  layout    wall_s  wall_s/sim_s  cpu_ms/vehicle_tick:nodes  runner'
+        print('vehicles  layout    executor  wall_s  wall_s/sim_s  cpu_ms/vehicle_tick:nodes  '
+              'runner'
               '  participants  nodes  lo_MB  lost  missed  bit_identical')
-        ok = True
+        ok, figures = True, {}
         for count in args.fleets:
             for layout in args.layouts:
-                ok = fly_fleet(count, layout, args.depth, f'{scratch}/fleet{count}_{layout}',
-                               end_s, reference) and ok
+                for executor in args.executors:
+                    os.environ[SWITCH] = executor
+                    flown, figures[count, layout, executor] = fly_fleet(
+                        count, layout, args.depth, f'{scratch}/fleet{count}_{layout}_{executor}',
+                        end_s, reference, executor)
+                    ok = flown and ok
+        print_ratios(figures, args.executors)
+        os.environ[SWITCH] = args.executors[0]
+        if args.no_discovery:
+            return finish(ok)
         print('discovery alone (no world): participants (this probe included), wall s until '
               'the graph has every node,\nkB on lo until then, kB/s on lo over the next '
               f'{IDLE_WINDOW_S:g} s')
@@ -305,6 +339,11 @@ def main(argv=None):
         for count in args.fleets:
             for layout in args.layouts:
                 idle_discovery(count, layout, scratch)
+    return finish(ok)
+
+
+def finish(ok):
+    """Print the load average and whether the targets were met; return the exit status."""
     print(f'load average after: {" ".join(f"{v:.2f}" for v in os.getloadavg())}')
     print('targets met' if ok else 'TARGET MISSED')
     return 0 if ok else 1
