@@ -22,6 +22,7 @@ import rclpy  # noqa: E402
 from rclpy.event_handler import PublisherEventCallbacks  # noqa: E402
 from rclpy.executors import ExternalShutdownException  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.task import Future  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 from subdive_ros.nodes import interfaces as ifc  # noqa: E402
@@ -69,13 +70,14 @@ class Session:
         self.executor = (make_executor(context=self.context) if executor_class is None
                          else executor_class(context=self.context))
         self.nodes = []
+        self._stop = Future()
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
 
     def _spin(self):
-        """Spin until the context shuts down."""
+        """Spin until ``close`` (or the context's shutdown)."""
         try:
-            self.executor.spin()
+            self.executor.spin_until_future_complete(self._stop)
         except ExternalShutdownException:
             pass
 
@@ -118,17 +120,17 @@ class Session:
 
     def close(self):
         """
-        Destroy the nodes, stop the executor, and shut the context down once it has stopped.
+        Destroy the nodes, end the spin, then shut the executor and the context down.
 
-        ``executor.shutdown`` waits for the callbacks in flight, not for ``spin`` to
-        return: a context shut down before the thread ended made its next wait set raise
-        ``RCLError`` ("the given context is not valid"), seen in CI as an unhandled
-        exception in the spinning thread.
+        The spin ends first (its future done), so that no walk is in progress when
+        ``executor.shutdown`` destroys the executor's guard conditions (rclpy's walk then
+        raises ``AttributeError``) or the context goes (``RCLError``).
         """
         for node in reversed(list(self.nodes)):
             self.destroy(node)
-        self.executor.shutdown(timeout_sec=5.0)
+        self._stop.set_result(None)
         self._thread.join(timeout=WAIT_S)
+        self.executor.shutdown(timeout_sec=5.0)
         rclpy.shutdown(context=self.context)
 
 
