@@ -22,11 +22,12 @@ import rclpy  # noqa: E402
 from rclpy.event_handler import PublisherEventCallbacks  # noqa: E402
 from rclpy.executors import ExternalShutdownException  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.task import Future  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 from subdive_ros.nodes import interfaces as ifc  # noqa: E402
 from subdive_ros.nodes.interfaces import diagnostic_values  # noqa: E402
-from subdive_ros.nodes.service_desk import ServiceDeskExecutor  # noqa: E402
+from subdive_ros.runtime.executors import make_executor  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 
 WAIT_S = 20.0
@@ -41,13 +42,14 @@ def overrides(**values):
 
 
 @contextlib.contextmanager
-def ros_session():
+def ros_session(executor_class=None):
     """
     Yield a ``Session``: a private context with an executor spinning in a thread.
 
+    ``executor_class``: the executor (default: the nodes' own, ``make_executor``'s).
     Everything is torn down at exit: nodes destroyed, executor stopped, context shut down.
     """
-    session = Session()
+    session = Session(executor_class)
     try:
         yield session
     finally:
@@ -58,21 +60,24 @@ class Session:
     """
     A private rclpy context, its executor thread, and the nodes added to it.
 
-    The executor is the nodes' own (``run_nodes``): a ``ServiceDeskExecutor``.
+    The executor is the nodes' own (``run_nodes``): ``make_executor``'s, so that
+    ``SUBDIVE_EXECUTOR=stock`` runs the tests under rclpy's ``SingleThreadedExecutor``.
     """
 
-    def __init__(self):
+    def __init__(self, executor_class=None):
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
-        self.executor = ServiceDeskExecutor(context=self.context)
+        self.executor = (make_executor(context=self.context) if executor_class is None
+                         else executor_class(context=self.context))
         self.nodes = []
+        self._stop = Future()
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
 
     def _spin(self):
-        """Spin until the context shuts down."""
+        """Spin until ``close`` (or the context's shutdown)."""
         try:
-            self.executor.spin()
+            self.executor.spin_until_future_complete(self._stop)
         except ExternalShutdownException:
             pass
 
@@ -115,17 +120,17 @@ class Session:
 
     def close(self):
         """
-        Destroy the nodes, stop the executor, and shut the context down once it has stopped.
+        Destroy the nodes, end the spin, then shut the executor and the context down.
 
-        ``executor.shutdown`` waits for the callbacks in flight, not for ``spin`` to
-        return: a context shut down before the thread ended made its next wait set raise
-        ``RCLError`` ("the given context is not valid"), seen in CI as an unhandled
-        exception in the spinning thread.
+        The spin ends first (its future done), so that no walk is in progress when
+        ``executor.shutdown`` destroys the executor's guard conditions (rclpy's walk then
+        raises ``AttributeError``) or the context goes (``RCLError``).
         """
         for node in reversed(list(self.nodes)):
             self.destroy(node)
-        self.executor.shutdown(timeout_sec=5.0)
+        self._stop.set_result(None)
         self._thread.join(timeout=WAIT_S)
+        self.executor.shutdown(timeout_sec=5.0)
         rclpy.shutdown(context=self.context)
 
 
