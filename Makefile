@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 
-.PHONY: demo test bench figures clean
+.PHONY: demo test bench figures clean sros2
 
 # colcon-core requires pytest-rerunfailures (only for `colcon test --retest-until-pass`,
 # which is never used here): it is removed, so that no test can be retried.
@@ -43,3 +43,17 @@ figures: $(STAMP)
 	$(BIN)/subdive compare --plot docs/compare_u.png
 	$(BIN)/subdive replan --plot docs/replan.png
 	$(BIN)/subdive montecarlo --robustness --runs 200 --plot docs/robustness.png
+
+# The DDS-Security middleware the SROS2 tests run on (test/test_sros2.py): Fast DDS with
+# -DSECURITY=ON and rmw_fastrtps rebuilt against it, from ../shared/third_party, into a
+# cache outside the repository that each machine builds once (scripts/sros2_build.sh);
+# and sros2, whose API the keystore script (scripts/subdive_keystore) uses.
+THIRD_PARTY ?= $(abspath ../shared/third_party)
+SROS2_TARBALL := $(THIRD_PARTY)/sros2-0.13.0.tar.gz
+
+sros2: $(VENV)/.sros2
+	SUBDIVE_THIRD_PARTY=$(THIRD_PARTY) scripts/sros2_build.sh $(VENV)
+
+$(VENV)/.sros2: $(STAMP) $(SROS2_TARBALL)
+	$(BIN)/pip install --quiet --no-deps "sros2 @ file://$(SROS2_TARBALL)#subdirectory=sros2"
+	touch $@

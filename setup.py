@@ -15,6 +15,7 @@ setup(
         ('share/' + package_name + '/config/security', glob('config/security/*.xml')),
         ('share/' + package_name + '/config/dask', glob('config/dask/*.yaml')),
     ],
+    scripts=['scripts/subdive_keystore'],
     install_requires=['setuptools'],
     zip_safe=True,
     maintainer='subdive_ros maintainers',
