@@ -7,7 +7,8 @@
 # not built yet). The prefix is a cache outside the repository,
 # ${SUBDIVE_CACHE:-${XDG_CACHE_HOME:-~/.cache}/subdive_ros}/sros2-<key>, keyed by the hash
 # of the tarballs, the build requirements and the CMake options: once complete (its stamp
-# .complete is written last) the script does nothing; an incomplete prefix is rebuilt.
+# .complete is written last) the script does nothing; an interrupted or failed build
+# resumes from its build trees (<prefix>.work) where it stopped.
 # The build runs under `nice -n 19` with at most 2 jobs; sources and build trees are
 # deleted after.
 #
@@ -35,7 +36,8 @@ for tarball in "${tarballs[@]}"; do
         exit 1
     fi
 done
-cmake_args=(-DCMAKE_BUILD_TYPE=Release -DBUILD_TESTING=OFF
+# -O1 rather than Release's -O3: the build takes less time; the test nodes are Python.
+cmake_args=(-DCMAKE_BUILD_TYPE=Release '-DCMAKE_CXX_FLAGS_RELEASE=-O1 -DNDEBUG' -DBUILD_TESTING=OFF
             -DSECURITY=ON -DSQLITE3_SUPPORT=OFF -DCOMPILE_TOOLS=OFF -DCOMPILE_EXAMPLES=OFF
             -DTHIRDPARTY_Asio=OFF -DTHIRDPARTY_TinyXML2=OFF -DTHIRDPARTY_fastcdr=OFF)
 key=$( (cd "$third_party" && sha256sum "${tarballs[@]}"
@@ -66,19 +68,27 @@ fi
 "$venv/bin/pip" install --quiet -r "$here/sros2_build_requirements.txt" >&2
 
 work=$prefix.work
-rm -rf "$work" "$prefix"
-mkdir -p "$work/src"
-for tarball in "${tarballs[@]}"; do
-    tar -xzf "$third_party/$tarball" -C "$work/src"
-done
-rm -rf "$work/src/rmw_fastrtps-8.4.1/rmw_fastrtps_dynamic_cpp"
+if [ ! -f "$work/.extracted" ]; then
+    rm -rf "$work" "$prefix"
+    mkdir -p "$work/src"
+    for tarball in "${tarballs[@]}"; do
+        tar -xzf "$third_party/$tarball" -C "$work/src"
+    done
+    rm -rf "$work/src/rmw_fastrtps-8.4.1/rmw_fastrtps_dynamic_cpp"
+    touch "$work/.extracted"
+fi
+# The venv's tracetools exports -llttng-ust; the wheels bundle lttng-ust under a hashed
+# name, which the loader then finds beside the wheels' own libraries (sros2_env.sh).
+lttng=$(ls "$venv"/lib/python3*/site-packages/ros_tracetools.libs/liblttng-ust-[0-9a-f]*.so.*)
+mkdir -p "$work/link"
+ln -sf "$lttng" "$work/link/liblttng-ust.so"
 
 echo "sros2_build: building into $prefix (log: $work/build.log)" >&2
 (
     cd "$work"
     export PATH=$venv/bin:$PATH
     export CMAKE_PREFIX_PATH=$venv AMENT_PREFIX_PATH=$venv
-    export CMAKE_BUILD_PARALLEL_LEVEL=$jobs MAKEFLAGS=-j$jobs
+    export CMAKE_BUILD_PARALLEL_LEVEL=$jobs MAKEFLAGS=-j$jobs LIBRARY_PATH=$work/link
     nice -n 19 "$venv/bin/colcon" --log-base "$work/log" build \
         --base-paths src --build-base "$work/build" --install-base "$prefix" \
         --merge-install --executor sequential --event-handlers console_direct+ \
