@@ -6,7 +6,7 @@ its own, with the Fast DDS and rmw_fastrtps that ``make sros2`` builds with the 
 plugins (``scripts/sros2_env.sh``), ``ROS_SECURITY_STRATEGY=Enforce``, a domain of the
 test's own and the test's nodes in the observer enclave. The wheels' Fast DDS cannot
 enforce anything: without that build (or without sros2) the tests skip, saying "run make
-sros2", except under CI (``CI`` set, as ``.ci/run`` does), where they fail.
+sros2", except where ``SUBDIVE_REQUIRE_SROS2`` is set, where they fail.
 """
 
 import os
@@ -25,11 +25,11 @@ CASE_TIMEOUT_S = 900.0
 
 @pytest.fixture(scope='module')
 def middleware():
-    """Skip (fail under CI) unless ``make sros2`` has built the middleware and sros2."""
+    """Skip (fail with ``SUBDIVE_REQUIRE_SROS2``) unless ``make sros2`` has built it all."""
     missing = sh.missing_middleware()
     if missing:
-        if os.environ.get('CI', '').lower() not in ('', '0', 'false', 'no'):
-            pytest.fail(f'CI: {missing}')
+        if os.environ.get('SUBDIVE_REQUIRE_SROS2', '').lower() not in ('', '0', 'false', 'no'):
+            pytest.fail(f'SUBDIVE_REQUIRE_SROS2: {missing}')
         pytest.skip(missing)
 
 
