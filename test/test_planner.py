@@ -70,10 +70,9 @@ ACTIVE = plan_maneuver(ManeuverRequest(300.0), 'search', LAWS).trajectory
 @given(fraction=st.floats(0.0, 0.98), target=st.floats(0.0, 800.0))
 def test_a_replan_in_flight_keeps_the_command_continuous(fraction, target):
     switch_requested = fraction * ACTIVE.t_f_s
-    try:
-        result = replan(ACTIVE, switch_requested, target)
-    except NoAdmissibleProfile:
-        return  # said so, rather than a plan that breaks the limit
+    # From anywhere along this plan some switch within the replan's delays has a plan (the
+    # command continuous or, failing that, stepped): a refusal fails the test.
+    result = replan(ACTIVE, switch_requested, target)
     new = result.plan.trajectory
     assert switch_requested <= result.switch_after_start_s <= switch_requested + 120.0
     if 'continuous' in result.plan.note:
@@ -119,10 +118,7 @@ def test_a_min_time_replan_is_continuous_at_once_and_ends_at_rest(fraction, targ
                                                                   exponential):
     active = ACTIVE if exponential else MIN_TIME_ACTIVE
     switch_requested = fraction * active.duration_s
-    try:
-        result = replan(active, switch_requested, target, method='min-time')
-    except NoAdmissibleProfile:
-        return  # near the surface and rising fast: said so
+    result = replan(active, switch_requested, target, method='min-time')  # never refused
     new = result.plan.trajectory
     assert result.plan.method == 'min-time' and new.family == 'min-time'
     if 'no continuous replan' in result.plan.note:

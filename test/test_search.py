@@ -1,6 +1,6 @@
 """The direct search: the true optimum of the family, exactly admissible, from any start."""
 
-from hypothesis import given, settings, strategies as st
+from hypothesis import example, given, settings, strategies as st
 import numpy as np
 from numpy.testing import assert_allclose
 import pytest
@@ -53,16 +53,33 @@ def test_search_is_at_least_as_good_as_the_papers_two_loop_grid():
     assert ExponentialProfile(t_f, k, 100.0).max_abs_u <= MODEL.u_max * 1.01
 
 
+def clearance_m(velocity_mps):
+    """
+    Return a start depth [m] from which the search must find a plan, moving at ``velocity``.
+
+    A stop from ``v`` with ``|u| <= u_max`` travels about ``|v|^1.5 / sqrt(u_max)`` (the jerk
+    ramps the acceleration up and down again): 33 m from 0.3 m/s. Twice that, plus a
+    metre, leaves the family room to stop and come back; closer to the surface a start
+    may have no plan at all (rising fast, the vehicle must broach).
+    """
+    return 2.0 * abs(velocity_mps) ** 1.5 / MODEL.u_max ** 0.5 + 1.0
+
+
 @settings(max_examples=25, deadline=None)
 @given(start=st.floats(5.0, 1500.0), target=st.floats(0.0, 1500.0),
        velocity=st.floats(-0.3, 0.3), acceleration=st.floats(-2e-4, 2e-4))
+@example(start=100.0, target=0.0, velocity=0.0, acceleration=0.0)
+@example(start=clearance_m(-0.3), target=0.0, velocity=-0.3, acceleration=-2e-4)
 def test_any_start_and_target_is_admissible_and_never_broaches(start, target, velocity,
                                                                acceleration):
     request = ManeuverRequest(start, target, velocity, acceleration)
-    try:
-        profile = search_exponential(request).profile
-    except NoAdmissibleProfile:
-        return  # e.g. rising fast near the surface: saying so is the right answer
+    if start >= clearance_m(velocity):
+        profile = search_exponential(request).profile  # a refusal here fails the test
+    else:
+        try:
+            profile = search_exponential(request).profile
+        except NoAdmissibleProfile:
+            return  # near the surface and moving fast: there may be no plan, said so
     assert profile.max_abs_u <= MODEL.u_max
     assert profile.min_depth_m >= -1e-9
     start_state, end_state = profile.states([0.0, profile.t_f_s]).T
