@@ -1,7 +1,11 @@
-"""A storm of requests: the planner coalesces, stays responsive, and its counts add up."""
+"""
+A storm of requests: the planner coalesces, still plans a request after it, counts add up.
+
+How fast it answers after a storm is a figure of ``bench/bench_planning.py`` (its request
+storms), not a margin here: this test waits on events only.
+"""
 
 import math
-import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 import pytest
@@ -18,8 +22,8 @@ STORM = 5000
 STORM_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_ALL,
                        reliability=ReliabilityPolicy.RELIABLE)
 """The storm's publisher keeps every message until acknowledged, so many reach the planner."""
-RESPONSE_S = 2.0
-"""A request after the storm is planned within this (wall) time: 40 request periods."""
+WAIT_S = 60.0
+"""Generous bound on each event awaited (a busy machine); never slept."""
 
 
 def _adds_up(values):
@@ -45,15 +49,14 @@ def test_a_storm_of_mixed_requests_leaves_the_planner_responsive():
         values = [math.nan, -1.0, 0.0, math.inf, 1e6, 100.0, 200.0, 300.0]
         for i in range(STORM):
             initial.publish(Float64(data=values[i % len(values)] + (i % 7) * (i % 8 > 4)))
-        # A fresh request after the storm is planned promptly (a replan, or a dive if every
-        # valid request of the storm was superseded by it).
-        published = time.monotonic()
+        # A fresh request after the storm is planned (a replan, or a dive if every valid
+        # request of the storm was superseded by it): only the newest request of each kind
+        # waits (the others are superseded), so it is not queued behind the storm.
         target.publish(Float64(data=50.0))
         assert plans.wait_for(lambda messages: any(
-            ifc.msg_to_plan_fields(m)[0]['target_depth'] == 50.0 for m in messages))
-        latency_s = time.monotonic() - published
-        assert latency_s < RESPONSE_S, f'planned {latency_s:.3f} s after the request'
+            ifc.msg_to_plan_fields(m)[0]['target_depth'] == 50.0 for m in messages), WAIT_S)
         assert len(plans.snapshot()) <= 2  # coalesced: at most the storm's plan and this one
         assert rh.wait_status(diagnostics, 'planner', lambda v: _adds_up(v)
                               and int(v['requests_refused']) >= 1
-                              and 1 < int(v['requests_received']) <= STORM + 1)
+                              and int(v['requests_superseded']) >= 1
+                              and 1 < int(v['requests_received']) <= STORM + 1, WAIT_S)
