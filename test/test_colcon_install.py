@@ -41,6 +41,7 @@ def test_install_tree_has_what_ros2_run_needs(install):
     assert (prefix / 'share' / 'subdive_ros' / 'package.xml').is_file()
     configs = {p.name for p in (prefix / 'share' / 'subdive_ros' / 'config').glob('*.yaml')}
     assert {'subdive.yaml', 'fitted_laws.yaml'} <= configs
+    assert (prefix / 'share' / 'subdive_ros' / 'launch' / 'subdive.launch.py').is_file()
 
 
 def test_sourced_setup_finds_the_package_prefix(install):

@@ -14,7 +14,7 @@ from ament_pep257.main import main as pep257_main
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-PATHS = ['subdive_ros', 'test', 'bench', 'setup.py']
+PATHS = ['subdive_ros', 'test', 'bench', 'launch', 'setup.py']
 
 
 @pytest.mark.flake8

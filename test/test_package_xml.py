@@ -33,8 +33,8 @@ def declared(kind):
 
 
 def test_exec_depends_are_exactly_the_imports():
-    needed = {PYTHON_KEYS.get(module, module) for module in imported_modules(
-        REPO / 'subdive_ros')}
+    modules = imported_modules(REPO / 'subdive_ros') | imported_modules(REPO / 'launch')
+    needed = {PYTHON_KEYS.get(module, module) for module in modules}
     assert declared('exec_depend') == needed | IMPORTED_THROUGH_ANOTHER
 
 
