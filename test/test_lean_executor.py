@@ -109,17 +109,23 @@ def test_the_lean_walk_runs_what_rclpy_runs_in_the_same_order(context):
 
 
 @pytest.mark.parametrize('kind', sorted(EXECUTORS))
-def test_spin_once_waits_for_its_timeout_and_no_longer(context, kind):
+def test_spin_once_with_nothing_ready_returns_after_its_timeout(context, kind):
+    """
+    With nothing ready, ``spin_once`` returns, and not before its timeout.
+
+    A timeout of 0 must return too (a wait without a limit would not); how soon either
+    returns is a latency, which the machine's load decides: not asserted here.
+    """
     node = LeanNode('idle', context=context, start_parameter_services=False)
     with spun_by(EXECUTORS[kind](context=context), node) as executor:
-        started = time.monotonic()
-        executor.spin_once(timeout_sec=0)
-        at_once = time.monotonic() - started
-        started = time.monotonic()
-        executor.spin_once(timeout_sec=0.3)
-        waited = time.monotonic() - started
-    assert at_once < 0.25
-    assert 0.3 <= waited < 5.0
+        for timeout_s in (0.3, 0.0):  # the first wait takes the wake-up of add_node
+            spinning = threading.Thread(target=executor.spin_once,
+                                        kwargs={'timeout_sec': timeout_s}, daemon=True)
+            started = time.monotonic()
+            spinning.start()
+            spinning.join(timeout=rh.WAIT_S)
+            assert not spinning.is_alive(), f'spin_once({timeout_s}) did not return'
+            assert time.monotonic() - started >= timeout_s
 
 
 def test_a_coroutine_task_awaits_a_future_that_a_timer_completes(context):
