@@ -2,23 +2,17 @@
 What real water brings to the plant: gauge noise, buoyancy errors, a model mismatch.
 
 Every effect is off by default (``WaterConditions()`` is the paper's ideal plant):
+white Gaussian depth-gauge noise (``gauge_noise_std_m``); a constant disturbance added to
+the command (``constant_disturbance_mps3``: a buoyancy error, ``h''' + a h'' = u + d``); a
+slowly varying one, a first-order Gauss-Markov process (``slow_disturbance_std_mps3``,
+``slow_disturbance_time_constant_s``) discretized exactly at the control period and
+started from its stationary distribution; and a plant damping ``plant_damping_per_s``
+other than the planner's.
 
-- depth-gauge noise: white, Gaussian, ``gauge_noise_std_m`` [m] per sample;
-- a constant disturbance ``constant_disturbance_mps3`` [m/s^3], added to the command ``u``
-  (a buoyancy error: the plant obeys ``h''' + a h'' = u + d``);
-- a slowly varying disturbance, also added to ``u``: a first-order Gauss-Markov process
-  of stationary standard deviation ``slow_disturbance_std_mps3`` [m/s^3] and correlation
-  time ``slow_disturbance_time_constant_s`` [s], discretized exactly at the control
-  period (``d[k+1] = rho d[k] + std sqrt(1 - rho^2) w[k]``, ``rho = exp(-T / tau)``) and
-  started from its stationary distribution;
-- a model mismatch: the plant's ``a`` is ``plant_damping_per_s`` [1/s] instead of the
-  planner's (``None``: the same as the planner's).
-
-The true plant is stepped with the exact zero-order hold of its own ``a``, the command and
-the disturbance both held over each period. Randomness comes from a seeded
-``numpy.random.Generator``. ``WaterPlant`` steps one vehicle (the plant node, and each run
-of the robustness study's reference engine; ``studies.batch_engine`` reads the same
-generator in the same order for many runs at once).
+The true plant is stepped with the exact zero-order hold of its own ``a``, command and
+disturbance held over each period, from a seeded ``numpy.random.Generator``.
+``WaterPlant`` steps one vehicle; ``studies.batch_engine`` reads the same generator in
+the same order for many runs at once.
 """
 
 from dataclasses import dataclass, replace

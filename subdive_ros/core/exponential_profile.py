@@ -1,23 +1,17 @@
 """
 The paper's exponential reference profile, generalised to any start state and target.
 
-The displacement from the target is a sum of exponentials,
-``x1ref(t) - h_target = sum_{m=1..n} C_m exp(m k t)``, ``n = 7`` (the paper) or ``n = 8``
-when ``u_ref(0)`` is also prescribed (a replan that keeps the command continuous).
+The displacement from the target is ``x1ref(t) - h_target = sum_{m=1..n} C_m exp(m k t)``,
+``n = 7`` (the paper), or ``n = 8`` when ``u_ref(0)`` is also prescribed (a replan that
+keeps the command continuous). At ``t = 0`` the state is the start state; at ``t = t_f``
+the vehicle is at the target at rest (``x2 = x3 = x3' = 0``, so ``u(t_f) = 0``).
 
-Conditions: ``x1, x2, x3`` at ``t = 0`` equal the start state (and ``u(0)`` the start
-command when given); at ``t = t_f`` the vehicle is at the target at rest:
-``x1 = h_target, x2 = x3 = x3' = 0`` (so ``u(t_f) = 0``).
-
-Numerics. Written in ``t`` the basis is nearly collinear (``k t_f`` is small), so the
-profile is held in another basis of the same space. With ``lambda = k t_f``,
-``z = exp(lambda s)``, ``s = t / t_f`` and ``w = (z - 1) / (exp(lambda) - 1)`` in ``[0, 1]``,
-the displacement is ``P(w) = (1 + eps w) q(w)`` with ``eps = expm1(lambda)`` and ``q`` a
-polynomial of degree ``n - 1``: exactly the span of ``z, ..., z^n``. Differentiation in
-``s`` is ``d/ds = (mu + lambda w) d/dw`` with ``mu = lambda / eps``, a map of polynomials of
-degree ``n`` onto themselves, smooth in ``lambda`` through 0. Every derivative, and
+Written in ``t`` the basis is nearly collinear (``k t_f`` is small), so the profile is held
+in another basis of the same space: with ``lambda = k t_f``, ``z = exp(lambda t / t_f)`` and
+``w = (z - 1) / expm1(lambda)`` in ``[0, 1]``, the displacement is ``(1 + eps w) q(w)``,
+``eps = expm1(lambda)``, ``q`` a polynomial of degree ``n - 1``. Every derivative, and
 ``u_ref``, is a polynomial in ``w``; since ``w(t)`` is monotone, the extremes of ``u_ref``
-over ``[0, t_f]`` are found exactly from polynomial roots, with no sampling.
+over ``[0, t_f]`` come exactly from polynomial roots, with no sampling.
 """
 
 from functools import cached_property

@@ -1,24 +1,18 @@
 """
 Direct search for the fastest admissible profile of the exponential family.
 
-For a start state and target, find the smallest ``t_f`` (and the ``k`` that achieves it)
-such that ``|u_ref| <= u_limit`` on all of ``[0, t_f]`` and, when asked, the reference
-depth never rises above a floor (the surface). The paper does this with two nested loops
-over ``t_f`` and ``k``; here:
+For a start state and target, find the smallest ``t_f`` (and its ``k``) such that
+``|u_ref| <= u_limit`` on all of ``[0, t_f]`` and, when asked, the reference depth never
+rises above a floor (the surface). Instead of the paper's two nested loops over ``t_f``
+and ``k``: ``lambda = k t_f`` fixes the shape, so ``u_ref`` for any ``t_f`` is a small
+matrix product of unit profiles on a fixed grid; for each ``lambda`` the smallest
+feasible ``t_f`` is bracketed and found by Brent's method, and ``lambda`` by a coarse scan
+and a bounded Brent minimization. The winner is checked exactly (polynomial extremes)
+and lengthened if the grid missed a sliver of violation: the guarantee rests on that
+check, not on the grid.
 
-- ``k t_f = lambda`` fixes the shape, so the profiles of one ``lambda`` for all ``t_f``
-  are combinations of a few unit profiles computed once (``profile.unit_derivatives``);
-  ``u_ref`` at any ``t_f`` is then a small matrix product on a fixed grid in ``w``.
-- For each ``lambda`` the smallest feasible ``t_f`` is bracketed on a geometric scan and
-  found by Brent's method; ``lambda`` itself is chosen by a coarse scan and a bounded
-  Brent minimization around the best point.
-- The winner is checked exactly (polynomial extremes, no sampling) and, if the grid
-  missed a sliver of violation, ``t_f`` is lengthened until the exact check passes.
-  The guarantee rests on that exact check, not on the grid.
-
-scipy.optimize is imported where a search uses it: at the top of a module that every
-node imports (through ``plan`` and ``min_time``) it took 0.3 s of each node's start,
-and a controller or plant never searches.
+``scipy.optimize`` is imported inside the functions that search, so that nodes that
+never search (controller, plant) do not pay for it at start-up.
 """
 
 from dataclasses import dataclass

@@ -1,16 +1,13 @@
 """
 A fleet mission: one vehicle per depth, one simulated world, one bag.
 
-``run_fleet`` starts the recorder (every vehicle's topics and ``/diagnostics``), each
-vehicle's planner and controller in its namespace (``-r __ns:=/sub1``; ``vehicle_process``
-``combined``: both in one ``vehicle`` process, ``separate``: a ``planner`` and a
-``controller`` process), and, once they are all in the graph, the ``world`` node
-(``nodes/world_node.py``), which simulates every vehicle and drives the one ``/clock``.
-One ``MissionWitness`` per vehicle, in the vehicle's namespace, flies it as
-``run_mission`` flies one (each in a thread of its own, all at once); the summary of each
-is read from the one bag. The nodes' parameters come from ``config/subdive.yaml``, its
-sections renamed ``/**/<node>`` so that they reach the namespaced nodes (a section named
-``planner`` only reaches ``/planner``).
+``run_fleet`` starts the recorder, each vehicle's planner and controller in its namespace
+(``-r __ns:=/sub1``; ``vehicle_process`` ``combined``: one ``vehicle`` process,
+``separate``: a ``planner`` and a ``controller`` process) and, once they are all in the
+graph, the ``world`` node, which simulates every vehicle and drives the one ``/clock``.
+One ``MissionWitness`` per vehicle, each in a thread of its own, flies it as
+``run_mission`` flies one; every summary is read from the one bag. The sections of
+``config/subdive.yaml`` are renamed ``/**/<node>`` so that they reach namespaced nodes.
 
 Bad input (a bad depth, a repeated or invalid namespace, more than ``MAX_FLEET``
 vehicles) raises ``ValueError`` before anything starts. Every process is stopped in
@@ -37,13 +34,14 @@ MAX_FLEET = 8
 """Most vehicles ``subdive mission`` flies: one or two processes each, on a 2-core machine."""
 FLEET_COMMAND_WAIT_S = 2.0
 """Wall seconds each vehicle's plant waits for its controller's answer (0.5 s alone): with
-two processes per vehicle on 2 cores a controller may wait longer than 0.5 s for the CPU
-(seen at a load average of 17: one missed answer, and the plant free-ran a tick on the
-last command, which broke the bit-identity). Only a dead controller makes anyone wait it."""
+two processes per vehicle on 2 cores a loaded controller can wait longer than 0.5 s for
+the CPU, and a missed answer has the plant free-run a tick on the last command, which
+breaks the bit-identity. Only a dead controller makes anyone wait it."""
 FLEET_PLAN_WAIT_S = 10.0
 """Wall seconds the world holds the clock for a plan after an ``initial_depth`` (2 s
-alone): at a load average of 30 a plan took longer than 2 s, the clock ran on past its
-start and the vehicle flew it from its middle. Only a dead planner makes anyone wait it."""
+alone): under heavy load a plan can take longer than 2 s, and a clock that ran on past its
+start would have the vehicle fly it from its middle. Only a dead planner makes anyone
+wait it."""
 FLEET_RECORDER_QUEUE = 20000
 """The recorder's queue per topic [messages] (1000 alone): one recorder serves every
 vehicle, and on a loaded machine (load average 23, 4 vehicles) a queue of 1000 overflowed

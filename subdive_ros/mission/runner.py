@@ -1,29 +1,16 @@
 """
 The launch-free mission runner: four node processes, one surfacing maneuver, a summary.
 
-``run_mission`` starts ``recorder``, ``planner``, ``controller`` and ``plant`` as separate
-processes (``python -c 'from subdive_ros.nodes.<name>_node import main; ...' --ros-args
---params-file`` of ``config/subdive.yaml`` with the mission's values), DDS kept on loopback
-(``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) in a domain of its own. Its own node (a
-private context) waits on events, never on fixed sleeps. The plant, the time source,
-starts last, once the others are in the graph: a clock running from the start would have
-the lockstep (or the plant's free run) take the two cores while the others import and
-discover (it made start-up take 4-5 s). Then it waits for the planner and the plant
-matched on ``initial_depth``, the plant's lockstep ``on`` (the controller answers its
-ticks), the controller's first depth reading (``depth_status: fresh``), the planner's
-``clock: running`` and the recorder ``ready`` on ``/diagnostics``
-(each node reports these at once), publishes the initial depth, takes the plan, follows
-simulated time (the stamps of those reports) until it passes ``plan start + t_f +
-settle_s``, stops the nodes (plant first, so the streams end; then controller and planner
-together; the recorder last, once its counts stop moving; SIGINT, then SIGTERM, then
-SIGKILL), reads the bag back and returns a ``MissionSummary``.
-
-Every process is stopped in every outcome (``try``/``finally``). The runner subscribes
-to every recorded topic with ``raw=True`` (the streams without a callback: read out of
-their DDS queues as it waits): what it received over DDS from the plan on
-(the maneuver; before it, a publisher may not yet have matched the recorder's
-subscriptions even though the recorder sees the publisher) must be, byte for byte, in
-the bag (``lost_messages``).
+``run_mission`` starts ``recorder``, ``planner`` and ``controller`` as processes
+(``processes.start_node``), then the plant: the time source starts last, so that a
+running clock does not take the CPU from nodes still importing and discovering. Its
+witness (``witness.MissionWitness``) waits on events, never on fixed sleeps: every node
+ready on ``/diagnostics``, the lockstep on. It publishes the initial depth, follows
+simulated time past ``plan start + t_f + settle_s``, and stops the nodes (plant first, so
+that the streams end; the recorder last, once its counts stop moving; SIGINT, then
+SIGTERM, then SIGKILL), in every outcome. It returns the ``MissionSummary`` read from
+the bag, whose ``lost_messages`` compares, byte for byte, what the witness received over
+DDS from the plan on with what the bag holds.
 """
 
 import math
