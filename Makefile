@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 
-.PHONY: demo test bench figures clean
+.PHONY: demo test bench bench-quick figures clean
 
 # colcon-core requires pytest-rerunfailures (only for `colcon test --retest-until-pass`,
 # which is never used here): it is removed, so that no test can be retried.
@@ -29,8 +29,17 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -n 2 --dist worksteal --durations=25 test
 
+# Every benchmark at its default size (under 10 minutes in all), or each with --quick (CI);
+# a script that misses a target exits 1: the others still run, and make fails at the end.
 bench: $(STAMP)
-	for script in bench/bench_*.py; do $(BIN)/python $$script || exit 1; done
+	failed=; for script in bench/bench_*.py; do echo "== $$script"; \
+	  $(BIN)/python $$script || failed="$$failed $$script"; done; \
+	test -z "$$failed" || { echo "missed a target:$$failed"; exit 1; }
+
+bench-quick: $(STAMP)
+	failed=; for script in bench/bench_*.py; do echo "== $$script --quick"; \
+	  $(BIN)/python $$script --quick || failed="$$failed $$script"; done; \
+	test -z "$$failed" || { echo "missed a target:$$failed"; exit 1; }
 
 clean:
 	rm -rf $(VENV) build install log out

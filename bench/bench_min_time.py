@@ -1,14 +1,8 @@
-"""
-How close the smooth min-time planner comes to the physical limit, and how fast it plans.
+"""Benchmark the min-time planner: its ratio to the bound, planning times, the switch grid."""
 
-Prints the ratio to the time-optimal bound at 100 m and 1000 m with the default rate
-limit, the median planning time (goal: under 50 ms) from varied starts and on the grid of
-switch states (``studies.switch_grid``, with its ratios to the bound), the time of the
-bound itself, the gap against the rate limit, and the comparison with the paper and the
-exponential family. Run: ``.venv/bin/python bench/bench_min_time.py``.
-"""
-
+import argparse
 import os
+import sys
 import time
 
 import numpy as np
@@ -21,6 +15,7 @@ from subdive_ros.studies.switch_grid import GOAL_RATIO, grid_rows
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
 N_PLANS = 50
+QUICK_PLANS = 10
 
 
 def print_ratios():
@@ -34,11 +29,11 @@ def print_ratios():
               f'ratio {plan / bound:.5f} (target <= {target})')
 
 
-def print_planning_time():
-    """Print the median and worst time to plan from varied starts."""
+def print_planning_time(n_plans):
+    """Print the median and worst time to plan from ``n_plans`` varied starts."""
     rng = np.random.default_rng(6)
     durations, cpu = [], []
-    for _ in range(N_PLANS):
+    for _ in range(n_plans):
         request = ManeuverRequest(start_depth_m=rng.uniform(100.0, 1000.0),
                                   target_depth_m=rng.uniform(0.0, 50.0),
                                   start_velocity_mps=rng.uniform(-0.1, 0.1))
@@ -46,7 +41,7 @@ def print_planning_time():
         plan_min_time(request)
         durations.append(time.perf_counter() - started)
         cpu.append(time.process_time() - started_cpu)
-    print(f'planning time over {N_PLANS} plans: median {1e3 * np.median(durations):.1f} ms, '
+    print(f'planning time over {n_plans} plans: median {1e3 * np.median(durations):.1f} ms, '
           f'max {1e3 * np.max(durations):.1f} ms (CPU time: median '
           f'{1e3 * np.median(cpu):.1f} ms, max {1e3 * np.max(cpu):.1f} ms; goal < 50 ms)')
 
@@ -85,16 +80,21 @@ def print_sweep(depth_m=100.0):
               f'gap {entry["gap_s"]:6.2f} s, ratio {entry["ratio"]:.5f}')
 
 
-def main():
-    """Run the benchmark and print its report."""
+def main(argv=None):
+    """Parse the arguments, run the benchmark and print its report."""
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument('--quick', action='store_true',
+                        help=f'{QUICK_PLANS} timed plans, not {N_PLANS}')
+    args = parser.parse_args(argv)
     print_ratios()
-    print_planning_time()
+    print_planning_time(QUICK_PLANS if args.quick else N_PLANS)
     print_bound_time()
     print_grid()
     print_sweep()
     print('comparison (surfacing from rest):')
     print(format_comparison(compare_planners()))
+    return 0
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

@@ -1,15 +1,6 @@
-"""
-Benchmark the 100 m mission in the four-node ROS pipeline (issue 3 targets).
+"""Benchmark a mission over DDS: the command timed, final states across real-time factors."""
 
-Prints: the wall time of ``subdive mission --depth 100`` as a user runs it (the whole
-command, Python start-up to summary, ``RUNS`` times, with its final |depth|, max |u| and
-lost messages); the final states at real-time factors 20, 200 and unpaced (0: as fast
-as the plant/controller handshake allows, the highest factor there is) against each other
-and against the offline simulation of the same sampled controller; and, at the highest
-factor, bag counts against what was received over DDS. Exit status 1 if a target is
-missed.
-"""
-
+import argparse
 import json
 import math
 import os
@@ -30,11 +21,15 @@ from subdive_ros.mission import read_bag, run_mission, state_series  # noqa: E40
 from subdive_ros.studies.simulation import simulate_feedforward  # noqa: E402
 
 DEPTH_M = 100.0
+QUICK_DEPTH_M = 10.0
 PERIOD_S = 0.1
 FACTORS = (20.0, 200.0, 0.0)
+QUICK_FACTORS = (200.0, 0.0)
 TOLERANCE_M = 1e-3
 WALL_TARGET_S = 20.0
+"""The target for the whole ``subdive mission --depth 100`` command; other depths report."""
 RUNS = 3
+QUICK_RUNS = 1
 DOMAIN_ID = bench_domain_id()
 
 
@@ -54,12 +49,12 @@ def offline_final_state(summary):
     return result.states[:, -1]
 
 
-def time_the_command():
-    """Run ``subdive mission --depth 100 --json`` ``RUNS`` times; return whether all met."""
+def time_the_command(depth_m, runs):
+    """Run ``subdive mission --depth D --json`` ``runs`` times; return whether all met."""
     ok, walls = True, []
     command = [str(Path(sys.executable).with_name('subdive')), 'mission', '--depth',
-               f'{DEPTH_M:g}', '--json', '--domain-id', str(DOMAIN_ID)]
-    for run in range(RUNS):
+               f'{depth_m:g}', '--json', '--domain-id', str(DOMAIN_ID)]
+    for run in range(runs):
         start = time.monotonic()
         done = subprocess.run(command, capture_output=True, text=True, timeout=600)
         walls.append(time.monotonic() - start)
@@ -68,26 +63,33 @@ def time_the_command():
             return False
         summary = json.loads(done.stdout)
         lost = sum(summary['lost_messages'].values())
-        print(f'subdive mission --depth {DEPTH_M:g}, run {run + 1}: {walls[-1]:.2f} s wall '
+        print(f'subdive mission --depth {depth_m:g}, run {run + 1}: {walls[-1]:.2f} s wall '
               f'(start-up {summary["startup_wall_s"]:.2f}, maneuver '
               f'{summary["maneuver_wall_s"]:.2f}), final |depth| '
               f'{abs(summary["final_depth_m"]):.3e} m, max |u| {summary["max_abs_u"]:.6e}, '
               f'lost {lost}')
         ok &= (abs(summary['final_depth_m']) < TOLERANCE_M
                and summary['max_abs_u'] <= summary['u_max'] and lost == 0)
+    target = f' (target < {WALL_TARGET_S:g} s)' if depth_m == DEPTH_M else ''
     print(f'wall time of the command: median {statistics.median(walls):.2f} s, max '
-          f'{max(walls):.2f} s (target < {WALL_TARGET_S:g} s)\n')
-    return ok and max(walls) < WALL_TARGET_S
+          f'{max(walls):.2f} s{target}\n')
+    return ok and (depth_m != DEPTH_M or max(walls) < WALL_TARGET_S)
 
 
-def main():
-    """Run the missions, print the figures, return the exit status."""
-    ok = time_the_command()
+def main(argv=None):
+    """Parse the arguments, run the missions, print the figures, return the exit status."""
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument('--quick', action='store_true',
+                        help=f'{QUICK_RUNS} timed run from {QUICK_DEPTH_M:g} m, real-time '
+                             f'factors {QUICK_FACTORS}')
+    args = parser.parse_args(argv)
+    depth_m = QUICK_DEPTH_M if args.quick else DEPTH_M
+    ok = time_the_command(depth_m, QUICK_RUNS if args.quick else RUNS)
     finals = {}
     with tempfile.TemporaryDirectory() as scratch:
-        for factor in FACTORS:
+        for factor in QUICK_FACTORS if args.quick else FACTORS:
             bag_dir = Path(scratch) / f'bag_{factor:g}'
-            summary = run_mission(DEPTH_M, bag_dir=bag_dir, real_time_factor=factor,
+            summary = run_mission(depth_m, bag_dir=bag_dir, real_time_factor=factor,
                                   domain_id=DOMAIN_ID, timeout_s=600.0)
             bag = read_bag(bag_dir)
             finals[factor] = final_state(summary, bag)

@@ -1,6 +1,8 @@
 """Benchmark the offline simulation: Monte Carlo (Table 1), hold comparison, linear baseline."""
 
+import argparse
 import os
+import sys
 
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
@@ -22,9 +24,9 @@ from subdive_ros.studies.simulation import (simulate_feedforward,  # noqa: E402
 MODEL = DepthModel()
 
 
-def bench_monte_carlo():
-    """Print the wall time and the Table 1 statistics of 1000 runs next to the paper's."""
-    result = run_monte_carlo(n_runs=1000, model=MODEL)
+def bench_monte_carlo(n_runs):
+    """Print the wall time and the Table 1 statistics of ``n_runs`` next to the paper's."""
+    result = run_monte_carlo(n_runs=n_runs, model=MODEL)
     summary = result.to_dict()
     print(f'Monte Carlo: {summary["runs"]} runs (h0 uniform in [100, 1000] m, 10 Hz mean '
           f'hold) in {summary["wall_time_s"]:.2f} s wall; methods {summary["methods"]}')
@@ -78,12 +80,20 @@ def bench_linear_baseline():
               f'{matching:.6f} 1/s and peaks at {(matching / omega) ** 3:.2f} u_max')
 
 
-def main():
-    """Run the three benchmarks."""
-    bench_monte_carlo()
+def main(argv=None):
+    """Parse the arguments and run the three benchmarks."""
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument('--quick', action='store_true', help='100 Monte Carlo runs, not 1000')
+    parser.add_argument('--runs', type=int, help='Monte Carlo runs (1000; 100 with --quick)')
+    args = parser.parse_args(argv)
+    runs = args.runs or (100 if args.quick else 1000)
+    if runs < 1:
+        parser.error('need --runs >= 1')
+    bench_monte_carlo(runs)
     bench_holds()
     bench_linear_baseline()
+    return 0
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

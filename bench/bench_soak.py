@@ -1,17 +1,4 @@
-"""
-Soak: many missions back to back over DDS in ONE run of the four node processes.
-
-``python bench/bench_soak.py [--missions 100] [--depths 1,2]`` starts plant, controller,
-planner and recorder once (``subdive_ros.mission.start_nodes``, plant unpaced), then for
-each mission publishes ``initial_depth`` (the depths in turn), waits for the plan it
-brings and for simulated time to pass its end (+ 1 s), and takes the final depth. It prints
-one line per mission, the resident memory (``VmRSS``) of each node after start-up, after
-the first mission (warmed up) and at the end, and a summary table; then it stops the nodes
-and checks that no process is left (``os.kill(pid, 0)``). Exit status 0 when every mission
-surfaced within 1 mm, no node grew by more than ``--max-growth-mib`` after the first
-mission and none is left behind; 1 otherwise. DDS stays on loopback, in a domain of its
-own; every process is stopped in every outcome.
-"""
+"""Benchmark a soak: missions back to back in one run of the nodes, their RSS, no leftovers."""
 
 import argparse
 import os
@@ -32,6 +19,8 @@ from subdive_ros.mission import (NODES, rss_kib, SpunNode, start_nodes, stop_nod
 from subdive_ros.nodes import interfaces as ifc  # noqa: E402
 
 os.environ['ROS_DOMAIN_ID'] = str(bench_domain_id())
+MISSIONS = 20
+QUICK_MISSIONS = 5
 SURFACE_TOLERANCE_M = 1e-3
 SETTLE_NS = 1_000_000_000
 WAIT_S = 120.0
@@ -122,7 +111,14 @@ def fly(listener, processes, depth_m):
 
 
 def run(missions, depths, max_growth_mib):
-    """Run the soak; print its figures; return the exit status."""
+    """
+    Start the four nodes once, fly ``missions`` from ``depths`` in turn; return the status.
+
+    Prints a line per mission and each node's RSS after start-up, after the first mission
+    and at the end, then stops the nodes. Status 0 when every mission surfaced within
+    ``SURFACE_TOLERANCE_M``, no node grew by more than ``max_growth_mib`` after the first
+    mission and no process is left behind; 1 otherwise.
+    """
     domain_id = int(os.environ['ROS_DOMAIN_ID'])
     scratch = tempfile.mkdtemp(prefix='subdive_soak_')
     logs = os.path.join(scratch, 'logs')
@@ -176,17 +172,21 @@ def run(missions, depths, max_growth_mib):
 
 def main(argv=None):
     """Parse the arguments and run the soak."""
-    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
-    parser.add_argument('--missions', type=int, default=100, help='missions (default 100)')
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument('--quick', action='store_true', help=f'{QUICK_MISSIONS} missions')
+    parser.add_argument('--missions', type=int,
+                        help=f'missions ({MISSIONS}; {QUICK_MISSIONS} with --quick)')
     parser.add_argument('--depths', default='1,2',
                         help='start depths [m] flown in turn, comma-separated (default 1,2)')
     parser.add_argument('--max-growth-mib', type=float, default=5.0,
                         help='largest RSS growth of a node after the first mission [MiB]')
     args = parser.parse_args(argv)
     depths = [float(d) for d in args.depths.split(',')]
-    if args.missions < 1 or not all(0.0 < d <= 1500.0 for d in depths):
+    missions = args.missions if args.missions is not None else (
+        QUICK_MISSIONS if args.quick else MISSIONS)
+    if missions < 1 or not all(0.0 < d <= 1500.0 for d in depths):
         parser.error('need --missions >= 1 and depths in (0, 1500] m')
-    return run(args.missions, depths, args.max_growth_mib)
+    return run(missions, depths, args.max_growth_mib)
 
 
 if __name__ == '__main__':

@@ -1,18 +1,6 @@
-"""
-Benchmark a mission on the wall clock, as on a vehicle (issue 13): final state and jitter.
+"""Benchmark a mission on the wall clock: final state, max |u|, timer jitter, u_ref delay."""
 
-``subdive mission --wall-clock`` in-process (``run_mission(wall_clock=True)``):
-``use_sim_time: false`` everywhere and the plant on its own timer (``drive_clock:
-false``), which integrates exactly over the real intervals between its ticks and the
-commands, each from when it was sent. Prints the final state (target: within ``TOLERANCE_M`` of the
-surface, never above it by more than that), the largest |u_ref|, and the jitter of the
-controller's timer (the stamps of ``reference``) and of the plant's (the stamps of
-``state``): mean, standard deviation and worst interval against the 0.1 s period, and
-the transport delay of ``u_ref`` to the plant.
-Usage: ``bench_wall_clock.py [DEPTH_M]`` (default 100 m: about ten minutes). Exit status
-1 if a target is missed.
-"""
-
+import argparse
 import os
 import sys
 import tempfile
@@ -24,7 +12,8 @@ import numpy as np  # noqa: E402
 from subdive_ros.mission import read_bag, run_mission  # noqa: E402
 from subdive_ros.nodes.interfaces import diagnostic_values, stamp_to_ns  # noqa: E402
 
-DEPTH_M = 100.0
+DEPTH_M = 1.0
+QUICK_DEPTH_M = 0.2
 PERIOD_S = 0.1
 TOLERANCE_M = 1e-3
 DOMAIN_ID = bench_domain_id()
@@ -51,9 +40,17 @@ def jitter_line(name, intervals):
             f'(late by {error_ms.max():.1f} ms), shortest {intervals.min() * 1e3:.1f} ms')
 
 
-def main():
-    """Fly the mission on the wall clock; print the final state and the jitter."""
-    depth_m = float(sys.argv[1]) if len(sys.argv) > 1 else DEPTH_M
+def main(argv=None):
+    """Parse the arguments, fly the mission on the wall clock, print state and jitter."""
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument('--quick', action='store_true', help=f'{QUICK_DEPTH_M:g} m')
+    parser.add_argument('--depth', type=float,
+                        help=f'start depth [m] ({DEPTH_M:g}; {QUICK_DEPTH_M:g} with --quick)')
+    args = parser.parse_args(argv)
+    depth_m = args.depth if args.depth is not None else (
+        QUICK_DEPTH_M if args.quick else DEPTH_M)
+    if not 0.0 < depth_m <= 1500.0:
+        parser.error('need a depth in (0, 1500] m')
     with tempfile.TemporaryDirectory() as scratch:
         bag_dir = os.path.join(scratch, 'bag')
         summary = run_mission(depth_m, bag_dir=bag_dir, domain_id=DOMAIN_ID,
