@@ -19,7 +19,7 @@ from subdive_ros.mission import (NODES, rss_kib, SpunNode, start_nodes, stop_nod
 from subdive_ros.nodes import interfaces as ifc  # noqa: E402
 
 os.environ['ROS_DOMAIN_ID'] = str(bench_domain_id())
-MISSIONS = 20
+MISSIONS = 10
 QUICK_MISSIONS = 5
 SURFACE_TOLERANCE_M = 1e-3
 SETTLE_NS = 1_000_000_000

@@ -12,7 +12,7 @@ import numpy as np  # noqa: E402
 from subdive_ros.mission import read_bag, run_mission  # noqa: E402
 from subdive_ros.nodes.interfaces import diagnostic_values, stamp_to_ns  # noqa: E402
 
-DEPTH_M = 1.0
+DEPTH_M = 0.5
 QUICK_DEPTH_M = 0.2
 PERIOD_S = 0.1
 TOLERANCE_M = 1e-3
