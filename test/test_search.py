@@ -17,7 +17,7 @@ def brute_force_t_f(depth_m, lambdas):
     best = np.inf
     for lam in lambdas:
         lo, hi = 100.0, 5000.0
-        for _ in range(45):
+        for _ in range(32):  # 4900 s / 2^32: about 1e-6 s, far inside the tolerances
             mid = 0.5 * (lo + hi)
             if ExponentialProfile(mid, lam / mid, depth_m).max_abs_u <= MODEL.u_max:
                 hi = mid
