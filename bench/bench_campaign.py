@@ -14,6 +14,7 @@ Prints, from one run of this script, with the machine's load before and after:
 ``python bench/bench_campaign.py [RUNS [BATCH_RUNS [LOOP_RUNS]]]`` (20000, 2000, 3).
 """
 
+import argparse
 from dataclasses import replace
 import os
 import resource
@@ -162,5 +163,16 @@ def main(runs=20_000, batch_runs=2000, loop_runs=3):
     return 0 if held and agree else 1
 
 
+def parse(argv=None):
+    """Return ``main``'s sizes from the command line (``--quick``: a small campaign)."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    parser.add_argument('runs', type=int, nargs='?', default=20_000)
+    parser.add_argument('batch_runs', type=int, nargs='?', default=2000)
+    parser.add_argument('loop_runs', type=int, nargs='?', default=3)
+    parser.add_argument('--quick', action='store_true', help='2000 runs, 500, 1')
+    args = parser.parse_args(argv)
+    return (2000, 500, 1) if args.quick else (args.runs, args.batch_runs, args.loop_runs)
+
+
 if __name__ == '__main__':
-    sys.exit(main(*(int(a) for a in sys.argv[1:4])))
+    sys.exit(main(*parse()))

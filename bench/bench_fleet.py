@@ -299,7 +299,12 @@ def main(argv=None):
                         help=f"the node processes' executors ({SWITCH}), each flown in turn")
     parser.add_argument('--no-discovery', action='store_true',
                         help='skip the discovery measurement of idle fleets')
+    parser.add_argument('--quick', action='store_true',
+                        help='10 m, fleets of 1 and 2, combined, no discovery')
     args = parser.parse_args(argv)
+    if args.quick:
+        args.depth, args.fleets, args.no_discovery = 10.0, [1, 2], True
+        args.layouts = args.layouts[:1]
     os.environ[SWITCH] = args.executors[0]
     _, private = lo_bytes()
     print(f'load average before: {" ".join(f"{v:.2f}" for v in os.getloadavg())} '

@@ -178,8 +178,12 @@ def test_u_max_limits_every_command_and_bad_changes_are_refused():
         times = START_S + np.linspace(0.0, rig.plan.trajectory.t_f_s, 2001)
         peak_s = float(times[np.argmax(np.abs(rig.plan.trajectory.u(times - START_S)))])
         assert abs(rig.tick(peak_s)) > 2e-5
+        result = controller.set_parameters([Parameter('u_max', value=1e-5)])[0]
+        assert not result.successful and 'stop within' in result.reason  # never a clamp
+        assert controller.get_parameter('u_max').value == U_MAX
+        assert abs(rig.tick(peak_s + 0.1)) > 2e-5  # the plan in force goes on
+        rig.tick(START_S + rig.plan.trajectory.t_f_s + 1.0)
         assert controller.set_parameters([Parameter('u_max', value=1e-5)])[0].successful
-        assert abs(rig.tick(peak_s + 0.1)) == 1e-5  # clamped by the lowered limit
 
 
 def _restart_controller(rig, **params):

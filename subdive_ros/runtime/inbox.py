@@ -42,9 +42,8 @@ class _KeptWaitSet:
     A wait set over an ``Inbox``'s subscriptions, kept from one wait to the next.
 
     Made again only when ``subscribe`` adds one: making a wait set and holding the handles
-    of 25 subscriptions for each wait took 46-61 us of the reading thread's CPU a wait,
-    with a kept one 15 us (``bench/bench_inbox_wait.py``; the recorder's intake waits once
-    or more per message). The handles
+    of 25 subscriptions for each wait costs several times the CPU of a kept one (the
+    recorder's intake waits once or more per message). The handles
     stay held, so that their entities cannot be destroyed under the wait set, until
     ``release``, which only the thread that waits on it (``reader``) may call while it
     lives.

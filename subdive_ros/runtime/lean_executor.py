@@ -10,8 +10,8 @@ running a callback does not trigger the executor's guard condition (this thread 
 next anyway); and a wait that rclpy's signal guard condition ended raises
 ``ExternalShutdownException`` at once, before the context is seen shut down.
 It overrides rclpy's private ``_wait_for_ready_callbacks`` and ``_make_handler``: it
-runs only on the rclpy versions ``executors.MIRRORED_RCLPY`` names.
-``bench/bench_executor_walk.py`` prints the CPU of a walk beside rclpy's.
+runs only on the rclpy versions ``executors.MIRRORED_RCLPY`` names;
+``bench/bench_fleet.py --executors lean stock`` measures it beside rclpy's.
 """
 
 import time
