@@ -7,7 +7,7 @@ controller deactivated, ``u_max`` lowered to a tenth, a second ``/clock`` -- and
 from the plant's true states where the vehicle ends: at rest (|v| < 1e-4 m/s) within
 the time the README states (``command_timeout_s`` + 1.01 x the bang-bang bound to rest
 from the state at the fault + 1 s), never above the surface, every command within
-``u_max``. The link cut is in ``test_several_hosts``.
+``u_max``. The link cut is in ``test_several_hosts`` (network namespaces).
 """
 
 import re

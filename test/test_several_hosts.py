@@ -8,8 +8,9 @@ streams on ``/diagnostics``; when the link is back the streams resume, the recor
 where the gap is, and its report is in the bag. A Fast DDS discovery server on a third
 host, with no multicast route anywhere, carries the same vehicle over two hosts (the
 recorder a super client: a plain client learns only the endpoints it matches, and the
-recorder must see every publisher to subscribe). Skipped, with the reason, only where
-network namespaces cannot be made.
+recorder must see every publisher to subscribe). With the controller topside instead,
+a cut link leaves the plant's failsafe to stop the vehicle. Skipped, with the reason,
+only where network namespaces cannot be made.
 """
 
 import os
@@ -130,6 +131,67 @@ def test_a_cut_link_leaves_the_vehicle_flying_and_the_bag_says_where_the_gap_was
                if status.name == 'recorder' for kv in status.values
                if kv.key == 'gaps' and '/state' in kv.value]
     assert reports, 'the bag does not say where the gap was'
+
+
+CONTROLLER_TOPSIDE = {'plant': 'vehicle', 'recorder': 'vehicle',
+                      'controller': 'topside', 'planner': 'topside'}
+"""A vehicle whose commands come over the link: the plant (its autopilot) on board."""
+
+
+@pytest.mark.skipif(bool(WHY_NOT), reason=f'network namespaces unavailable: {WHY_NOT}')
+def test_a_cut_link_to_the_controller_ends_at_rest_by_the_plants_failsafe(tmp_path):
+    """
+    The controller topside loses the vehicle for good 100 s into the maneuver.
+
+    The plant's failsafe stops the vehicle within its ``u_max`` and holds it; the bag
+    recorded on board shows it at rest, never above the surface, every command within
+    ``u_max``.
+    """
+    environment = dict(dds_environment(), **HOST_ENVIRONMENT)
+    params = write_params_file(tmp_path / 'params.yaml', {
+        'plant': {'real_time_factor': 40.0, 'initial_depth_m': 30.0},
+        'recorder': {'bag_path': str(tmp_path / 'bag'), 'status_period_s': 0.2}})
+    domain_id = domain_id_for('test_several_hosts_failsafe')
+    processes, probe = {}, None
+    with Hosts(('vehicle', 'topside'), 'f') as hosts:
+        try:
+            probe = ProbeProcess(hosts, 'vehicle', domain_id, environment)
+            for name in ('recorder', 'planner', 'controller', 'plant'):
+                processes[name] = start_node(name, params, domain_id, tmp_path,
+                                             environment=environment,
+                                             command_prefix=hosts.on(CONTROLLER_TOPSIDE[name]))
+            probe.wait('the plant in lockstep', probe.status('/plant', 'lockstep', 'on'), WAIT_S)
+            probe.wait('the planner on the clock',
+                       probe.status('/planner', 'clock', 'running'), WAIT_S)
+            probe.wait('the recorder ready', probe.status('/recorder', 'ready', 'true'), WAIT_S)
+            probe.send('30.0')
+            plan = probe.wait('the plan', lambda line: line['kind'] == 'plan', WAIT_S)
+            start_s = plan['start_ns'] * 1e-9
+            probe.wait('100 s into the maneuver', lambda line: probe.status(
+                '/plant', 'sim_time_s')(line) and float(line['values']['sim_time_s'])
+                > start_s + 100.0, WAIT_S)
+            hosts.link('topside', up=False)
+            holding = probe.wait('the failsafe holding', probe.status(
+                '/plant', 'failsafe', 'holding'), WAIT_S * 2)
+            held_s = float(holding['values']['sim_time_s'])
+            probe.wait('20 s of the hold', lambda line: probe.status('/plant', 'sim_time_s')(
+                line) and float(line['values']['sim_time_s']) > held_s + 20.0, WAIT_S)
+            stop_node(processes.pop('plant'))
+            wait_recorder_drained(probe)
+            stop_node(processes.pop('recorder'))
+        finally:
+            for process in processes.values():
+                stop_node(process)
+            if probe is not None:
+                probe.stop()
+    bag = read_bag(tmp_path / 'bag', decode=('/state',))
+    stamps = [msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9 for *_, msg in bag['/state']]
+    points = [msg.points[0] for *_, msg in bag['/state']]
+    assert min(point.positions[0] for point in points) >= 0.0
+    assert max(abs(point.effort[0]) for point in points) <= 2.5e-5
+    at_rest = [point.velocities[0] for stamp, point in zip(stamps, points) if stamp > held_s]
+    assert len(at_rest) > 100 and max(abs(v) for v in at_rest) < 1e-4
+    assert 0.0 < points[-1].positions[0] < 30.0
 
 
 @pytest.mark.skipif(bool(WHY_NOT), reason=f'network namespaces unavailable: {WHY_NOT}')
