@@ -174,6 +174,9 @@ def test_u_max_limits_every_command_and_bad_changes_are_refused():
             assert not result.successful and result.reason
         assert controller.get_parameter('u_max').value == U_MAX
         assert controller.get_parameter('rate_hz').value == 10.0
+        result = controller.set_parameters([Parameter('use_sim_time', value=False)])[0]
+        assert not result.successful and 'fixed at start' in result.reason
+        assert controller.get_parameter('use_sim_time').value is True
         rig.send_plan(rig.plan.to_fields())
         times = START_S + np.linspace(0.0, rig.plan.trajectory.t_f_s, 2001)
         peak_s = float(times[np.argmax(np.abs(rig.plan.trajectory.u(times - START_S)))])

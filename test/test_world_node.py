@@ -87,7 +87,7 @@ def start_fleet(tmp_path, domain_id, real_time_factor=0.0):
     return processes
 
 
-def test_a_dead_controller_gets_the_safe_command_and_the_other_vehicle_flies_on(tmp_path):
+def test_a_dead_controller_gets_the_failsafe_and_the_other_vehicle_flies_on(tmp_path):
     domain_id = domain_id_for('test_world_dead_controller')
     processes = {}
     try:

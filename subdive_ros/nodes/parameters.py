@@ -35,7 +35,8 @@ class ChangeChecks:
     An on-set-parameters callback that runs a check per owned parameter.
 
     Each check takes the new value and returns ``None`` (accept) or the reason to refuse.
-    Parameters without a check (``use_sim_time``, another owner's) are left alone; range,
+    A change of ``use_sim_time`` is refused: the clock a node's plans and timeouts run on
+    changes only with a restart. Other parameters without a check are left alone; range,
     type and read-only are already enforced by the descriptors before this runs.
     ``tighten_only`` maps the safety limits to their safer direction (``limits.LOWER`` or
     ``limits.HIGHER``): a change the other way is refused (``limits.loosening``), and the
@@ -61,6 +62,9 @@ class ChangeChecks:
         for parameter in parameters:
             check = self._checks.get(parameter.name)
             reason = None
+            if parameter.name == 'use_sim_time' and (
+                    parameter.value != self._node.get_parameter('use_sim_time').value):
+                reason = 'fixed at start: the clock a node runs on changes only with a restart'
             if parameter.name in self._tighten_only:
                 reason = loosening(parameter.name, self._node.get_parameter(parameter.name).value,
                                    parameter.value, self._tighten_only[parameter.name])

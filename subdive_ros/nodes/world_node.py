@@ -84,10 +84,10 @@ class WorldNode(LeanNode):
                          '[0.0] = each plant its own initial_depth_m', read_only=True)
         self._p = {'real_time_factor': declare(self, 'real_time_factor', 20.0,
                                                'Simulated s per wall s (0: unpaced)', 0.0, 1e5)}
-        ChangeChecks(self, {}, lambda values: self._p.update(
-            {name: value for name, value in values.items() if name in self._p}))
         if self.get_parameter('use_sim_time').value:  # the world is the time source
             self.set_parameters([Parameter('use_sim_time', value=False)])
+        ChangeChecks(self, {}, lambda values: self._p.update(
+            {name: value for name, value in values.items() if name in self._p}))
         depths = [] if list(depths) == [0.0] else [float(d) for d in depths]
         names = check_vehicles(list(namespaces), depths)
         self.plants = []
