@@ -25,7 +25,7 @@ from subdive_ros.control.plan_schedule import stop_within
 from subdive_ros.core.fitted_laws import load_laws
 from subdive_ros.core.model import DepthModel
 from subdive_ros.core.planner import plan_maneuver, replan
-from subdive_ros.core.search import ManeuverRequest
+from subdive_ros.core.search import ManeuverRequest, NoAdmissibleProfile
 from subdive_ros.core.stops import plan_stop, stop_bound
 
 MODEL = DepthModel()
@@ -50,24 +50,29 @@ def plans():
 
 def print_holds(points):
     """Print the planning time and the bound ratio of stops along every plan."""
-    times_ms, cpu_ms, worst_ratio, floor_bound = [], [], 0.0, 0
+    times_ms, cpu_ms, worst_ratio, floor_bound, refused = [], [], 0.0, 0, 0
     for label, trajectory in plans():
         for since_s in np.linspace(0.0, trajectory.duration_s, points + 2)[1:-1]:
             started, cpu = time.perf_counter(), time.process_time()
-            stop = replan(trajectory, since_s, None).plan.trajectory
+            try:
+                stop = replan(trajectory, since_s, None).plan.trajectory
+            except NoAdmissibleProfile:  # rising too fast: the plan in force is the stop
+                stop = None
             times_ms.append((time.perf_counter() - started) * 1e3)
             cpu_ms.append((time.process_time() - cpu) * 1e3)
             depth, velocity, acceleration = trajectory.states(since_s)
             request = ManeuverRequest(depth, depth, velocity, acceleration)
             if plan_stop(replace(request, depth_floor_m=None)).min_depth_m < 0.0:
                 floor_bound += 1  # the bound rises above the surface: not a stop here
+                refused += stop is None
                 continue
             worst_ratio = max(worst_ratio, stop.duration_s / stop_bound(request).total_time_s)
     print(f'holds: {len(times_ms)} stops, planning worst {max(times_ms):.1f} ms wall, '
           f'{max(cpu_ms):.1f} ms CPU (goal < 50), median {np.median(times_ms):.1f} ms wall; '
           f'worst duration {worst_ratio:.4f} x the bound (goal <= 1.05), over the '
           f'{len(times_ms) - floor_bound} points where the bound keeps below the surface '
-          f'({floor_bound} where it does not)')
+          f'({floor_bound} where it does not; of those, {refused} answered by the plan in '
+          'force)')
 
 
 def fly(command, state, seconds):

@@ -120,7 +120,9 @@ def replan(active, since_start_s, target_depth_m, u_limit=None, method='search',
     switches = [s for s in since_start_s + np.arange(0.0, max_delay_s + delay_step_s / 2,
                                                      delay_step_s)
                 if s < active.duration_s] or [since_start_s]
-    for continuous in (True, False):
+    if target_depth_m is None:  # a stop is wanted now: later ones are the plan's own
+        switches = switches[:1]
+    for continuous in ((True,) if target_depth_m is None else (True, False)):
         for switch in switches:
             depth, velocity, acceleration = active.states(switch)
             old_u = float(active.u(switch))
@@ -155,9 +157,10 @@ def plan_to_rest(active, since_start_s, u_limit=None):
     """
     Bring the vehicle to rest as fast as the limit allows, from the reference of ``active``.
 
-    For a hold: the fastest stop (``stops.plan_stop``), the command continuous, whatever
-    method plans the maneuvers. Returns a ``Replan``; raises ``NoAdmissibleProfile`` only
-    when the reference is at rest with the command 0 already.
+    For a hold: the fastest stop (``stops.plan_stop``) from there, the command
+    continuous, whatever method plans the maneuvers. Returns a ``Replan``; raises
+    ``NoAdmissibleProfile`` when the reference is at rest with the command 0 already, or
+    rises too fast to stop below the surface (the plan in force is then the stop).
     """
     return replan(active, since_start_s, None, u_limit, 'min-time')
 
