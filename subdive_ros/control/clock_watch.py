@@ -1,22 +1,17 @@
 """
 Is the node's clock one clock? Backward jumps and extra ``/clock`` publishers, free of rclpy.
 
-A node on simulated time trusts ``/clock`` blindly: two plants driving it in one domain
-(two vehicles namespaced ``/sub1`` and ``/sub2``, each plant publishing the global
-``/clock``) make every node's time jump back and forth between two timelines, and a plan
-stamped on one of them is flown on the other. A restarted plant starts its clock again
-from 0. Neither can be told from the messages; both can be seen:
+A node on simulated time trusts ``/clock`` blindly: two plants publishing the global
+``/clock`` in one domain make every node's time jump between two timelines, so a plan
+stamped on one is flown on the other, and a restarted plant starts its clock again from 0.
+Neither shows in the messages; both show to the node:
 
 - a **backward jump** of the node's clock (rclpy's jump callback, ``on_jump``): the times
   of every plan known are on a timeline that is gone;
 - **more than one publisher** on ``/clock`` (a graph query, ``on_publishers``): time is
   ambiguous as long as they are there.
 
-``fault(now_s)`` says why the clock cannot be trusted now (``None``: it can): while more
-than one publisher is seen, and for ``settle_s`` (steady clock) after the last backward
-jump, so that a run of jumps between two timelines stays one fault rather than a flicker.
-Each observation returns the ``(level, text)`` events to report, naming what was seen,
-only when something changed.
+``ClockWatch.fault(now_s)`` says why the clock cannot be trusted now (``None``: it can).
 """
 
 import math
@@ -26,7 +21,14 @@ CLOCK_SETTLE_S = 2.0
 
 
 class ClockWatch:
-    """What a node has seen of its clock: backward jumps and the publishers of ``/clock``."""
+    """
+    What a node knows of its clock: backward jumps and the publishers of ``/clock``.
+
+    The clock is distrusted while more than one publisher is there, and for ``settle_s``
+    (steady clock) after the last backward jump, so that a run of jumps between two
+    timelines stays one fault rather than a flicker. Each observation returns the
+    ``(level, text)`` events to report, naming the cause, only when something changed.
+    """
 
     def __init__(self, settle_s=CLOCK_SETTLE_S):
         if not (isinstance(settle_s, float) and math.isfinite(settle_s) and settle_s >= 0.0):

@@ -2,47 +2,16 @@
 The controller's per-tick logic, free of rclpy: plans in force and pending, feedback, watchdog.
 
 Times are integer nanoseconds of the node's clock (simulated time with ``use_sim_time``);
-commands m/s^3, depths m (positive down).
-
-- **Plans** (``plan_schedule``): the plan in force and a pending replan; a tick whose
-  period contains the switch holds the exact mean of the spliced ``u_ref``, so a
-  continuous replan gives no step in the command. ``halt(reason)`` (the clock jumped
-  back, or ``/clock`` has more than one publisher, ``clock_watch``) drops the plans; the
-  tick's phase is then 'halted' and the node commands nothing, handing the vehicle over to
-  its failsafe, until ``resume``.
-- **Feedforward** (the paper's mode): ``u = clip(u_ff)``, ``u_ff`` the exact mean of
-  ``u_ref`` over the coming period (``plan.held_command``): 0 before a plan's start and
-  after its end.
-- **Feedback**: the ``tracking_controller`` law, ``u = clip(u_ff + K (x_ref - x_hat) - b_hat)``
-  with the LQR gain ``K`` (``gain_schedule``: soft while the filter is young, see
-  ``tracking_controller``) and a ``DepthKalmanFilter`` (depth, velocity,
-  acceleration, input bias) driven by the gauge and the command applied. The filter starts
-  at the reference state when the first plan starts (or, for a restarted controller, at
-  the reference state of the plan in force at that moment); from then on it runs at every
-  tick. Between maneuvers the feedback holds the last target at rest (the reference after
-  ``t_f``); before the first plan's start the command is 0. Plans must leave a margin of the
-  limit to the feedback (the planner's ``margin``, e.g. 0.55): a plan that uses more than
-  95 % of ``u_max`` is flown, with a warning that the feedback will saturate.
-- **Depth watchdog.** A reading that is not finite or outside ``[MIN_DEPTH_M,
-  MAX_DEPTH_M]`` is refused (counted, never used). When no usable reading has come for
-  more than ``depth_timeout_s`` the depth stream is *stale*: in feedback mode the filter
-  predicts only and the command falls back to the clipped feedforward until a reading
-  comes again. In feedback mode the watchdog runs from the first tick, in feedforward mode
-  (depth is not used there, only reported) from the first reading. A reading is taken as
-  the depth at the next tick; a tick of a running filter with none is counted
-  (``predicted_ticks``: in lockstep with a reading every tick it stays 0), and on the
-  lockstep's clock a tick whose reading has not come yet waits for it
-  (``awaits_reading``). The first reading is an event (reported at once): a client
-  waits for it before it starts a maneuver, because the depth subscription matches its
-  publisher on its own, and a filter that ran before it had would fly differently. The
-  age is judged twice: on the node's clock at every tick (older than
-  ``depth_timeout_s`` simulated) and on the steady wall clock by ``watch_wall`` (older
-  than ``depth_timeout_wall_s``), called from a wall-clock timer:
-  simulated time stops with the plant that drives it, so without the wall rule a dead
-  plant would leave the stream "fresh" forever. Either rule makes it stale; it is back
-  when a reading comes again.
-- **The last step** of every tick clips to ``+-u_max`` and replaces anything not finite
-  by 0: whatever arrives, the command is finite and within the limit.
+commands m/s^3, depths m (positive down). Each tick takes the plan in force
+(``plan_schedule``: a tick whose period contains a switch holds the exact mean of the
+spliced ``u_ref``, so a continuous replan gives no step in the command) and commands
+either the feedforward (the paper's mode: ``clip(u_ff)``, ``u_ff`` the exact mean of
+``u_ref`` over the coming period, ``plan.held_command``) or the ``tracking_controller``
+law on a ``DepthKalmanFilter`` driven by the depth readings and the commands applied.
+``halt`` drops the plans when the clock cannot be trusted (``clock_watch``): the node then
+commands nothing and the vehicle's failsafe takes over, until ``resume``. The last step
+of every tick clips to ``+-u_max`` and replaces anything not finite by 0, so the command
+is always finite and within the limit.
 """
 
 from dataclasses import dataclass
@@ -89,7 +58,27 @@ class TickResult:
 
 
 class ControlLoop(PlanSchedule):
-    """The controller of one vehicle: call ``tick(now_ns)`` once per period."""
+    """
+    The controller of one vehicle: call ``tick(now_ns)`` once per period.
+
+    The filter starts at the reference state when the first plan starts (after a restart,
+    at the reference state of the plan in force then) and runs at every tick; between
+    maneuvers the feedback holds the last target at rest. A plan that uses more than 95 %
+    of ``u_max`` is flown with a warning: it leaves the feedback no room.
+
+    Depth watchdog: a reading not finite or outside ``[MIN_DEPTH_M, MAX_DEPTH_M]`` is
+    refused and counted. A reading is the depth at the next tick; on the lockstep's clock a
+    tick whose reading has not come yet waits for it (``awaits_reading``), so every tick
+    corrects with its own reading (``predicted_ticks`` stays 0). The first reading is
+    reported at once: a client waits for it before a maneuver, since the depth
+    subscription matches on its own and a filter that ran without it flies differently.
+    The age is judged on the node's clock at every tick (``depth_timeout_s``) and on the
+    steady clock by ``watch_wall`` (``depth_timeout_wall_s``): simulated time stops with
+    the plant that drives it, so without the wall rule a dead plant would leave the stream
+    fresh forever. While stale, the filter predicts only and the command falls back to the
+    clipped feedforward. The watchdog runs from the first tick in feedback mode, from the
+    first reading in feedforward mode (where depth is only reported).
+    """
 
     def __init__(self, model, period_ns, mode='feedforward', depth_timeout_s=1.0,
                  filter_noise=FilterNoise(), depth_timeout_wall_s=2.0,
@@ -296,8 +285,8 @@ class ControlLoop(PlanSchedule):
         paper's open loop, the plan's commands bit for bit, also when a free-running
         plant makes a tick skip). On the wall
         clock a timer tick comes milliseconds late, now and then a hundred or more, and
-        the command is held that much longer; the errors add up along the maneuver (seen:
-        3 mm off at the end of a 0.5 m one, the machine under load). The controller knows
+        the command is held that much longer, and the errors add up along the maneuver.
+        The controller knows
         what it commanded and for how long, so it tracks the deviation this puts the model
         in, with no sensor: each interval, the exact ZOH of (command issued - the plan's
         mean over that interval), and returns ``K_t . deviation`` to subtract, ``K_t`` an

@@ -6,22 +6,12 @@ converts, checks and times the reading, and either returns a ``DepthReading`` or
 ``ReadingRefused`` with the reason (nothing changes then). Depths are metres, positive
 down; times integer nanoseconds of the node's clock.
 
-- ``depth``: a depth in metres (``std_msgs/Float64``, no stamp: the time of receipt).
-- ``pressure``: absolute pressure [Pa] (``sensor_msgs/FluidPressure``), depth
-  ``(p - surface_pressure_pa) / (water_density_kg_m3 * gravity_mps2)``. Its ``variance``
-  [Pa^2], when > 0, gives the reading's noise ``sqrt(variance) / (rho g)`` [m].
-  ``zero_depth`` takes the last reading as the surface (an indoor pool, a gauge's offset).
-- ``odometry``: the position z [m] of ``nav_msgs/Odometry``: depth ``-z`` in ENU (REP-103,
-  z up), ``z`` in NED (z down); ``pose.covariance[14]`` [m^2], when > 0, the noise; the
-  depth rate from ``twist.linear.z`` likewise (a level vehicle: its axes are the world's).
-
-A stamped reading is the sensor's value at its ``header.stamp``: its age is judged from the
-stamp, and a reading older than the last one taken (or as old: the same reading again), or
-stamped more than ``future_tolerance_ns`` ahead of the node's clock, is refused and counted
-(a replayed bag, a sensor with another clock). In lockstep the plant stamps a reading at the
-tick it publishes before the clock of that tick: one period ahead of the receiver's clock,
-which the tolerance must allow. The clock going back (a restarted simulation) forgets the
-last stamp.
+- ``depth``: ``std_msgs/Float64``, no stamp: the time of receipt is its time.
+- ``pressure``: ``sensor_msgs/FluidPressure``, absolute Pa (``PressureGauge``); its
+  ``variance`` [Pa^2], when > 0, gives the reading's noise ``sqrt(variance) / (rho g)``.
+- ``odometry``: ``nav_msgs/Odometry``, depth ``-z`` in ENU (REP-103, z up), ``z`` in NED;
+  ``pose.covariance[14]`` [m^2], when > 0, the noise; the rate from ``twist.linear.z``
+  (a level vehicle: its axes are the world's).
 """
 
 from dataclasses import dataclass, replace
@@ -60,7 +50,12 @@ class DepthReading:
 
 @dataclass(frozen=True)
 class PressureGauge:
-    """Absolute pressure [Pa] to depth [m] in still water: ``p = p_surface + rho g depth``."""
+    """
+    Absolute pressure [Pa] to depth [m] in still water: ``p = p_surface + rho g depth``.
+
+    Depth is ``(p - surface_pressure_pa) / (water_density_kg_m3 * gravity_mps2)``.
+    ``zero_depth`` takes the last reading as the surface (an indoor pool, a gauge's offset).
+    """
 
     surface_pressure_pa: float = STANDARD_ATMOSPHERE_PA
     water_density_kg_m3: float = SEA_WATER_DENSITY_KG_M3
@@ -102,6 +97,13 @@ class DepthSource:
     how far ahead of the node's clock a stamp may be (one control period). ``refused``
     counts the refusals by rule: ``value`` (not a usable number), ``older`` (not newer
     than the last reading), ``future``.
+
+    A stamped reading is the sensor's value at its ``header.stamp``, and its age is judged
+    from the stamp. One as old as the last or older (the same reading again, a replayed
+    bag) or stamped beyond the tolerance (a sensor with another clock) is refused. In
+    lockstep the plant stamps a reading at the tick it publishes before that tick's clock,
+    one period ahead of the receiver's clock, which the tolerance allows. The clock going
+    back (a restarted simulation) forgets the last stamp.
     """
 
     def __init__(self, kind='depth', gauge=PressureGauge(), convention='enu',

@@ -1,20 +1,14 @@
 """
 Flow control between a simulated plant and the recorder, free of rclpy (thread-safe).
 
-Why: a reliable keep-last writer drops the oldest sample of its history when the history
-is full, whether every reader has it or not. Unpaced, the lockstep outruns a recorder
-that a loaded machine deschedules, and no history depth is deep enough for every load
-(5000 samples were lost once, by a fleet of two in a full test run). So the plant runs
-at most ``window`` samples of its ``state`` stream ahead of what the recorder reports
-having received (its ``/recorder_progress``); past that, it waits for the recorder. The
-window is well under the writer's history (``interfaces.STREAM_QOS``), so no sample is
-overwritten before the recorder has it: recording is lossless by construction, not by
-depth, and the simulation's results do not change (waiting changes no value).
-
-A recorder that makes no progress for ``stall_s`` wall seconds (killed, or stopped by
-a write error) is declared stalled: the plant stops waiting for it, keeps only the last
-``window`` stamps, and waits again once its progress resumes. Before any recorder has
-reported, nothing waits: a mission without a recorder flies as fast as before.
+A reliable keep-last writer drops the oldest sample of its history when the history is
+full, whether every reader has it or not, and no history depth suffices for a recorder
+that a loaded machine deschedules. So the plant runs at most ``window`` samples of its
+``state`` stream ahead of what the recorder reports having received
+(``/recorder_progress``), and waits for it past that. The window is well under the
+writer's history (``interfaces.STREAM_QOS``), so no sample is overwritten before the
+recorder has it: recording is lossless by construction, and waiting changes no value of
+the simulation. Before any recorder has reported, nothing waits.
 """
 
 from collections import deque
@@ -23,7 +17,14 @@ import time
 
 
 class RecordingWindow:
-    """The plant's published ``state`` stamps that the recorder has not yet confirmed."""
+    """
+    The plant's published ``state`` stamps that the recorder has not yet confirmed.
+
+    A recorder that makes no progress for ``stall_s`` wall seconds (killed, or stopped by
+    a write error) is stalled: the plant stops waiting for it, keeps only the last
+    ``window`` stamps, and waits again once its progress resumes, so a dead recorder never
+    stops the simulation.
+    """
 
     def __init__(self, window=1000, stall_s=5.0):
         if window < 1 or not stall_s > 0.0:

@@ -5,26 +5,12 @@ The vehicle measures depth only. The filter runs on the exact zero-order-hold mo
 ``h''' + a h'' = u + b`` at the control period, with the state augmented by the input
 disturbance ``b`` [m/s^3] (a buoyancy error): ``z = (x1, x2, x3, b)``, depth [m, positive
 down], velocity [m/s], acceleration [m/s^2], bias [m/s^3]. A constant ``b`` is thus
-estimated (and, subtracted by the controller, rejected: integral action without an
-integrator to wind up, since the filter is driven by the command actually applied).
+estimated and, subtracted by the controller, rejected: integral action without an
+integrator to wind up, since the filter is driven by the command actually applied.
 
-Noise model (``FilterNoise``), continuous-time random walks discretized exactly
-(Van Loan) at the step length:
-
-- ``b`` is a random walk of intensity ``bias_walk_mps3_per_sqrt_s`` [m/s^3/sqrt(s)]: over
-  ``t`` seconds its standard deviation grows by that number times ``sqrt(t)``. This sets how
-  fast the filter follows a slowly varying disturbance (and a model mismatch, which looks
-  like one: ``(a_plant - a) x3``).
-- ``x3`` takes a white acceleration noise of ``acceleration_walk_mps2_per_sqrt_s``
-  [m/s^2/sqrt(s)] (unmodelled dynamics), small.
-- the gauge reads depth with white noise of ``gauge_noise_std_m`` [m] per reading.
-
-A reading is refused (the step is then a prediction only) when it is not finite or when
-its innovation is beyond ``gate_sigmas`` standard deviations (a hostile outlier).
-
-Lockstep batches: ``initial_state`` ``(3, n)`` runs ``n`` filters at once (the robustness
-Monte Carlo). Their covariance does not depend on the data, so it is shared; a batch of
-readings is therefore accepted or refused as a whole.
+The noise model is ``FilterNoise``: continuous-time random walks discretized exactly (Van
+Loan) at the step length. A reading is refused (the step is then a prediction only) when
+it is not finite or its innovation is beyond ``gate_sigmas`` standard deviations.
 """
 
 from dataclasses import dataclass
@@ -47,6 +33,13 @@ class FilterNoise:
     (depth [m], velocity [m/s], acceleration [m/s^2], bias [m/s^3]).
     ``gate_sigmas`` refuses readings whose innovation exceeds that many standard
     deviations (``None``: no gate).
+
+    ``b`` is a random walk of ``bias_walk_mps3_per_sqrt_s``: over ``t`` seconds its
+    standard deviation grows by that times ``sqrt(t)``, which sets how fast the filter
+    follows a slowly varying disturbance (and a model mismatch, which looks like one:
+    ``(a_plant - a) x3``). ``x3`` takes a small white acceleration noise of
+    ``acceleration_walk_mps2_per_sqrt_s`` (unmodelled dynamics); the gauge reads depth
+    with white noise of ``gauge_noise_std_m`` per reading.
     """
 
     gauge_noise_std_m: float = 0.05
@@ -129,6 +122,9 @@ class DepthKalmanFilter:
     ``initial_state`` the known start ``(3,)`` (or ``(3, n)`` for ``n`` runs in lockstep);
     ``initial_bias_mps3`` the bias guess (0). One control step is ``update(reading)`` then,
     once the command is applied, ``predict(u)``.
+
+    A batch of ``n`` filters (the robustness Monte Carlo) shares one covariance, since the
+    covariance does not depend on the data; its readings are accepted or refused as a whole.
     """
 
     def __init__(self, model=DepthModel(), period_s=0.1, initial_state=(0.0, 0.0, 0.0),

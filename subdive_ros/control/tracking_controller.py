@@ -1,42 +1,18 @@
 """
 The feedback mode: feedforward ``u_ref`` plus state feedback on the estimated tracking error.
 
-At each control tick ``t_k`` (seconds since the maneuver started) the controller
+At each control tick ``t_k`` the controller propagates its Kalman filter
+(``state_estimator``) over the last period with the command it applied, corrects it with
+the depth reading, and commands ``u = clip(u_ff + K (x_ref - x_hat) - b_hat)``
+(``feedback_law``), ``u_ff`` the exact mean of ``u_ref`` over the coming period. After
+``t_f`` the reference is the target at rest and ``u_ff = 0``: the feedback holds it.
 
-1. propagates its Kalman filter (``state_estimator``) over the last period with the
-   command it applied, and corrects it with the depth reading (refused when not finite
-   or an outlier: prediction only, and the staleness of the estimate grows);
-2. commands ``u = clip(u_ff(t_k) + K (x_ref(t_k) - x_hat) - b_hat, -u_max, u_max)``, where
-   ``u_ff`` is the exact mean of ``u_ref`` over the coming period (``plan.held_command``),
-   ``x_ref`` the reference state, ``x_hat``/``b_hat`` the estimated state and input
-   disturbance. The clip is the last operation and a non-finite value falls back to the
-   clipped feedforward, so the total command never exceeds ``u_max`` and is never NaN.
-
-After ``t_f`` the reference is the target at rest and ``u_ff = 0``: the feedback holds it.
-
-The gain ``K`` (``lqr_gain``) is a discrete LQR on the exact ZOH model at the control
-period, weighted by Bryson's rule: the tracking errors one is willing to see (default
-0.1 m, 1 cm/s, 1 mm/s^2) against the command one is willing to spend on them (default
-``DEFAULT_FEEDBACK_SHARE`` = 20 % of ``u_max``). That puts the regulator's poles several
-times faster than ``a`` (so a +-20 % error in ``a`` keeps the loop, filter included,
-stable: ``closed_loop_matrix`` and the tests), and slow enough that 0.05 m of gauge noise,
-through the filter, costs a small share of ``u_max`` in command noise.
-
-**Soft start** (``GainSchedule``). The filter starts with no knowledge of the water's
-disturbance and needs about 40 s of readings to see one of a tenth of ``u_max`` through
-0.05 m of gauge noise (it shows in depth as ``d t^3 / 6``). Meanwhile the vehicle falls off
-the plan; a full-gain correction of that lag, on top of a plan at its peak, holds the
-command at ``u_max`` for tens of seconds. So for the filter's first ``SOFT_START_S[0]``
-(200 s) the gain is the LQR of ``SOFT_START_FACTOR`` (3) times the tolerated errors; it
-blends linearly into the full gain by ``SOFT_START_S[1]`` (400 s), never in a step. The
-lag is then taken back slowly while the vehicle is deep, and the full gain holds the
-approach and the target. With the planner's ``DEFAULT_MARGIN`` (55 % of the limit left to
-the feedback), the robustness campaign of 20 000 runs keeps every run below 1 % of its
-samples at the clip (``docs/studies.md``). The planner leaves ``margin`` of the limit to
-the feedback: plan with ``ManeuverRequest(u_limit=planning_limit(model, margin))``.
-
-``feedback=False`` (``TrackingController.feedforward``) is the paper's mode: ``K = 0``, no
-estimator, the clipped ``u_ff`` alone.
+The gain ``K`` (``lqr_gain``) is a discrete LQR on the exact ZOH model, weighted by
+Bryson's rule; it starts soft while the filter is young (``GainSchedule``). The planner
+leaves ``margin`` of the limit to the feedback: plan with
+``ManeuverRequest(u_limit=planning_limit(model, margin))``. ``feedback=False``
+(``TrackingController.feedforward``) is the paper's mode: ``K = 0``, no estimator, the
+clipped ``u_ff`` alone.
 """
 
 from dataclasses import dataclass
@@ -76,6 +52,12 @@ def lqr_gain(model=DepthModel(), period_s=0.1, tolerated_errors=DEFAULT_TOLERATE
     at ``period_s``; ``feedback_u_mps3`` defaults to ``DEFAULT_FEEDBACK_SHARE * u_max``.
     The Riccati equation is solved in coordinates scaled by those weights (the raw numbers
     span 10 orders of magnitude).
+
+    The default weights (0.1 m, 1 cm/s, 1 mm/s^2 of tolerated error against 20 % of
+    ``u_max``) put the regulator's poles several times faster than ``a``, so a +-20 % error
+    in ``a`` keeps the loop, filter included, stable (``closed_loop_matrix``), and slow
+    enough that 0.05 m of gauge noise, through the filter, costs a small share of ``u_max``
+    in command noise.
     """
     if feedback_u_mps3 is None:
         feedback_u_mps3 = DEFAULT_FEEDBACK_SHARE * model.u_max
@@ -95,7 +77,17 @@ class GainSchedule:
     The LQR gain over the filter's age [s]: ``soft`` until ``soft_until_s``, then ``full``.
 
     Between ``soft_until_s`` and ``full_from_s`` the gain blends linearly, so the command
-    has no step (the module's "soft start"). ``constant(gain)`` is one gain at every age.
+    has no step. ``constant(gain)`` is one gain at every age.
+
+    Why a soft start: the filter starts with no knowledge of the water's disturbance and
+    needs about 40 s of readings to see one of a tenth of ``u_max`` through 0.05 m of gauge
+    noise. Meanwhile the vehicle falls off the plan, and a full-gain correction of that
+    lag, on top of a plan at its peak, would hold the command at ``u_max`` for tens of
+    seconds. So for ``SOFT_START_S[0]`` the gain is the LQR of ``SOFT_START_FACTOR`` times
+    the tolerated errors, blending into the full gain by ``SOFT_START_S[1]``: the lag is
+    taken back slowly while the vehicle is deep, and the full gain holds the approach and
+    the target. With the planner's ``DEFAULT_MARGIN`` the robustness campaign keeps every
+    run below 1 % of its samples at the clip (``docs/studies.md``).
     """
 
     soft: np.ndarray
@@ -214,6 +206,8 @@ class TrackingController:
     returns the command to hold until the next tick and stores a ``ControlStep`` in
     ``last``. A missing reading (``None``, NaN, inf) means: predict only, report the
     staleness. ``switch_trajectory`` replans in flight, keeping the estimate (and its age).
+    The clip is the last operation and a non-finite value falls back to the clipped
+    feedforward, so the command never exceeds ``u_max`` and is never NaN.
     """
 
     def __init__(self, trajectory, period_s=0.1, gain=None, noise=FilterNoise(),

@@ -1,35 +1,17 @@
 """
 The package's ROS interface: topic names, QoS profiles, and message conversions.
 
-Only standard messages (common_interfaces). Topic names are relative, so a namespace
-(``--ros-args -r __ns:=/sub1``) or a remap moves them; ``/clock`` and ``/diagnostics``
-are global by ROS convention.
+Only standard messages (common_interfaces), so any ROS 2 tool reads them; the README's
+topic table gives each topic's type, QoS and content. Topic names are relative, so a
+namespace (``--ros-args -r __ns:=/sub1``) or a remap moves them; ``/clock`` and
+``/diagnostics`` are global by ROS convention.
 
-- ``plan`` is ``sensor_msgs/JointState`` used as a stamped list of named numbers:
-  ``header.stamp`` is the plan's start time, ``name[i]`` / ``position[i]`` the fields of
-  ``Plan.to_fields()`` (README, "The plan message"). A controller rebuilds the
-  trajectory from them and evaluates ``u_ref`` exactly, never from samples.
-- ``plan_in_force`` (same type and format as ``plan``, ``LATCHED_QOS``) is published by
-  the controller whenever the plan it flies changes (a switch included): the latched copy
-  outlives the planner's process, so a restarted planner learns the plan in force there.
-- ``reference`` and ``state`` are ``trajectory_msgs/JointTrajectory`` with one joint,
-  ``depth``, and one point: positions = [depth m], velocities = [m/s],
-  accelerations = [m/s^2], effort = [u m/s^3]; ``header.stamp`` is the time of the state,
-  the point's ``time_from_start`` the time since the plan started (reference only).
-- ``pressure`` (``sensor_msgs/FluidPressure``, absolute Pa) and ``odometry``
-  (``nav_msgs/Odometry``, ENU: z up) are the depth sensors of a real vehicle; the
-  simulated plant publishes both, stamped at its tick (``control/depth_sources.py``).
-- ``setpoint_pose``, ``setpoint_twist``, ``setpoint_accel`` (``geometry_msgs``
-  ``PoseStamped``, ``TwistStamped``, ``AccelStamped``): the controller's reference in
-  ENU (z = -depth), for vehicles with a depth loop of their own (MAVROS setpoints).
-- ``/clock`` (``rosgraph_msgs/Clock``) is published by the simulated plant only.
-- ``/recorder_progress`` (``sensor_msgs/JointState``, ``PROGRESS_QOS``), from the
-  recorder: ``name[0]`` is a recorded topic, ``header.stamp`` the stamp of the newest
-  sample received on it (sent every ``PROGRESS_EVERY`` samples of each stamped topic);
-  a simulated plant keeps its ``state`` within a window of it
-  (``control/recording_window.py``).
-- ``/diagnostics`` carries one ``DiagnosticStatus`` per message, named after the node,
-  with its figures as key/value strings (``diagnostics_to_msg`` / ``diagnostic_values``).
+``plan`` is ``sensor_msgs/JointState`` used as a stamped list of named numbers
+(``header.stamp`` the start, ``Plan.to_fields()``), from which a controller rebuilds the
+trajectory and evaluates ``u_ref`` exactly, never from samples. ``reference`` and
+``state`` are ``trajectory_msgs/JointTrajectory`` with one joint, ``depth``, and one
+point (effort = the command). ``/diagnostics`` carries one ``DiagnosticStatus`` per
+message, named after the node, its figures as key/value strings.
 """
 
 import math
@@ -79,11 +61,9 @@ STREAM_QOS = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE,
 Depth, state, reference, and the publisher of ``u_ref``: reliable with room to spare.
 
 A reliable writer with keep-last history drops a sample from its history when the history
-is full, acknowledged by every reader or not: at ~35x real time a stream carried ~350
-messages a second, so a depth of 50 lost messages to a recorder descheduled for 0.15 s
-(seen on 2 cores); 1000 covered about 2 s at the ~50x the lockstep reaches, and a fleet
-of two lost 53 samples of one vehicle's depth and state to a recorder behind by more
-during a full test run. Depth alone makes a loss rarer, not impossible: the simulated
+is full, acknowledged by every reader or not. At the lockstep's tens of times real time a
+stream carries hundreds of messages a second, so the depth covers seconds of a
+descheduled recorder. Depth alone makes a loss rarer, not impossible: the simulated
 plant therefore keeps within ``RecordingWindow`` samples (far fewer than 5000) of what
 the recorder reports (``/recorder_progress``), so a recorded stream loses nothing.
 """
@@ -194,8 +174,8 @@ class Setpoints:
     (``AccelStamped``: linear z = -acceleration), stamped with the tick, ``frame_id`` the
     given frame. The messages are made once and refilled: they go out at every tick, each
     only while a subscriber is matched (a vehicle without an autopilot loop of its own
-    takes ``u_ref``; with the plant's unheard ``pressure`` and ``odometry``, five such
-    publications a tick were about 9 % of a 10 m mission's CPU).
+    takes ``u_ref``, and five unheard publications a tick, with the plant's ``pressure``
+    and ``odometry``, cost a noticeable share of a mission's CPU).
     """
 
     def __init__(self, node, frame_id):

@@ -2,25 +2,13 @@
 One simulated world: several vehicles, one ``/clock``, in lockstep with every controller.
 
 Each vehicle is a ``PlantNode`` in its own namespace (``vehicles``: ``sub1`` gives
-``/sub1/plant`` with ``/sub1/depth``, ``/sub1/state``, ``/sub1/u_ref``, ...), made in this
-process and ticked by the world instead of by a thread of its own (``ticked_by_world``):
-the same code integrates, publishes, reports and times out as in a lone plant, so a
-vehicle's result in a fleet is, to the bit, the one it has alone. Its parameters come
-from the parameter file under its full name (``/sub1/plant:``) or ``/**/plant:``;
-``initial_depths_m`` overrides ``initial_depth_m`` per vehicle. One participant carries
-them all.
-
-Each tick ``t_k``: every vehicle publishes depth and state (after waiting, bounded by its
-``plan_wait_s``, for a plan its ``initial_depth`` triggered), the world publishes
-``/clock = t_k`` once, then waits for every vehicle's answer against one deadline per
-vehicle, ``command_wait_s`` after the clock: a vehicle whose controller died costs the
-others one wait of ``command_wait_s``, then free-runs (its plant holds the safe ``u = 0``
-after ``command_timeout_s``) while the rest stay in lockstep. Pacing: ``real_time_factor``
-(0: as fast as the handshakes allow). Every vehicle must have the same ``step_s``.
-
-A second publisher of ``/clock`` (another plant or world driving time in the domain) is
-refused loudly: ERROR on ``/diagnostics`` and in the log, and the world holds its clock
-(no vehicle moves) until it is gone.
+``/sub1/plant`` with ``/sub1/depth``, ...), made in this process and ticked by the world
+instead of by a thread of its own (``ticked_by_world``): the same code integrates,
+publishes, reports and times out as in a lone plant, so a vehicle's result in a fleet is,
+to the bit, the one it has alone. Its parameters come from the parameter file under its
+full name (``/sub1/plant:``) or ``/**/plant:``; ``initial_depths_m`` overrides
+``initial_depth_m`` per vehicle. One DDS participant carries them all, and one ``/clock``
+is the only way several vehicles share a domain (``clock_watch``).
 """
 
 import threading
@@ -74,7 +62,18 @@ def check_vehicles(namespaces, initial_depths_m=()):
 
 
 class WorldNode(LeanNode):
-    """Integrate every vehicle's plant and drive the one ``/clock``."""
+    """
+    Integrate every vehicle's plant and drive the one ``/clock``.
+
+    Each tick ``t_k``: every vehicle publishes depth and state (after waiting, bounded by
+    its ``plan_wait_s``, for a plan its ``initial_depth`` triggered), the world publishes
+    ``/clock = t_k`` once, then waits for every vehicle's answer against one deadline per
+    vehicle, ``command_wait_s`` after the clock. A vehicle whose controller died so costs
+    the others one wait, then free-runs (its failsafe stops it after
+    ``command_timeout_s``) while the rest stay in lockstep. Every vehicle has the same
+    ``step_s``. A second publisher of ``/clock`` is an ERROR, and the world holds its clock
+    (no vehicle moves) until it is gone: two time sources would split every node's time.
+    """
 
     def __init__(self, *, context=None, parameter_overrides=None):
         super().__init__('world', context=context, parameter_overrides=parameter_overrides)

@@ -1,23 +1,18 @@
 """
 The grid of switch states on which min-time replans are held to the bang-bang bound.
 
-Why: a replan starts wherever a maneuver happens to be (moving, accelerating, with a
-command in force), so "within 5 % of the bound" must hold over such states, not only
-from rest. The grid is the reference state and command of three maneuvers at nine
-switch times each (10 % ... 90 % of the way):
+A replan starts wherever a maneuver happens to be (moving, accelerating, with a command in
+force), so "within 5 % of the bound" must hold over such states, not only from rest. The
+grid is the reference state and command of three maneuvers at nine switch times each
+(10 % ... 90 % of the way):
 
-- ``exp300``: the 300 m surfacing plan of the exponential family (the 8-term replan's
-  old plan), retargeted to 150 m and 400 m, or stopped where it is (target = its depth);
+- ``exp300``: the 300 m surfacing plan of the exponential family, retargeted to 150 m
+  and 400 m, or stopped where it is (target = its depth);
 - ``mt300``: the same maneuver planned by min-time: its holds put ``u0`` at ``-u_max``;
-- ``dive``: a min-time dive from 20 m to 600 m (``u0`` at ``+u_max`` early, ``-u_max``
-  late), retargeted to 300 m and 900 m, or stopped;
+- ``dive``: a min-time dive from 20 m to 600 m, retargeted to 300 m and 900 m, or stopped;
 - ``u0``: moving starts with ``u0 = +-u_max`` against and along the move.
 
-``rate_limited_optimum`` is the independent yardstick: the shortest ``t_f`` for which a
-linear program finds any piecewise-linear command on a uniform grid within ``|u|``, the
-rate limit and ``u(0) = u0`` that ends at rest on the target. It knows nothing of the
-planner's pulses; where the planner's ``t_f`` exceeds 1.05 x the bound, it shows that
-the rate limit itself costs that much.
+Each case is held to ``rate_limited_optimum``, a yardstick independent of the planner.
 """
 
 import time
@@ -135,6 +130,12 @@ def rate_limited_optimum(request, rate_limit_per_s=DEFAULT_RATE_LIMIT_PER_S, ste
     The grid has about ``step_s`` seconds per interval (at least 200 intervals); a grid
     command is one admissible command among all, so the answer approaches the rate-limited
     minimum from above as ``step_s`` shrinks. The depth floor is not imposed.
+
+    It is the grid's independent yardstick: the shortest ``t_f`` for which a linear program
+    finds any piecewise-linear command within ``|u|``, the rate limit and ``u(0) = u0``
+    that ends at rest on the target. It knows nothing of the planner's pulses; where the
+    planner's ``t_f`` exceeds 1.05 x the bound, it shows that the rate limit itself costs
+    that much.
     """
     low = time_optimal_bound(request).total_time_s
     high = 1.2 * low
