@@ -282,19 +282,18 @@ class ControlLoop(PlanSchedule):
         Each tick's command is the plan's mean over one period, for the vehicle to hold
         until the next. In lockstep on simulated time the next tick is exactly one period
         later, and the correction would be exactly 0 (the node leaves it off there: the
-        paper's open loop, the plan's commands bit for bit, also when a free-running
-        plant makes a tick skip). On the wall
-        clock a timer tick comes milliseconds late, now and then a hundred or more, and
-        the command is held that much longer, and the errors add up along the maneuver.
-        The controller knows
-        what it commanded and for how long, so it tracks the deviation this puts the model
-        in, with no sensor: each interval, the exact ZOH of (command issued - the plan's
-        mean over that interval), and returns ``K_t . deviation`` to subtract, ``K_t`` an
-        LQR gain on that noise-free error (``TIMING_TOLERATED_ERRORS``). The wall-clock
-        run then follows the simulated-time one. After the plan's end the correction, if
-        any, brings the deviation to 0; without a plan, or after a gap of more than
-        ``MAX_PREDICT_PERIODS``, it is reset. A command issued after its tick (``issued``)
-        leaves the previous one held until then, which the deviation includes too.
+        paper's open loop, the plan's commands bit for bit, also when a free-running plant
+        makes a tick skip). On the wall clock a timer tick comes milliseconds late, now and
+        then a hundred or more, and the command is held that much longer, and the errors
+        add up along the maneuver. The controller knows what it commanded and for how long,
+        so it tracks the deviation this puts the model in, with no sensor: each interval,
+        the exact ZOH of (command issued - the plan's mean over that interval), and returns
+        ``K_t . deviation`` to subtract, ``K_t`` an LQR gain on that noise-free error
+        (``TIMING_TOLERATED_ERRORS``). The wall-clock run then follows the simulated-time
+        one. After the plan's end the correction, if any, brings the deviation to 0;
+        without a plan, or after a gap of more than ``MAX_PREDICT_PERIODS``, it is reset. A
+        command issued after its tick (``issued``) leaves the previous one held until then,
+        which the deviation includes too.
         """
         flown, last_ns = self._flown, self._last_tick_ns
         interval_ns = None if last_ns is None else now_ns - last_ns

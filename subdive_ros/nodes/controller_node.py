@@ -1,58 +1,15 @@
 """
 The controller node: the latched ``plan`` (and the vehicle's depth) in, ``u_ref`` out on a timer.
 
-A thin wrapper of ``control_loop.ControlLoop`` (the per-tick logic, free of rclpy: plans
-in force and pending, feedforward or feedback, depth watchdog, the final clamp). Each
-received plan is rebuilt and checked; a malformed plan, or one whose exact ``max |u|``
-exceeds ``u_max``, is refused and the plan in force kept. A plan stamped later than the
-one in force is pending until its start (a replan's switch time), then flown; a newer
-plan replaces a pending one. At every tick ``t_k`` (``rate_hz``, on the node's clock:
-simulated time with ``use_sim_time``) it publishes the command to hold over
-``[t_k, t_k + period]``, clamped to ``+-u_max`` as the last step (never NaN), and, once a
-plan is known, the reference state at ``t_k`` (effort = the published command), also as
-the setpoints of a vehicle with a depth loop of its own: ``setpoint_pose``,
-``setpoint_twist``, ``setpoint_accel`` (``interfaces.Setpoints``, ENU: z = -depth).
-
-``mode``: ``feedforward`` (default, the paper's open loop: the exact mean of ``u_ref`` over
-the period) or ``feedback`` (Kalman filter on ``depth`` plus LQR state feedback; plans
-must leave a margin of ``u_max``, the planner's ``margin``, e.g. 0.55). With no usable
-``depth`` for ``depth_timeout_s`` (simulated) seconds the controller reports it (WARN in
-feedforward mode, ERROR in feedback mode, with the age) and, in feedback mode, flies the
-feedforward alone until readings return; the age is also judged on the steady clock (1 Hz):
-older than ``depth_timeout_wall_s`` wall seconds is stale too, so a dead plant (the clock)
-is reported. On simulated time a feedback tick whose reading has not come yet (DDS may
-deliver ``/clock`` first) waits for it, at most ``depth_wait_s`` wall
-(``ControlLoop.awaits_reading``). A restarted controller picks up the latched plan and
-flies it from ``t - plan start``.
-
-The depth comes from ``depth_source`` (``depth_input``, ``control/depth_sources.py``):
-``depth`` (``std_msgs/Float64``, the default), ``pressure`` (``sensor_msgs/FluidPressure``)
-or ``odometry`` (``nav_msgs/Odometry``). A stamped reading's age is judged from its stamp;
-one older than the last, from the future, or of a hostile value is refused and counted
-(``refused_values``, ``refused_older``, ``refused_future`` on ``/diagnostics``), and
-nothing changes. ``~/zero_depth`` (``std_srvs/Trigger``) takes the last pressure reading
-as the surface.
-
-Until the latched plan is delivered (a restart: discovery takes a while) the controller
-publishes the idle command 0. A plan that would
-make the reference jump while the plan in force runs (one that does not start from its
-reference state at the new start, e.g. from a planner that lost track) is refused. The
-plan in force is re-latched on ``plan_in_force`` (same format as ``plan``) whenever it
-changes, a switch included: a restarted planner learns it there.
-
-Plans are taken only from ``trusted_planner`` (``trust.TrustedSubscription``: the publisher
-of each message must be an endpoint of that node); a plan from any other node is refused,
-counted and reported as ERROR naming it. Another node publishing ``plan`` or ``u_ref`` is
-reported as a second commander (ERROR). ``u_max`` and the depth timeouts may only be
-lowered at run time; a lower ``u_max`` never clamps the plan in force (``limits``).
-
-Time is checked, not trusted (``clock_guard``): a switch that arrives after its start is
-refused and reported (the plan in force goes on; a late plan is never flown from its
-middle). When the node's clock jumps back (a restarted plant, or two plants driving
-``/clock``) the plans are dropped at once; while ``/clock`` has more than one publisher,
-or for ``clock_watch.CLOCK_SETTLE_S`` after a backward jump, plans are refused. Meanwhile
-nothing is commanded: the vehicle's failsafe stops it (``fallback`` on ``/diagnostics``),
-as after a deactivation. Each is an ERROR on ``/diagnostics`` naming what was seen.
+A thin wrapper of ``control_loop.ControlLoop``, which holds the per-tick logic free of
+rclpy (plans in force and pending, feedforward or feedback, depth watchdog, the final
+clamp). The node adds what needs ROS: it rebuilds and checks each received plan, takes
+plans only from ``trusted_planner`` (``trust.TrustedSubscription``), reads the depth from
+``depth_source`` (``control/depth_sources.py``), watches the clock (``clock_guard``) and
+reports on ``/diagnostics``. At every tick (``rate_hz``, on the node's clock) it
+publishes the command to hold over the coming period and, once a plan is known, the
+reference state, also as setpoints (``interfaces.Setpoints``) for a vehicle with a depth
+loop of its own. Its topics, parameters and fallbacks are tabled in the README.
 """
 
 import time
@@ -85,7 +42,15 @@ TIGHTEN_ONLY = ('u_max', 'depth_timeout_s', 'depth_timeout_wall_s')
 
 
 class ControllerNode(ManagedNode):
-    """Fly the plan in force, one held command per tick, open or closed loop."""
+    """
+    Fly the plan in force, one held command per tick, open or closed loop.
+
+    Time is checked, not trusted: when the node's clock jumps back (a restarted plant, or
+    two plants driving ``/clock``) the plans are dropped at once, and while ``/clock`` has
+    more than one publisher, or for ``clock_watch.CLOCK_SETTLE_S`` after a jump, plans are
+    refused. Meanwhile nothing is commanded, so the vehicle's failsafe stops it, as after a
+    deactivation: a plan flown on the wrong timeline is worse than none.
+    """
 
     def __init__(self, *, context=None, parameter_overrides=None, namespace=None):
         super().__init__('controller', context=context, namespace=namespace,
@@ -187,7 +152,12 @@ class ControllerNode(ManagedNode):
         return f'configured: {self._loop.mode}, u_max {self._loop.u_max:g} m/s^3'
 
     def activate(self):
-        """Command from now on: the idle 0 until a plan arrives (plans are taken from now)."""
+        """
+        Command from now on: the idle 0 until a plan arrives (plans are taken from now).
+
+        A restarted controller gets the latched plan once discovery delivers it, and flies
+        it from ``t - plan start``.
+        """
         self._state = 'idle'
         return 'active: commanding (0 until a plan arrives)'
 
@@ -214,7 +184,16 @@ class ControllerNode(ManagedNode):
         self._publish_diagnostics()
 
     def _on_plan(self, msg):
-        """Take a checked plan into force (or pending), or refuse it and keep the plan in force."""
+        """
+        Take a checked plan into force (or pending), or refuse it and keep the plan in force.
+
+        A plan stamped later than the one in force is pending until its start (a replan's
+        switch time); a newer plan replaces a pending one. Refused: a malformed plan, one
+        whose exact ``max |u|`` exceeds ``u_max``, one that would make the reference jump
+        while the plan in force runs (it does not start from its reference state at the new
+        start, e.g. from a planner that lost track), and a switch that arrives after its
+        start, so that a late plan is never flown from its middle.
+        """
         if not self.active:
             self._refused += 1
             self._last_refusal = (f'plan refused: the controller is {self.lifecycle_state} '
@@ -244,7 +223,12 @@ class ControllerNode(ManagedNode):
         self._publish_diagnostics()
 
     def _latch_plan_in_force(self):
-        """Publish the plan in force on ``plan_in_force`` if it changed since last time."""
+        """
+        Publish the plan in force on ``plan_in_force`` if it changed since last time.
+
+        A switch is a change too: the latched copy is where a restarted planner learns the
+        plan in force.
+        """
         active = self._loop.active
         if active is not None and active is not self._latched:
             self._latched = active
@@ -307,7 +291,10 @@ class ControllerNode(ManagedNode):
         """
         Tick now, or, if its depth reading has not come yet, once it comes.
 
-        A tick still waiting is dropped: the clock moved on without its answer.
+        A tick still waiting is dropped: the clock moved on without its answer. On
+        simulated time DDS may deliver ``/clock`` before the reading of that tick, so a
+        feedback tick waits for it, at most ``depth_wait_s`` wall
+        (``ControlLoop.awaits_reading``).
         """
         self._waiting = None
         self._reading_timer.cancel()

@@ -1,48 +1,15 @@
 """
 The planner node: ``initial_depth`` / ``target_depth`` requests in, a latched ``plan`` out.
 
-- ``initial_depth`` (std_msgs/Float64, m, positive down): a maneuver from rest there to
-  the surface (``plan_maneuver`` with ``method``). Refused while a maneuver is in force
-  (from its publication until its start + duration, also one learnt after a restart from
-  the latched ``plan`` or the controller's latched ``plan_in_force``, which outlives this
-  process): the vehicle is not at rest there; ``target_depth`` changes course.
-- ``target_depth`` (m, 0 = the surface): with no maneuver in force, a plan from the last
-  ``state`` received (read when planning and reporting, not at each of its messages;
-  refused if there is none, or it is older than ``max_state_age_s``; with ``depth_source``
-  ``pressure`` or ``odometry``, from that sensor's stamped reading instead, at rest);
-  during a maneuver, a replan (``planner.replan`` with ``method``: min-time ramps from the
-  command in force, the other methods use the 8-term exponential family) from
-  the reference of the plan in force at the switch, ``now + start_delay_s`` (never before
-  that plan's start), stamped with its own start so that ``u_ref`` stays continuous.
-- Plans are valid when they arrive: planning takes wall time, and simulated time runs on
-  meanwhile (at 20x or unpaced, 60 ms of planning is more than the 0.5 s of lead). A plan
-  is stamped from the clock read after planning (the newest ``/clock``); a replan whose
-  switch is no longer far enough ahead is done again with a longer lead
-  (``_replan_ahead``). The controller refuses a switch that still arrives late.
-- Clock safety (``clock_guard``): a backward jump of the clock, or more than one
-  publisher on ``/clock``, is an ERROR on ``/diagnostics`` naming what was seen; requests
-  are refused while the clock is ambiguous, and a jump back forgets the plan in force.
-- Every plan keeps ``|u| <= (1 - margin) u_max``; the rest is left to feedback.
-
-Services (``std_srvs/Trigger``): ``~/hold`` brings the vehicle to rest as fast as the limit
-allows, ``~/surface`` takes it to the surface by the fastest admissible maneuver; both from
-the reference state of the plan in force, published like a ``target_depth`` replan (the
-command continuous), answering success with the new plan's ``t_f``, or the reason.
-
-Storms: callbacks only check the number and keep the latest valid request
-(``request_queue``); a steady-clock timer plans at most one every ``request_period_s``.
-Refusals (bad numbers, a maneuver in force, no admissible maneuver) change nothing, are
-counted, logged (throttled) and reported on ``/diagnostics``; nothing is published for them.
-
-Start-up: requests are kept, not planned, and nothing is reported until a plan in force
-has been learnt or ``startup_grace_s`` (steady clock) has passed, whichever is first: the
-first report and the first plan of a restarted planner know the maneuver under way. The
-first report with the clock running (``clock: running``; a request before that is refused)
-comes as soon as the clock runs, not at the next 1 Hz report: a runner waits on it.
-
-Sources and limits: with ``trusted_operator`` set, requests from any other node are refused
-(ERROR); ``max_operating_depth_m`` and ``max_state_age_s`` may only be lowered and
-``margin`` only raised at run time.
+``initial_depth`` plans a maneuver from rest there to the surface (``plan_maneuver`` with
+``method``). ``target_depth`` plans from the vehicle's last state with no maneuver in
+force, and during one replans (``planner.replan``) from the reference of the plan in
+force at the switch, ``now + start_delay_s``, stamped with its own start so that
+``u_ref`` stays continuous; ``~/hold`` and ``~/surface`` plan the same way to rest or to
+the surface. Every plan keeps ``|u| <= (1 - margin) u_max``: the rest is left to the
+feedback. Plans are published latched, so a controller started later still gets the plan
+in force. Refusals change nothing: they are counted, logged (throttled) and reported on
+``/diagnostics``. The topics, services and parameters are tabled in the README.
 """
 
 import collections
@@ -97,7 +64,22 @@ REPLAN_ATTEMPTS = 4
 
 
 class PlannerNode(ManagedNode):
-    """Plan (or replan) a maneuver for each accepted depth request."""
+    """
+    Plan (or replan) a maneuver for each accepted depth request.
+
+    ``initial_depth`` is refused while a maneuver is in force (from its publication until
+    its start + duration), one learnt after a restart included: the vehicle is not at rest
+    there, and ``target_depth`` changes course. The plan in force is learnt from the
+    latched ``plan`` or the controller's ``plan_in_force``, which outlives this process.
+    A backward jump of the clock forgets it; requests are refused while the clock is
+    ambiguous (``clock_guard``).
+
+    Start-up: requests are kept, not planned, and nothing is reported until a plan in force
+    has been learnt or ``startup_grace_s`` (steady clock) has passed, whichever is first,
+    so that the first report and the first plan of a restarted planner know the maneuver
+    under way. The first report with the clock running comes as soon as it runs, not at
+    the next 1 Hz report: a runner waits on it.
+    """
 
     def __init__(self, *, context=None, parameter_overrides=None, namespace=None):
         super().__init__('planner', context=context, namespace=namespace,
@@ -207,7 +189,13 @@ class PlannerNode(ManagedNode):
             lambda msg: self._on_request(kind, msg.data), refused))
 
     def _on_request(self, kind, depth):
-        """Check a request cheaply and keep it for the timer, or refuse it."""
+        """
+        Check a request cheaply and keep it for the timer, or refuse it.
+
+        Only the latest valid request per topic is kept (``request_queue``), and a
+        steady-clock timer plans at most one every ``request_period_s``: a storm of
+        requests costs a check each, not a plan each.
+        """
         if not self.active:
             self._log_refusal(self._queue.refuse(DepthRequest(kind, depth), self._inactive()))
             self._dirty = True
@@ -223,7 +211,12 @@ class PlannerNode(ManagedNode):
                 'active)')
 
     def _read_state(self):
-        """Keep the vehicle's newest valid state (depth, velocity, acceleration), its stamp."""
+        """
+        Keep the vehicle's newest valid state (depth, velocity, acceleration), its stamp.
+
+        It is read when planning and reporting, not at each message; a ``target_depth`` is
+        refused when there is none or it is older than ``max_state_age_s``.
+        """
         msg = self._state_reader.take()
         if msg is None:
             return
@@ -415,10 +408,10 @@ class PlannerNode(ManagedNode):
         ``plan_switch(trajectory, since_start_s)`` returns the ``planner.Replan`` from the
         plan in force at that time (to a target depth, to rest or to the surface).
 
-        Planning takes wall time, during which simulated time runs on (about 2.7 s of it
-        for a 60 ms replan at the lockstep's ~45x). The clock is read again after planning
-        (``_sim_now_ns``: the newest ``/clock``, which the executor, busy here, has not
-        delivered): if less than ``start_delay_s`` is left before the switch (the plan must
+        Planning takes wall time, during which simulated time runs on (tens of times
+        faster in lockstep: a 60 ms replan is seconds of it). The clock is read again after
+        planning (``_sim_now_ns``: the newest ``/clock``, which the executor, busy here,
+        has not delivered): if less than ``start_delay_s`` is left before the switch (the plan must
         still reach the controller, and wall latency is simulated time too), the replan is
         done again with a lead of ``start_delay_s`` plus twice the simulated time the last
         attempt took, up to ``REPLAN_ATTEMPTS``; then the request is refused.

@@ -2,65 +2,18 @@
 The simulated plant: integrates the model exactly with the held ``u_ref`` and owns time.
 
 With ``drive_clock`` (default) a tick thread advances ``/clock`` by ``step_s`` in integer
-nanoseconds, paced in wall time (system monotonic clock) by ``step_s / real_time_factor``
-(0: as fast as the handshake allows), in lockstep with the controller (``lockstep.py``).
-Each tick ``t_k``: publish ``depth`` and ``state`` at ``t_k`` (effort = the command held
-over the step that ended at ``t_k``), publish ``/clock = t_k``, wait (at most
-``command_wait_s`` wall) for the controller's answer, integrate ``[t_k, t_k + step_s]``
-exactly (``Phi x + Gamma u``). No ``u_ref`` for ``command_timeout_s`` simulated seconds:
-the failsafe (``control/failsafe.py``) stops the vehicle within the plant's own ``u_max``
-and holds the depth it stopped at, reported on ``/diagnostics``; it stays engaged, the
-commands ignored and counted, until an ``initial_depth`` reset. A command beyond ``u_max``
-is clamped and reported. The result is the same at any real-time factor. A change of
-lockstep (``on``: the controller answers; ``free-run``) is reported on ``/diagnostics``
-at once. The plant is the time source: its own node clock stays on system time
-(``use_sim_time`` is forced false). Without
-``drive_clock`` (on the wall clock, as a vehicle) there is no handshake: the plant
-integrates exactly over the real intervals between events on the node's clock, each
-command from when it was sent (``_follow_clock``, ``_apply_since_sent``), and publishes
-every ``step_s``. In a world of several vehicles (``world_node.py``) the world ticks the
-plant (``ticked_by_world``: no thread, no timer, no ``/clock`` of its own).
+nanoseconds, paced in wall time by ``real_time_factor``, in lockstep with the controller
+(``lockstep.py``). Without it (on the wall clock, as a vehicle's physics) the plant
+integrates exactly over the real intervals between events and publishes every
+``step_s``. In a fleet the world ticks the plant (``ticked_by_world``, ``world_node``).
+Without ``u_ref`` for ``command_timeout_s`` the failsafe (``control/failsafe.py``) stops
+the vehicle within the plant's own ``u_max``.
 
-Simulation convenience: an ``initial_depth`` message puts the plant at rest at that
-depth (at the next tick) unless a plan is in force: from the plan's receipt until its
-start + ``t_f`` -- the planner's own rule, so the two agree. The clock then waits (at
-most ``plan_wait_s`` wall) for the plan, so that the plan's start, ``start_delay_s`` after
-the planner's clock, lies the same number of ticks ahead at any speed. The hold is
-reported on ``/diagnostics`` as it begins (``clock_held_for_plan``, stamped with the
-tick ``t_k`` it holds), and the reset, at ``t_k``, draws the water's noise afresh from
-``seed``: a plan stamped a fixed time after ``t_k`` flies the same run, draw for draw.
-The planner's plan may come first: a plan from rest to the surface, while none is in
-force, starting ahead of the clock where the plant is not at rest, holds the clock (at
-most ``plan_wait_s``, ``clock_held_for_reset``) for its ``initial_depth``, and that
-reset is applied before the plan starts, never after: one that comes later is refused.
-
-Water (``disturbances.WaterPlant``), each off by default and read-only: gauge noise
-``gauge_noise_std_m``, a constant and a slowly varying (Gauss-Markov) disturbance added to
-``u``, a model mismatch ``plant_damping_per_s`` (the true plant's ``a``; default: the same
-as ``damping_per_s``) and the ``seed`` of the noise. The disturbance is held over each step
-like the command (exact ZOH); with all of it off the plant is exactly the ideal model.
-``depth`` is the gauge (noisy); ``state`` is the TRUE state -- a simulator's ground truth,
-for recording and checking, never for control. With ``depth``, at the same tick and stamped
-with it, the plant publishes what a vehicle's drivers would: ``pressure``
-(``sensor_msgs/FluidPressure``: the gauge's depth as absolute pressure,
-``surface_pressure_pa + water_density_kg_m3 * gravity_mps2 * depth``, its ``variance`` the
-gauge noise in Pa^2) and ``odometry`` (``nav_msgs/Odometry``, ENU: z = -the gauge's depth,
-twist z = -the true velocity, z covariance the gauge noise in m^2), each only while a
-subscriber is matched: a mission that flies on ``depth`` has no reader for them, and the
-five unheard publications a tick (these two and the controller's setpoints) were about
-9 % of a 10 m mission's CPU. Both derive from the gauge draw of ``depth``, so whether they
-go out changes no number.
-
-Recording: once a recorder reports its progress on ``/recorder_progress`` (for this
-plant's resolved ``state`` topic), the ticks keep within ``recorder_window`` state
-samples of it and wait for it past that (``recording_window.py``): a recorder that falls
-behind slows the simulation instead of losing samples. One that makes no progress for
-``recorder_stall_s`` wall seconds (killed, disk full) is reported (WARN) and no longer
-waited for. Without a recorder nothing waits. Real vehicles have no plant: nothing on
-them ever waits for a logger.
-
-More than one node publishing ``u_ref`` or ``plan`` is reported as a second commander
-(ERROR, checked every second); ``command_timeout_s`` may only be lowered at run time.
+The water (``disturbances.WaterPlant``: gauge noise, disturbances, model mismatch) is
+off by default, and then the plant is exactly the ideal model. ``depth`` is the gauge;
+``state`` is the TRUE state, a simulator's ground truth for recording and checking,
+never for control; ``pressure`` and ``odometry`` are the gauge's draw as a vehicle's
+drivers would publish it.
 """
 
 import math
@@ -99,7 +52,31 @@ ODOMETRY_CHILD_FRAME = 'base_link'
 
 
 class PlantNode(LeanNode):
-    """Simulate ``h''' + a h'' = u`` under the commands received, and drive ``/clock``."""
+    """
+    Simulate ``h''' + a h'' = u`` under the commands received, and drive ``/clock``.
+
+    Each tick ``t_k``: publish ``depth`` and ``state`` at ``t_k`` (effort = the command held
+    over the step that ended at ``t_k``), publish ``/clock = t_k``, wait (at most
+    ``command_wait_s`` wall) for the controller's answer, integrate ``[t_k, t_k + step_s]``
+    exactly. The wait makes every step fly the controller's answer to its own tick, so the
+    result is the same at any real-time factor. The plant is the time source: its own node
+    clock stays on system time (``use_sim_time`` is forced false). Once engaged, the
+    failsafe stays engaged, the commands ignored and counted, until an ``initial_depth``.
+
+    An ``initial_depth`` puts the plant at rest at that depth (at the next tick) unless a
+    plan is in force, from its receipt until its start + ``t_f``: the planner's own rule,
+    so the two agree. The clock then waits (at most ``plan_wait_s`` wall) for the plan, so
+    that its start lies the same number of ticks ahead at any speed, and the reset draws
+    the water's noise afresh from ``seed``: a plan stamped a fixed time after the reset
+    flies the same run, draw for draw.
+
+    ``pressure`` and ``odometry`` go out only while a subscriber is matched: a mission that
+    flies on ``depth`` has no reader for them, and unheard publications cost CPU at every
+    tick. Both derive from the gauge draw of ``depth``, so whether they go out changes no
+    number. Once a recorder reports progress, the ticks keep within ``recorder_window``
+    state samples of it (``recording_window``); a vehicle has no plant, so nothing on it
+    ever waits for a logger.
+    """
 
     def __init__(self, *, context=None, parameter_overrides=None, namespace=None,
                  ticked_by_world=False):
@@ -303,9 +280,10 @@ class PlantNode(LeanNode):
         ticks come late by milliseconds, now and then by a hundred, and commands arrive
         between them. Integrating a fixed ``step_s`` per tick would lose or add time at
         each late tick, and applying a command at the next tick would hold the old one too
-        long: the vehicle ends off its target (seen: 2.2e-4 m above the surface). Instead
-        the state is integrated over the exact interval since the last event (a tick, or a
-        command's arrival: ``_on_command`` calls this first), with the command held then.
+        long: the vehicle ends off its target (above the surface, at the end of a
+        surfacing). Instead the state is integrated over the exact interval since the last
+        event (a tick, or a command's arrival: ``_on_command`` calls this first), with the
+        command held then.
         Nothing is integrated before the clock has started (a simulated clock at 0), from
         the first event on that clock, or across a jump back.
         """
@@ -321,9 +299,9 @@ class PlantNode(LeanNode):
 
         Return the depth to reset to [m] (or ``None``) and whether the clock holds for a
         plan. Decided here, where the reset is applied, and not when the message is taken:
-        between the two the clock may pass the start of a plan that came first (seen under
-        load: a reset 137 ms after the controller began that plan, the vehicle 1.04 m off
-        at the end). The reset and the hold are decided under one lock with the plans
+        between the two the clock may pass the start of a plan that came first, and a reset
+        after the controller began that plan leaves the vehicle off at the end. The reset
+        and the hold are decided under one lock with the plans
         (``_on_plan``): a plan between the two would be held for at ``t_k+1``, and a plan
         stamped after the reported hold would fly one tick off the water's draws.
         """
@@ -452,9 +430,9 @@ class PlantNode(LeanNode):
 
         A simulated vehicle's actuator is not behind a DDS link: the command takes effect
         when the controller sent it (the sample's source timestamp, on the same system
-        clock). It is learnt on arrival, 0.4-3.5 ms later here, more while this executor
-        is busy: applied from then, that jitter alone moved a 0.5 m maneuver's end by
-        1e-4 m (the first command, a step to -u_max, counts most). The state is made
+        clock). It is learnt on arrival, milliseconds later, more while this executor is
+        busy: applied from then, that jitter alone moves a maneuver's end (the first
+        command, a step to -u_max, counts most). The state is made
         exact by superposition (``WaterPlant.change_command_since``); what was published
         in between stays as published. The send time is taken within
         ``command_timeout_s`` before now (an older command would have timed out), never
@@ -508,9 +486,10 @@ class PlantNode(LeanNode):
         planner's plan after it here. Such a plan goes from rest at a depth to the surface,
         starts ahead of the clock, and this plant is not at rest at its start already, nor
         about to be (an ``initial_depth`` of that depth taken, or reset to and awaiting its
-        plan). Without a hold, the clock ran past the start before the late
-        ``initial_depth`` came, and the vehicle flew its plan from where it was (seen once
-        under load: 31 m off).
+        plan). Without a hold, the clock could run past the start before the late
+        ``initial_depth`` comes, and the vehicle would fly its plan from where it is, far
+        off its start. The reset is applied before the plan starts, never after: one that
+        comes later is refused.
         """
         depth_m = fields.get('start_depth')
         return (start_ns > self._t_ns and fields.get('target_depth') == 0.0

@@ -3,43 +3,15 @@ Record chosen topics to a rosbag2 bag (MCAP, or sqlite3 with the ``rosbags`` lib
 
 Writing is the ``bag`` layer's (``RecordingThread`` around ``BagWriter``): an MCAP chunk
 is written and fsynced at least every ``flush_period_s`` and every ``chunk_size_bytes``,
-so a SIGKILL loses at most the last period (``subdive bag reindex`` restores the rest),
-and ``max_bag_size_bytes`` / ``max_bag_duration_s`` split the bag into files.
+so a SIGKILL loses at most the last period (``subdive bag reindex`` restores the rest).
 
 The node subscribes with ``raw=True`` and stores the serialized CDR bytes unchanged, so
 ``ros2 bag info`` / ``ros2 bag play`` on a full Jazzy install read the bag: each
-connection carries the type name (``std_msgs/msg/Float64``), the message definition and
-the RIHS01 type hash of the rosbags Jazzy typestore, and the QoS the publishers offered
-(``ros2 bag play`` republishes with it, so a latched plan stays latched).
-
-- Topic names are resolved against the node namespace (``depth`` under ``/sub1`` is
-  ``/sub1/depth``). A topic is subscribed once a publisher of it appears in the graph
-  (polled on a steady-clock timer, so discovery does not wait for ``/clock``); its type
-  comes from that publisher.
-- QoS adapts to the publishers, as ``ros2 bag record`` does: reliable if they all are,
-  transient local if they all are (so a ``plan`` published before the recorder
-  subscribed is still recorded); keep-all when reliable (``subscription_qos``), else a
-  queue of ``queue_depth``.
-- Timestamps: the node clock at reception, i.e. simulated time under ``use_sim_time``
-  (what ``ros2 bag record --use-sim-time`` does) and wall time otherwise.
-- The recorded topics are taken by an intake thread of the node's own (``inbox.py``),
-  not by the executor, which would walk every entity of the node for each message that
-  comes alone; the executor keeps the clock, the timers and the services.
-- Health on ``/diagnostics``: status ``recorder``, with the bag path, the count per
-  topic, ``flushed`` (messages on disk), ``files`` and ``ready = true`` once every topic
-  is subscribed and matched to a publisher.
-- A write error (disk full, the bag's directory removed) stops the writing: the status
-  turns ERROR with the reason at once (a guard condition wakes the executor), and the
-  node stays up, reporting it, until it is stopped; the other nodes never wait on it.
-- A stream silent for ``gap_timeout_s`` wall seconds (a cut link) is reported (WARN,
-  ``silent_topics``); once it resumes, ``gaps`` says where the gap is in the bag. The
-  recorder's status is itself recorded (``/diagnostics``), so the bag says it too.
-- Progress on ``/recorder_progress``: every ``PROGRESS_EVERY`` samples of a stamped
-  topic (``state``, ``reference``), the stamp of the newest one received. A simulated
-  plant keeps within a window of it (``control/recording_window.py``), so a recorder
-  that falls behind slows the simulation down instead of losing samples. After a write
-  error the progress stops (the plant soon stops waiting).
-- SIGINT / SIGTERM close the bag (``metadata.yaml`` written), so it is always readable.
+connection carries the type name, the message definition and the RIHS01 type hash of
+the rosbags Jazzy typestore, and the QoS the publishers offered (``ros2 bag play``
+republishes with it, so a latched plan stays latched). Its health on ``/diagnostics`` is
+itself recorded, so the bag says it too; its ``/recorder_progress`` lets a simulated
+plant wait for it rather than lose samples (``control/recording_window.py``).
 """
 
 from datetime import datetime
@@ -98,6 +70,9 @@ def subscription_qos(offered, queue_depth):
     """
     Return the QoS that matches every offered profile: keep-all if reliable.
 
+    Reliable if every publisher is, transient local if every publisher is (so a ``plan``
+    published before the recorder subscribed is still recorded).
+
     A reliable keep-all reader never overwrites a sample it has not taken: when the
     recorder falls behind, its DDS queue (5000 samples, Fast DDS's default limit) fills,
     then it stops acknowledging and the publishers' own history holds the rest. A
@@ -113,7 +88,24 @@ def subscription_qos(offered, queue_depth):
 
 
 class RecorderNode(LeanNode):
-    """Subscribe to the chosen topics as they appear and write every message to a bag."""
+    """
+    Subscribe to the chosen topics as they appear and write every message to a bag.
+
+    Topic names are resolved against the node namespace (``depth`` under ``/sub1`` is
+    ``/sub1/depth``). A topic is subscribed once a publisher of it appears in the graph,
+    polled on a steady-clock timer so that discovery does not wait for ``/clock``; its type
+    comes from that publisher, its QoS from all of them (``subscription_qos``), as
+    ``ros2 bag record`` does. A message is stamped with the node clock at reception:
+    simulated time under ``use_sim_time`` (as ``ros2 bag record --use-sim-time``), wall
+    time otherwise.
+
+    A write error (disk full, the bag's directory removed) stops the writing: the status
+    turns ERROR with the reason at once, the progress stops, and the node stays up,
+    reporting it, until it is stopped; no other node waits on it. A stream silent for
+    ``gap_timeout_s`` wall seconds (a cut link) is reported, and once it resumes, ``gaps``
+    says where the gap is in the bag. SIGINT / SIGTERM close the bag (``metadata.yaml``
+    written), so it is always readable.
+    """
 
     def __init__(self, **kwargs):
         super().__init__('recorder', **kwargs)
@@ -231,7 +223,13 @@ class RecorderNode(LeanNode):
         return record
 
     def _take_in(self):
-        """Hand every recorded message to the writer as it comes (the intake thread)."""
+        """
+        Hand every recorded message to the writer as it comes (the intake thread).
+
+        The recorded topics are taken here (``inbox.py``), not by the executor, which
+        would walk every entity of the node for each message that comes alone; the
+        executor keeps the clock, the timers and the services.
+        """
         try:
             while not self._closing.is_set() and self._intake.wait():
                 pass
