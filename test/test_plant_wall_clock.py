@@ -44,7 +44,7 @@ def _implied_switch_delays_s(states, sent):
 
 def test_a_wall_clock_plant_applies_each_command_from_when_it_was_sent(tmp_path):
     overrides = {'plant': {'drive_clock': False, 'initial_depth_m': 50.0,
-                           'command_timeout_s': 5.0}}
+                           'command_timeout_s': 5.0, 'u_max': 1e-3}}  # no command clamped
     with Pipeline(tmp_path, 'plant_wall_clock', overrides, nodes=('plant',),
                   topics=('state', '/diagnostics'), use_sim_time=False) as run:
         probe = run.probe
