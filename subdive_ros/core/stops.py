@@ -23,7 +23,7 @@ from .pulses import command_in_force, pulse_durations, pulse_guess, pulse_profil
 from .ramps import end_state, END_TOLERANCE, newton, relative_start, residual_scale
 from .ramps import step_responses, transitions
 from .rate_limited import DEFAULT_RATE_LIMIT_PER_S, RateLimitedProfile
-from .search import NoAdmissibleProfile
+from .search import DEPTH_TOLERANCE_M, NoAdmissibleProfile
 
 STOP_RAMP_SHARE = 0.002
 """A stop's ramp from 0 to the limit takes this share of the bound's duration [-]."""
@@ -165,6 +165,27 @@ def _stop_profile(request, levels, sign, rate_per_s):
     return stop, pulse_profile(stop, levels, sign, rate_per_s)
 
 
+def bound_min_depth_m(request, bound, samples=257):
+    """
+    Return the shallowest depth [m] the bang-bang ``bound`` reaches from ``request``'s start.
+
+    The fastest stop is also the one that rises least: a smooth stop rises at least this
+    high, so when this is above the floor no smooth stop keeps to it.
+    """
+    state = np.array([request.start_depth_m, request.start_velocity_mps,
+                      request.start_acceleration_mps2])
+    lowest = state[0]
+    edges = (0.0, *bound.switch_times_s, bound.total_time_s)
+    for t0_s, t1_s, u in zip(edges[:-1], edges[1:], bound.u_levels):
+        if t1_s <= t0_s:
+            continue
+        matrices = transitions(request.model.damping_per_s, np.linspace(0.0, t1_s - t0_s,
+                                                                        samples))
+        states = matrices @ np.concatenate((state, (u, 0.0)))
+        lowest, state = min(lowest, float(states[:, 0].min())), states[-1]
+    return lowest
+
+
 def _keeps_floor(request, profile):
     """
     Return whether a stop keeps to the request's depth floor (``None``: no floor).
@@ -235,6 +256,12 @@ def plan_stop(request):
             raise NoAdmissibleProfile('already at rest: no stop to plan')
         return _ramp_then_stop(request)
     bound = stop_bound(request)
+    floor = request.depth_floor_m
+    if floor is not None:
+        lowest = bound_min_depth_m(request, bound)
+        if lowest < floor - DEPTH_TOLERANCE_M:
+            raise NoAdmissibleProfile(f'rising too fast to stop below the depth floor '
+                                      f'{floor:g} m: the fastest stop rises to {lowest:.3f} m')
     rate_per_s = stop_rate_per_s(request, bound)
     best, risen = None, None
     for index, (sign, guess) in enumerate(_candidates(request, bound, rate_per_s)):
