@@ -5,9 +5,9 @@ Plant, controller and planner run as separate processes with default parameters;
 test's probe (its own rclpy client) injects one fault mid-maneuver -- a node killed, the
 controller deactivated, ``u_max`` lowered to a tenth, a second ``/clock`` -- and judges
 from the plant's true states where the vehicle ends: at rest (|v| < 1e-4 m/s) within
-the time the README states (``command_timeout_s`` + 1.01 x the bang-bang bound to rest
-from the state at the fault + 1 s), never above the surface, every command within
-``u_max``. The link cut is in ``test_several_hosts`` (network namespaces).
+the time the README states (1.01 x the bang-bang bound to rest from the state where the
+failsafe takes over + 1 s), never above the surface, every command within ``u_max``.
+The link cut is in ``test_several_hosts`` (network namespaces).
 """
 
 import re
@@ -51,17 +51,25 @@ def true_states(run, after_ns=0):
     return stamps, states, efforts
 
 
-def rest_deadline_ns(run, fault_ns):
-    """Return when the README says the vehicle is at rest after a fault at ``fault_ns``."""
-    stamps, states, _ = true_states(run, fault_ns)
+def rest_deadline_ns(run, after):
+    """
+    Return when the README says the vehicle is at rest: from the failsafe's take-over.
+
+    That is the plant's first ``stopping`` report after the probe's mark ``after``; it
+    comes ``command_timeout_s`` after the last command, however long the controller took
+    to stop commanding (a second ``/clock`` is seen within a second of wall time).
+    """
+    engaged_ns = run.probe.status('plant', lambda v: v.get('failsafe') == 'stopping',
+                                  after)[1]
+    stamps, states, _ = true_states(run, engaged_ns)
     depth, velocity, acceleration = states[0]
     bound = stop_bound(ManeuverRequest(depth, depth, velocity, acceleration))
-    return fault_ns + round((TIMEOUT_S + 1.01 * bound.total_time_s + 1.0) * 1e9)
+    return engaged_ns + round((1.01 * bound.total_time_s + 1.0) * 1e9)
 
 
-def assert_brought_to_rest(run, fault_ns, u_max=DEFAULT_U_MAX):
-    """Wait for the README's time to rest after ``fault_ns``; assert rest, depth, limit."""
-    deadline_ns = rest_deadline_ns(run, fault_ns)
+def assert_brought_to_rest(run, after, u_max=DEFAULT_U_MAX):
+    """Wait for the README's time to rest; assert rest, depth and limit (``rest_deadline_ns``)."""
+    deadline_ns = rest_deadline_ns(run, after)
     run.wait_sim('the time to rest', deadline_ns + 5_000_000_000, 3 * WAIT_S)
     stamps, states, efforts = true_states(run)
     assert np.min(states[:, 0]) >= 0.0, 'the vehicle rose above the surface'
@@ -91,11 +99,11 @@ def failsafe_report(run, phase, after=0):
 def test_controller_killed_the_plant_failsafe_stops_and_holds(tmp_path):
     with pipeline(tmp_path, 'fallback_controller_kill') as run:
         start_maneuver(run)
+        mark = run.probe.mark()
         run.kill('controller')
-        fault_ns = run.probe.sim_now_ns()
-        stopping = failsafe_report(run, 'stopping')
+        stopping = failsafe_report(run, 'stopping', mark)
         assert 'stopping within u_max' in stopping['command']
-        end = assert_brought_to_rest(run, fault_ns)
+        end = assert_brought_to_rest(run, mark)
         holding = run.probe.last_values('plant')
         assert holding['failsafe'] == 'holding'
         assert float(holding['failsafe_hold_depth_m']) == pytest.approx(end[0], abs=1e-3)
@@ -109,12 +117,11 @@ def test_controller_deactivated_hands_over_and_the_vehicle_stops(tmp_path):
         request = ChangeState.Request(transition=Transition(
             id=Transition.TRANSITION_DEACTIVATE))
         assert run.call(ChangeState, '/controller/change_state', request).success
-        fault_ns = run.probe.sim_now_ns()
         run.wait('the controller reporting the handover', lambda: run.probe.status(
             'controller', lambda v: v.get('fallback', '').startswith('vehicle failsafe'),
             mark) is not None)
         failsafe_report(run, 'stopping', mark)
-        assert_brought_to_rest(run, fault_ns)
+        assert_brought_to_rest(run, mark)
         assert run.probe.last_values('plant')['failsafe'] == 'holding'
 
 
@@ -138,12 +145,11 @@ def test_a_second_clock_hands_over_and_the_vehicle_stops(tmp_path):
         mark = run.probe.mark()
         clock = run.probe.publisher(ClockMsg, ifc.CLOCK_TOPIC, ifc.CLOCK_QOS)
         clock.publish(ClockMsg())
-        fault_ns = run.probe.sim_now_ns()
         run.wait('the controller distrusting its clock', lambda: run.probe.status(
             'controller', lambda v: 'clock is distrusted' in v.get('fallback', ''),
             mark) is not None)
         failsafe_report(run, 'stopping', mark)
-        assert_brought_to_rest(run, fault_ns)
+        assert_brought_to_rest(run, mark)
 
 
 def set_u_max(run, value):
@@ -182,8 +188,9 @@ def test_u_max_lowered_to_a_tenth_late_is_taken_through_a_stop_within_it(tmp_pat
     """
     Lowered where a stop within a tenth exists, the limit is taken through that stop.
 
-    The plant runs unpaced but at the real-time factor 1 around the change: the change
-    is planned in the controller's executor, and the lockstep must not time out meanwhile.
+    The plant runs unpaced, but at the real-time factor 5 for the 100 s before the change:
+    a set request takes a fraction of a second of wall time to land, and the stretch where
+    a stop within the tenth exists lasts seconds.
     """
     with pipeline(tmp_path, 'fallback_u_max_stop', 0.0) as run:
         run.wait_ready()
@@ -191,9 +198,10 @@ def test_u_max_lowered_to_a_tenth_late_is_taken_through_a_stop_within_it(tmp_pat
         trajectory = plan_from_fields(fields, DepthModel()).trajectory
         limit = DEFAULT_U_MAX / 10
         set_at_ns = start_ns + round(calm_stretch_s(trajectory, limit) * 1e9)
-        run.wait_sim('near the calm stretch', set_at_ns - 20_000_000_000)
-        run.set_parameter('plant', 'real_time_factor', 1.0)
+        run.wait_sim('100 s before the calm stretch', set_at_ns - 100_000_000_000)
+        run.set_parameter('plant', 'real_time_factor', 5.0)
         run.wait_sim('the calm stretch', set_at_ns)
+        assert run.probe.sim_now_ns() < set_at_ns + 2_000_000_000, 'the stretch was missed'
         mark = run.probe.mark()
         result = set_u_max(run, limit)
         assert result.successful, result.reason

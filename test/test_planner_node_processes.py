@@ -108,7 +108,7 @@ def test_hold_mid_maneuver_comes_to_rest_and_surface_then_surfaces(tmp_path):
         run.wait('the hold plan', lambda: len(run.probe.plans) >= 2)
         run.set_parameter('plant', 'real_time_factor', 0.0)  # the rest unpaced
         _, hold, hold_start_ns = run.probe.plans[-1]
-        assert answer.success and f't_f={hold["t_f"]:.3f} s' in answer.message
+        assert answer.success and f't_f={ifc.plan_duration_s(hold):.3f} s' in answer.message
         switch_s = (hold_start_ns - first_start_ns) * 1e-9
         assert HOLD_AFTER_S + START_DELAY_S <= switch_s < first.duration_s
         np.testing.assert_allclose(plan_from_fields(hold, DepthModel()).trajectory.states(0.0),
@@ -119,7 +119,7 @@ def test_hold_mid_maneuver_comes_to_rest_and_surface_then_surfaces(tmp_path):
         answer = _trigger(run, '/planner/surface')
         run.wait('the surfacing plan', lambda: len(run.probe.plans) >= 3)
         _, surface, surface_start_ns = run.probe.plans[-1]
-        assert answer.success and f't_f={surface["t_f"]:.3f} s' in answer.message
+        assert answer.success and f't_f={ifc.plan_duration_s(surface):.3f} s' in answer.message
         assert surface['start_depth'] == pytest.approx(hold['target_depth'], abs=1e-9)
         depths = _flown_to_rest(run, surface, surface_start_ns)
         assert depths.size >= 10 and np.max(np.abs(depths)) < 1e-3
