@@ -46,6 +46,29 @@ def wait_recorder_drained(probe):
     pytest.fail('the recorder never settled')
 
 
+def start_and_wait_ready(hosts, placement, params, domain_id, environment, log_dir,
+                         node_environment=None):
+    """Start the probe and the four nodes on their hosts; return them once all are ready."""
+    probe = ProbeProcess(hosts, placement['recorder'], domain_id, environment)
+    processes = {}
+    try:
+        for name in ('recorder', 'planner', 'controller', 'plant'):
+            processes[name] = start_node(name, params, domain_id, log_dir,
+                                         environment=dict(environment, **(
+                                             node_environment or {}).get(name, {})),
+                                         command_prefix=hosts.on(placement[name]))
+        probe.wait('the plant in lockstep', probe.status('/plant', 'lockstep', 'on'), WAIT_S)
+        probe.wait('the planner on the clock', probe.status('/planner', 'clock', 'running'),
+                   WAIT_S)
+        probe.wait('the recorder ready', probe.status('/recorder', 'ready', 'true'), WAIT_S)
+    except BaseException:
+        for process in processes.values():
+            stop_node(process)
+        probe.stop()
+        raise
+    return probe, processes
+
+
 def fly_over_hosts(tmp_path, hosts, domain_id, environment, placement, cut_link=None,
                    node_environment=None):
     """
@@ -59,20 +82,9 @@ def fly_over_hosts(tmp_path, hosts, domain_id, environment, placement, cut_link=
         'plant': {'real_time_factor': 40.0, 'initial_depth_m': 100.0},
         'recorder': {'bag_path': str(tmp_path / 'bag'), 'status_period_s': 0.2,
                      'gap_timeout_s': 1.0}})
-    processes = {}
-    probe = None
+    probe, processes = start_and_wait_ready(hosts, placement, params, domain_id, environment,
+                                            tmp_path, node_environment)
     try:
-        probe = ProbeProcess(hosts, placement['recorder'], domain_id, environment)
-        for name in ('recorder', 'planner', 'controller', 'plant'):
-            processes[name] = start_node(name, params, domain_id, tmp_path,
-                                         environment=dict(environment, **(
-                                             node_environment or {}).get(name, {})),
-                                         command_prefix=hosts.on(placement[name]))
-        probe.wait('the plant in lockstep, seen topside',
-                   probe.status('/plant', 'lockstep', 'on'), WAIT_S)
-        probe.wait('the planner on the clock', probe.status('/planner', 'clock', 'running'),
-                   WAIT_S)
-        probe.wait('the recorder ready', probe.status('/recorder', 'ready', 'true'), WAIT_S)
         probe.send('100.0')
         plan = probe.wait('the plan', lambda line: line['kind'] == 'plan', WAIT_S)
         start_s = plan['start_ns'] * 1e-9
@@ -99,8 +111,7 @@ def fly_over_hosts(tmp_path, hosts, domain_id, environment, placement, cut_link=
     finally:
         for process in processes.values():
             stop_node(process)
-        if probe is not None:
-            probe.stop()
+        probe.stop()
     return read_bag(tmp_path / 'bag', decode=('/state', '/diagnostics')), start_s, end_s
 
 
@@ -152,18 +163,10 @@ def test_a_cut_link_to_the_controller_ends_at_rest_by_the_plants_failsafe(tmp_pa
         'plant': {'real_time_factor': 40.0, 'initial_depth_m': 30.0},
         'recorder': {'bag_path': str(tmp_path / 'bag'), 'status_period_s': 0.2}})
     domain_id = domain_id_for('test_several_hosts_failsafe')
-    processes, probe = {}, None
     with Hosts(('vehicle', 'topside'), 'f') as hosts:
+        probe, processes = start_and_wait_ready(hosts, CONTROLLER_TOPSIDE, params, domain_id,
+                                                environment, tmp_path)
         try:
-            probe = ProbeProcess(hosts, 'vehicle', domain_id, environment)
-            for name in ('recorder', 'planner', 'controller', 'plant'):
-                processes[name] = start_node(name, params, domain_id, tmp_path,
-                                             environment=environment,
-                                             command_prefix=hosts.on(CONTROLLER_TOPSIDE[name]))
-            probe.wait('the plant in lockstep', probe.status('/plant', 'lockstep', 'on'), WAIT_S)
-            probe.wait('the planner on the clock',
-                       probe.status('/planner', 'clock', 'running'), WAIT_S)
-            probe.wait('the recorder ready', probe.status('/recorder', 'ready', 'true'), WAIT_S)
             probe.send('30.0')
             plan = probe.wait('the plan', lambda line: line['kind'] == 'plan', WAIT_S)
             start_s = plan['start_ns'] * 1e-9
@@ -182,8 +185,7 @@ def test_a_cut_link_to_the_controller_ends_at_rest_by_the_plants_failsafe(tmp_pa
         finally:
             for process in processes.values():
                 stop_node(process)
-            if probe is not None:
-                probe.stop()
+            probe.stop()
     bag = read_bag(tmp_path / 'bag', decode=('/state',))
     stamps = [msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9 for *_, msg in bag['/state']]
     points = [msg.points[0] for *_, msg in bag['/state']]

@@ -84,9 +84,19 @@ def _scan_samples(start, damping_per_s, sign):
     the edge is resolved by three rounds of geometric sub-grids (to about 3e-6 relative).
     """
     scale = max(abs(start[0]) ** (1 / 3), abs(start[1]) ** 0.5, abs(start[2]))
-    samples = scale * SCAN_SHAPE
-    for _ in range(3):
-        feasible = _bang_bang_scan(start, damping_per_s, sign, samples)[3]
+    return refined_scan(scale * SCAN_SHAPE,
+                        lambda samples: _bang_bang_scan(start, damping_per_s, sign, samples)[3])
+
+
+def refined_scan(samples, feasible_of, rounds=3):
+    """
+    Return ``samples`` (increasing) refined where ``feasible_of(samples)`` changes.
+
+    Each round puts a geometric sub-grid of 64 points between every two neighbours that
+    differ, so a root between them is bracketed tightly for Brent's method.
+    """
+    for _ in range(rounds):
+        feasible = feasible_of(samples)
         edges = np.flatnonzero(feasible[1:] != feasible[:-1])
         if edges.size == 0:
             break

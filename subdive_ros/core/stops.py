@@ -17,7 +17,7 @@ import math
 import numpy as np
 from scipy.optimize import brentq  # loaded with the module: a stop is needed at once
 
-from .bang_bang import BangBangBound, SCAN_SHAPE
+from .bang_bang import BangBangBound, refined_scan, SCAN_SHAPE
 from .min_time import FALLBACK_LEVELS
 from .pulses import command_in_force, pulse_durations, pulse_guess, pulse_profile, slope_jumps
 from .ramps import end_state, END_TOLERANCE, newton, relative_start, residual_scale
@@ -66,15 +66,8 @@ def _stop_samples(start, damping_per_s, sign, limit):
     sub-grids resolve the root to about 3e-6 relative.
     """
     scale = max(math.sqrt(abs(start[1]) / limit), abs(start[2]) / limit, 1e-9)
-    samples = scale * SCAN_SHAPE
-    for _ in range(3):
-        feasible = _stop_miss(start, damping_per_s, sign, limit, samples)[2]
-        edges = np.flatnonzero(feasible[1:] != feasible[:-1])
-        if edges.size == 0:
-            break
-        refined = [np.geomspace(samples[e], samples[e + 1], 66)[1:-1] for e in edges]
-        samples = np.sort(np.concatenate([samples] + refined))
-    return samples
+    return refined_scan(scale * SCAN_SHAPE,
+                        lambda samples: _stop_miss(start, damping_per_s, sign, limit, samples)[2])
 
 
 def _stop_time(start, damping_per_s, sign, limit):
