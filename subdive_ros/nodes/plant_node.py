@@ -61,7 +61,8 @@ class PlantNode(PlantResets, LeanNode):
     ``command_wait_s`` wall) for the controller's answer, integrate ``[t_k, t_k + step_s]``
     exactly. The wait makes every step fly the controller's answer to its own tick, so the
     result is the same at any real-time factor. The plant is the time source: its own node
-    clock stays on system time (``use_sim_time`` is forced false). Once engaged, the
+    clock is system time (``use_sim_time`` false from construction, so that it never
+    subscribes ``/clock``, which an SROS2 policy does not grant it). Once engaged, the
     failsafe stays engaged, the commands ignored and counted, until an ``initial_depth``.
 
     An ``initial_depth`` puts the plant at rest at that depth (at the next tick) unless a
@@ -82,7 +83,8 @@ class PlantNode(PlantResets, LeanNode):
     def __init__(self, *, context=None, parameter_overrides=None, namespace=None,
                  ticked_by_world=False):
         super().__init__('plant', context=context, namespace=namespace,
-                         parameter_overrides=parameter_overrides)
+                         parameter_overrides=[*(parameter_overrides or ()),
+                                              Parameter('use_sim_time', value=False)])
         depth = declare(self, 'initial_depth_m', 100.0, 'Start depth, at rest [m]', 0.0,
                         11000.0, read_only=True)
         damping = declare(self, 'damping_per_s', DEFAULT_DAMPING_PER_S, 'Damping a [1/s]',
@@ -110,8 +112,6 @@ class PlantNode(PlantResets, LeanNode):
         self._recorder_stalled = False
         water = self._declare_water(damping)
         drive_clock = drive_clock and not ticked_by_world
-        if (drive_clock or ticked_by_world) and self.get_parameter('use_sim_time').value:
-            self.set_parameters([Parameter('use_sim_time', value=False)])
         ChangeChecks(self, {}, lambda values: self._p.update(
             {name: value for name, value in values.items() if name in self._p}),
             tighten_only={'command_timeout_s': LOWER})
