@@ -154,7 +154,9 @@ from sensor_msgs.msg import JointState
 from subdive_ros.nodes import interfaces as ifc
 
 rclpy.init()
-node = rclpy.create_node('stranger')
+node = rclpy.create_node('stranger', start_parameter_services=False, enable_rosout=False,
+                         parameter_overrides=[rclpy.parameter.Parameter(
+                             'start_type_description_service', value=False)])
 try:
     plans = node.create_publisher(JointState, ifc.PLAN_TOPIC, ifc.LATCHED_QOS)
     print('up', flush=True)
@@ -206,6 +208,15 @@ def _stranger_replan(fields, start_ns, now_ns):
     return switch.plan.to_fields(), switch_ns
 
 
+def _first_word_said(process):
+    """Return the stranger's first line of its own (Fast DDS logs to stdout too), split."""
+    for line in process.stdout:
+        words = line.split()
+        if words and words[0] in ('up', 'refused'):
+            return words
+    return []
+
+
 def _start_stranger(environment):
     return subprocess.Popen([sys.executable, '-c', STRANGER], env=environment, text=True,
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE)
@@ -221,8 +232,7 @@ def test_a_stranger_without_certificate_or_in_the_recorder_enclave_delivers_no_p
         strangers = {'without a certificate': _start_stranger(plain),
                      'in the recorder enclave': _start_stranger(recorder)}
         try:
-            said = {name: process.stdout.readline().split()
-                    for name, process in strangers.items()}
+            said = {name: _first_word_said(process) for name, process in strangers.items()}
             assert said['without a certificate'] == ['up'], said
             assert said['in the recorder enclave'][0] == 'refused', said
             run.wait_ready()
