@@ -11,6 +11,8 @@ commands came from no longer describes where the vehicle is. Units: s, m (positi
 down), m/s, m/s^2, ``u`` m/s^3.
 """
 
+from dataclasses import replace
+
 import numpy as np
 
 from .tracking_controller import lqr_gain
@@ -69,9 +71,7 @@ class Failsafe:
                 self._stop, self.hold_depth_m = None, float(state[0])
                 self.note = f'at rest: holding {self.hold_depth_m:.3f} m'
                 return self.note
-            self._stop = plan_stop(ManeuverRequest(float(state[0]), float(state[0]),
-                                                   float(state[1]), float(state[2]), u_start,
-                                                   self.model, depth_floor_m=None))
+            self._stop = plan_stop(replace(request, depth_floor_m=None))
             self.note = (f'{refusal}; the fastest stop, at rest in '
                          f'{self._stop.duration_s:.3f} s at {self._stop.target_depth_m:.3f} m')
         self.stop_duration_s = self._stop.duration_s
